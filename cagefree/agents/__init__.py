@@ -1,0 +1,55 @@
+"""Agents behind one API: ``agent.reset(seed)``, ``agent.act(obs, info) -> action``, ``agent.last_info``.
+
+``make(name, env, **overrides)`` builds a registered agent from an env, with defaults from the scenario's
+``configs/<scenario>.yaml`` (the thesis' settings) and ``overrides`` on top; unknown keys raise ValueError.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+
+from cagefree.agents.base import Agent, BaseAgent, MPCAgent, RandomAgent
+from cagefree.agents.pets import PETS
+from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
+from cagefree.agents.sb3 import SB3Agent
+from cagefree.config import load_yaml
+
+
+def _sb3(env: gym.Env, path: str, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
+    return SB3Agent.load(path, algo=algo, deterministic=deterministic)
+
+
+REGISTRY: dict[str, Callable[..., Agent]] = {
+    "ilqg": ILEQGAgent.from_env,          # iLEQG at θ = 0
+    "ileqg": ILEQGAgent.from_env,         # iLEQG at a fixed θ
+    "rat_ilqr": RATiLQR.from_env,         # use_theta_max=True: iLEQG with θ_max
+    "pets": PETS.from_env,
+    "random": RandomAgent.from_env,
+    "sb3": _sb3,                          # path=<model.zip>, algo=ppo|sac|...
+}
+
+
+def agent_defaults(name: str, env: gym.Env) -> dict[str, Any]:
+    """The thesis settings of agent ``name`` for the env's scenario (``configs/<scenario>.yaml``)."""
+    scenario = getattr(env.unwrapped, "config_name", None)
+    if scenario is None:
+        return {}
+    return dict((load_yaml(scenario).get("agents") or {}).get(name) or {})
+
+
+def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
+    """Build the registered agent ``name`` for ``env``: scenario defaults, then ``overrides``."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
+    return REGISTRY[name](env, **{**agent_defaults(name, env), **overrides})
+
+
+def register(name: str, factory: Callable[..., Agent]) -> None:
+    """Register ``factory(env, **settings) -> Agent`` under ``name`` (e.g. a user's own planner)."""
+    REGISTRY[name] = factory
+
+
+__all__ = ["Agent", "BaseAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS", "SB3Agent",
+           "REGISTRY", "make", "register", "agent_defaults"]

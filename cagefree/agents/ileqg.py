@@ -1,0 +1,251 @@
+"""iLEQG: iterative linear-exponential-quadratic-Gaussian control (thesis §5.3, eqs. 5.14-5.32).
+
+Minimises the entropic risk ``R_θ(J) = (1/θ) log E[exp(θ J)]`` of the cost
+``J = Σ_k cost(x_k, u_k, t_k) + terminal_cost(x_T, t_T)`` for ``x_{k+1} = dynamics(x_k, u_k, t_k) + w_k``,
+``w_k ~ N(0, W)``, over a horizon of ``T`` controls. ``θ = 0`` is iLQG (risk neutral): the same code, not a
+copy. Functions follow trajax's convention ``dynamics(x, u, t)``, ``cost(x, u, t)``, ``terminal_cost(x, t)``
+with ``t = t0 + k·dt`` in seconds.
+
+Backward pass (reference code RATiLQR.jl ``src/ileqg.jl``): with ``M = W⁻¹ − θS`` (must be positive
+definite, else *neurotic breakdown*) and ``D = (I − θSW)⁻¹ = I + θSM⁻¹``:
+``g = c_u + BᵀDs``, ``G = c_ux + BᵀDSA``, ``H = c_uu + BᵀDSB + μI``, ``L = −H⁻¹G``, ``dl = −H⁻¹g`` and
+``s_k = c + s_{k+1} + ½dlᵀHdl + dlᵀg + (θ/2)sᵀM⁻¹s − (1/2θ) log det(WM)`` (``½ tr(WS)`` at θ = 0).
+Everything is computed from W, never W⁻¹, so nearly deterministic components (W = 1e-11) are harmless.
+
+Breakdown is reported as ``value = inf`` and ``breakdown = True``; it never raises.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from cagefree.agents.trajectory import rollout
+
+
+class ILEQGOptions(NamedTuple):
+    """Solver settings (defaults: RATiLQR.jl ``src/ileqg.jl:191-194``)."""
+
+    max_iterations: int = 100
+    tolerance: float = 1e-2          # converged when the accepted update has max_k ‖Δu_k‖ < tolerance
+    mu_min: float = 1e-6             # regularisation of H
+    delta0: float = 2.0
+    mu_max: float = 1e10
+    line_search_factor: float = 0.5  # ε ← factor·ε
+    eps_min: float = 1e-6
+
+
+class Linearization(NamedTuple):
+    A: jax.Array    # (T, n, n)
+    B: jax.Array    # (T, n, m)
+    c: jax.Array    # (T,)
+    cx: jax.Array   # (T, n)
+    cu: jax.Array   # (T, m)
+    cxx: jax.Array  # (T, n, n)
+    cuu: jax.Array  # (T, m, m)
+    cux: jax.Array  # (T, m, n)
+    h: jax.Array    # ()
+    hx: jax.Array   # (n,)
+    hxx: jax.Array  # (n, n)
+
+
+class BackwardPass(NamedTuple):
+    L: jax.Array      # (T, m, n) feedback gains
+    dl: jax.Array     # (T, m) feed-forward steps
+    value: jax.Array  # () approximate risk-sensitive cost-to-go s_0 (inf if not ok)
+    ok_H: jax.Array   # () every H positive definite
+    ok_M: jax.Array   # () no neurotic breakdown
+
+
+class ILEQGSolution(NamedTuple):
+    X: jax.Array           # (T+1, n) nominal states
+    U: jax.Array           # (T, m) nominal controls
+    L: jax.Array           # (T, m, n) feedback gains: u_k = U_k + L_k (x_k − X_k)
+    value: jax.Array       # () cost-to-go s_0; inf on breakdown
+    iterations: jax.Array  # () accepted iterations
+    breakdown: jax.Array   # () True when W⁻¹ − θS was not positive definite at the initial nominal
+    converged: jax.Array   # ()
+
+
+def _sym(M):
+    return 0.5 * (M + jnp.swapaxes(M, -1, -2))
+
+
+def cho_factor(A):
+    """Cholesky factor of a small SPD matrix A (n, n), unrolled (no LAPACK call: fast for n <= ~10
+    and under vmap). Returns (L, ok); ok is False when A is not positive definite."""
+    n = A.shape[-1]
+    L = [[jnp.zeros((), A.dtype)] * n for _ in range(n)]
+    ok = jnp.array(True)
+    for j in range(n):
+        d2 = A[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros((), A.dtype))
+        ok = ok & (d2 > 0)
+        d = jnp.sqrt(jnp.where(d2 > 0, d2, 1.0))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros((), A.dtype))) / d
+    return jnp.stack([jnp.stack(row) for row in L]), ok
+
+
+def cho_solve(L, B):
+    """Solve (L Lᵀ) X = B for X; L (n, n) lower triangular from ``cho_factor``, B (n,) or (n, p)."""
+    n = L.shape[0]
+    y = []
+    for i in range(n):  # forward substitution L y = B
+        y.append((B[i] - sum((L[i, k] * y[k] for k in range(i)), jnp.zeros_like(B[0]))) / L[i, i])
+    x = [None] * n
+    for i in reversed(range(n)):  # back substitution Lᵀ x = y
+        x[i] = (y[i] - sum((L[k, i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(B[0]))) / L[i, i]
+    return jnp.stack(x)
+
+
+def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U, t0, dt) -> Linearization:
+    """First-order dynamics and second-order cost expansions along (X, U)."""
+    T, m = U.shape
+    n = X.shape[1]
+    ts = t0 + dt * jnp.arange(T)
+    A, B = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)))(X[:-1], U, ts)
+
+    def cost_z(z, t):
+        return cost(z[:n], z[n:], t)
+
+    Z = jnp.concatenate([X[:-1], U], axis=1)
+    c = jax.vmap(cost_z)(Z, ts)
+    cz = jax.vmap(jax.grad(cost_z))(Z, ts)
+    czz = _sym(jax.vmap(jax.hessian(cost_z))(Z, ts))
+    tT = t0 + dt * T
+    h = terminal_cost(X[-1], tT)
+    hx = jax.grad(terminal_cost)(X[-1], tT)
+    hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
+    return Linearization(A, B, c, cz[:, :n], cz[:, n:], czz[:, :n, :n], czz[:, n:, n:], czz[:, n:, :n],
+                         h, hx, hxx)
+
+
+def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
+    """One risk-sensitive Riccati sweep (thesis eqs. 5.24-5.32) with H regularised by μI."""
+    n = lin.A.shape[1]
+    m = lin.B.shape[2]
+    I_n, I_m = jnp.eye(n), jnp.eye(m)
+    C = jnp.linalg.cholesky(W)                     # W = C Cᵀ
+    theta_safe = jnp.where(theta > 0, theta, 1.0)
+
+    def step(carry, k):
+        S, s, s0, ok_H, ok_M = carry
+        A, B = lin.A[k], lin.B[k]
+        # Cᵀ M C = I − θ CᵀSC must be PD (M = W⁻¹ − θS); then D = (I − θSW)⁻¹ = I + θ S C (CᵀMC)⁻¹ Cᵀ
+        CSC = _sym(C.T @ S @ C)
+        chol_M, ok_M_k = cho_factor(I_n - theta * CSC)
+        SC = S @ C
+        DS = _sym(S + theta * SC @ cho_solve(chol_M, SC.T))
+        Ds = s + theta * SC @ cho_solve(chol_M, C.T @ s)
+        Qx = lin.cx[k] + A.T @ Ds
+        Qu = lin.cu[k] + B.T @ Ds
+        Qxx = lin.cxx[k] + A.T @ DS @ A
+        Quu = _sym(lin.cuu[k] + B.T @ DS @ B + mu * I_m)
+        Qux = lin.cux[k] + B.T @ DS @ A
+        chol_H, ok_H_k = cho_factor(Quu)
+        L = -cho_solve(chol_H, Qux)
+        dl = -cho_solve(chol_H, Qu)
+        S_new = _sym(Qxx + L.T @ Quu @ L + L.T @ Qux + Qux.T @ L)
+        s_new = Qx + L.T @ Quu @ dl + L.T @ Qu + Qux.T @ dl
+        logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
+        risk = jnp.where(theta > 0, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M,
+                         0.5 * jnp.trace(W @ S))
+        s0_new = lin.c[k] + s0 + 0.5 * dl @ Quu @ dl + dl @ Qu + risk
+        return (S_new, s_new, s0_new, ok_H & ok_H_k, ok_M & ok_M_k), (L, dl)
+
+    T = lin.A.shape[0]
+    init = (lin.hxx, lin.hx, lin.h, jnp.array(True), jnp.array(True))
+    (S, s, s0, ok_H, ok_M), (L, dl) = jax.lax.scan(step, init, jnp.arange(T), reverse=True)
+    ok = ok_H & ok_M & jnp.isfinite(s0)
+    return BackwardPass(L, dl, jnp.where(ok, s0, jnp.inf), ok_H, ok_M)
+
+
+def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions):
+    """Backward pass, raising μ (μ ← max(μ_min, μΔ), Δ ← max(Δ0, ΔΔ0)) until every H is PD."""
+
+    def cond(c):
+        bp, mu, _ = c
+        return ~bp.ok_H & (mu < opt.mu_max)
+
+    def body(c):
+        _, mu, delta = c
+        delta = jnp.maximum(opt.delta0, delta * opt.delta0)
+        mu = jnp.maximum(opt.mu_min, mu * delta)
+        return backward_pass(lin, W, theta, mu), mu, delta
+
+    return jax.lax.while_loop(cond, body, (backward_pass(lin, W, theta, mu), mu, delta))
+
+
+def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
+                options: ILEQGOptions = ILEQGOptions()) -> ILEQGSolution:
+    """Solve the iLEQG problem from the initial guess U0 (T, m); jit- and vmap-able (e.g. over θ).
+
+    Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
+    when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
+    Unlike the reference code, when ε falls below ``eps_min`` the current solution is kept (a non-finite
+    candidate is never accepted), and μ is decreased after accepted steps (Tassa et al. 2012).
+    """
+    W = jnp.asarray(W)
+    theta = jnp.asarray(theta, dtype=U0.dtype)
+    opt = options
+
+    def evaluate(X, U, mu, delta):
+        lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt)
+        return _regularized_backward_pass(lin, W, theta, mu, delta, opt)
+
+    X = rollout(dynamics, x0, U0, t0, dt)
+    bp, mu, delta = evaluate(X, U0, jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype))
+    breakdown = ~bp.ok_M
+
+    def forward(X, U, bp, eps):
+        ts = t0 + dt * jnp.arange(U.shape[0])
+
+        def step(x, inp):
+            Xk, Uk, Lk, dlk, t = inp
+            u = Uk + eps * dlk + Lk @ (x - Xk)
+            x_next = dynamics(x, u, t)
+            return x_next, (x_next, u)
+
+        _, (xs, us) = jax.lax.scan(step, x0, (X[:-1], U, bp.L, bp.dl, ts))
+        return jnp.concatenate([x0[None], xs], axis=0), us
+
+    def line_search(X, U, bp, mu, delta):
+        def cond(c):
+            eps, accepted = c[0], c[1]
+            return ~accepted & (eps >= opt.eps_min)
+
+        def body(c):
+            eps, _, Xc, Uc, bpc, mu_c, delta_c = c
+            Xn, Un = forward(X, U, bp, eps)
+            bpn, mun, deltan = evaluate(Xn, Un, mu, delta)
+            good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= bp.value + 1e-6 * jnp.abs(bp.value))
+            pick = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(good, p, q), a, b)
+            Xc, Uc, bpc, mu_c, delta_c = pick((Xn, Un, bpn, mun, deltan), (Xc, Uc, bpc, mu_c, delta_c))
+            return jnp.where(good, eps, eps * opt.line_search_factor), good, Xc, Uc, bpc, mu_c, delta_c
+
+        init = (jnp.asarray(1.0, U.dtype), jnp.array(False), X, U, bp, mu, delta)
+        _, accepted, Xn, Un, bpn, mun, deltan = jax.lax.while_loop(cond, body, init)
+        return accepted, Xn, Un, bpn, mun, deltan
+
+    def cond(c):
+        it, done = c[0], c[1]
+        return ~done & (it < opt.max_iterations)
+
+    def body(c):
+        it, _, _, X, U, bp, mu, delta = c
+        accepted, Xn, Un, bpn, mun, deltan = line_search(X, U, bp, mu, delta)
+        step = jnp.max(jnp.linalg.norm(Un - U, axis=1))  # max_k ‖Δl_k‖ of the accepted update
+        converged = accepted & (step < opt.tolerance)
+        # decrease μ after a successful step
+        deltan = jnp.where(accepted, jnp.minimum(1.0 / opt.delta0, deltan / opt.delta0), deltan)
+        mun = jnp.where(accepted, jnp.where(mun * deltan > opt.mu_min, mun * deltan, 0.0), mun)
+        return it + accepted.astype(jnp.int32), converged | ~accepted, converged, Xn, Un, bpn, mun, deltan
+
+    first_converged = bp.ok_M & (jnp.max(jnp.linalg.norm(bp.dl, axis=1)) < opt.tolerance)
+    init = (jnp.asarray(0, jnp.int32), ~bp.ok_M | first_converged, first_converged, X, U0, bp, mu, delta)
+    it, _, converged, X, U, bp, _, _ = jax.lax.while_loop(cond, body, init)
+    value = jnp.where(breakdown, jnp.inf, bp.value)
+    return ILEQGSolution(X, U, bp.L, value, it, breakdown, converged)

@@ -1,0 +1,91 @@
+"""PETS-style sampling MPC (Chua et al. 2018) as the thesis' baseline (§5.5.2).
+
+Cross-entropy in the space of open-loop control sequences: each of ``num_sequences`` candidates is scored
+by the mean cost of ``num_particles`` trajectories whose noise is drawn from the **true** Gaussian mixture
+(``model.sample_true_noise``), as the thesis lets PETS do. All candidates of one iteration share the same
+noise draws (common random numbers). The elite mean and variance are smoothed as in RATiLQR.jl
+``src/pets.jl``: ``µ ← (1−α)·mean_elite + α·µ``, ``σ² ← (1−α)·var_elite + α·σ²`` (unbiased variance).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cagefree.agents.base import MPCAgent
+from cagefree.agents.trajectory import rollout, trajectory_cost
+from cagefree.config import merge_config
+
+
+@dataclass(frozen=True)
+class PETSSettings:
+    horizon: int = 20
+    iterations: int = 5          # CEM iterations
+    num_sequences: int = 25      # control sequences per iteration
+    num_particles: int = 50      # noise trajectories per sequence
+    num_elite: int = 5
+    smoothing: float = 0.1       # α
+    init_std_fraction: float = 0.5  # initial std = fraction × (high − low)
+
+
+def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
+    """One PETS solve: mean0 (T, m) warm start -> (mean (T, m), best sampled cost)."""
+    s = settings
+    low, high = jnp.asarray(model.action_low), jnp.asarray(model.action_high)
+    dt = float(model.dt)
+    var0 = jnp.broadcast_to((s.init_std_fraction * (high - low)) ** 2, mean0.shape)
+
+    def sequence_cost(U, noise):
+        def one(w):
+            X = rollout(model.dynamics, x0, U, t0, dt, w)
+            return trajectory_cost(model.cost, model.terminal_cost, X, U, t0, dt)
+
+        return jnp.mean(jax.vmap(one)(noise))
+
+    def iteration(carry, key):
+        mean, var, best_cost, best_U = carry
+        k_u, k_w = jax.random.split(key)
+        U = mean + jnp.sqrt(var) * jax.random.normal(k_u, (s.num_sequences, *mean.shape))
+        U = jnp.clip(U, low, high)
+        noise = model.sample_true_noise(k_w, (s.num_particles, mean.shape[0]))
+        costs = jax.vmap(sequence_cost, in_axes=(0, None))(U, noise)
+        costs = jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+        _, elite_idx = jax.lax.top_k(-costs, s.num_elite)
+        elite = U[elite_idx]
+        mean = (1 - s.smoothing) * elite.mean(0) + s.smoothing * mean
+        var = (1 - s.smoothing) * elite.var(0, ddof=1) + s.smoothing * var
+        i = jnp.argmin(costs)
+        better = costs[i] < best_cost
+        return (mean, var, jnp.where(better, costs[i], best_cost), jnp.where(better, U[i], best_U)), None
+
+    keys = jax.random.split(key, s.iterations)
+    init = (mean0, var0, jnp.asarray(jnp.inf, mean0.dtype), mean0)
+    (mean, _, best_cost, _), _ = jax.lax.scan(iteration, init, keys)
+    return jnp.clip(mean, low, high), best_cost
+
+
+class PETS(MPCAgent):
+    """PETS baseline: executes the first control of the final CEM mean, replanning every step."""
+
+    Settings = PETSSettings
+
+    def __init__(self, model, action_space, observation_space, settings: PETSSettings | None = None):
+        self.settings = settings or PETSSettings()
+        s = self.settings
+        if not (1 < s.num_elite <= s.num_sequences) or s.num_particles < 1 or s.iterations < 1:
+            raise ValueError("PETS needs 1 < num_elite <= num_sequences, num_particles >= 1, iterations >= 1")
+        super().__init__(model, action_space, observation_space, s.horizon)
+        self._solve = jax.jit(lambda key, x0, t0, mean0: pets_plan(model, s, key, x0, t0, mean0))
+
+    @classmethod
+    def from_env(cls, env, **overrides: Any) -> PETS:
+        settings = merge_config(PETSSettings(), overrides, what="PETS setting")
+        return cls(env.unwrapped.model, env.action_space, env.observation_space, settings)
+
+    def plan(self, x, t, warm_start):
+        key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))
+        mean, best_cost = self._solve(key, x, np.float32(t), warm_start)
+        return np.asarray(mean), {"best_sampled_cost": float(best_cost)}

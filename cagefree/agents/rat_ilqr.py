@@ -1,0 +1,174 @@
+"""iLQG, iLEQG(θ) and RAT iLQR (thesis Algorithm 5.1) as receding-horizon agents.
+
+RAT iLQR plans against the worst noise distribution within KL ``kl_bound`` (d) of the Gaussian model,
+which by thesis Theorem 5.1 means choosing θ to minimise ``s_0(θ) + d/θ`` where ``s_0(θ)`` is iLEQG's
+cost-to-go. The outer search over θ is the cross-entropy method of RATiLQR.jl
+(``src/cross_entropy_bilevel_optimization.jl``); the inner iLEQG solves for all θ samples run as one
+vmapped, jit-compiled call.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import numpy as np
+
+from cagefree.agents.base import MPCAgent
+from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
+from cagefree.config import merge_config
+
+
+@dataclass(frozen=True)
+class ILEQGSettings:
+    """iLEQG settings (reference-code defaults; horizon 20 controls = the thesis' N = 19)."""
+
+    theta: float = 0.0            # risk sensitivity; 0 = iLQG
+    horizon: int = 20
+    max_iterations: int = 100
+    tolerance: float = 1e-2
+    mu_min: float = 1e-6
+    delta0: float = 2.0
+    eps_min: float = 1e-6
+
+    def options(self) -> ILEQGOptions:
+        return ILEQGOptions(max_iterations=self.max_iterations, tolerance=self.tolerance, mu_min=self.mu_min,
+                            delta0=self.delta0, eps_min=self.eps_min)
+
+
+@dataclass(frozen=True)
+class RATiLQRSettings(ILEQGSettings):
+    """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
+
+    kl_bound: float | None = None   # d; None = the env's configured KL estimate (``params.kl``)
+    num_samples: int = 10           # ms
+    num_elite: int = 3              # me
+    cem_iterations: int = 5         # M
+    mu_init: float = 1.0
+    sigma_init: float = 2.0
+    valid_fraction: float = 0.5     # λ: need max(me, λ·ms) valid samples
+    use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
+    max_redraws: int = 20           # cap on redraws of a CEM batch
+
+
+class ILEQGAgent(MPCAgent):
+    """iLEQG at a fixed θ (θ = 0: iLQG). On breakdown θ is halved until a solve succeeds."""
+
+    Settings = ILEQGSettings
+
+    def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
+        self.settings = settings or self.Settings()
+        super().__init__(model, action_space, observation_space, self.settings.horizon)
+        W = model.noise_cov
+        opt = self.settings.options()
+        dt = float(model.dt)
+
+        def solve(x0, U0, theta, t0):
+            return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, opt)
+
+        self._solve = jax.jit(solve)
+        self._solve_batch = jax.jit(jax.vmap(solve, in_axes=(None, None, 0, None)))
+
+    @classmethod
+    def from_env(cls, env, **overrides: Any):
+        settings = merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting")
+        unwrapped = env.unwrapped
+        return cls(unwrapped.model, env.action_space, env.observation_space, settings)
+
+    def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
+        """Solve at θ; on breakdown retry at θ − step (halving when step is 0) down to θ = 0 (iLQG)."""
+        failures = 0
+        while True:
+            sol = self._solve(x, U0, np.float32(theta), np.float32(t))
+            if np.isfinite(float(sol.value)) or theta == 0.0:
+                return sol, theta, failures
+            failures += 1
+            theta = max(0.0, theta - step) if step > 0 else (theta * 0.5 if theta > 1e-6 else 0.0)
+
+    def plan(self, x, t, warm_start):
+        sol, theta, failures = self._final_solve(x, t, warm_start, float(self.settings.theta), 0.0)
+        return np.asarray(sol.U), {"theta": theta, "breakdowns": failures, **_solution_info(sol)}
+
+
+class RATiLQR(ILEQGAgent):
+    """RAT iLQR: cross-entropy over θ around iLEQG (Algorithm 5.1); ``last_info`` carries θ*, θ_max."""
+
+    Settings = RATiLQRSettings
+
+    def __init__(self, model, action_space, observation_space, settings: RATiLQRSettings | None = None):
+        super().__init__(model, action_space, observation_space, settings)
+        s = self.settings
+        if s.num_elite < 1 or s.num_samples < s.num_elite:
+            raise ValueError("need 1 <= num_elite <= num_samples")
+        self.kl_bound = float(model.params.kl if s.kl_bound is None else s.kl_bound)
+        if not (np.isfinite(self.kl_bound) and self.kl_bound >= 0):
+            raise ValueError(f"kl_bound must be finite and >= 0, got {self.kl_bound}")
+        self._cem_init = (s.mu_init, s.sigma_init)
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._cem_init = (self.settings.mu_init, self.settings.sigma_init)
+
+    def _draw(self, mu: float, sigma: float) -> np.ndarray:
+        """ms samples of θ ~ N(μ, σ²), rejecting θ <= 0."""
+        out = np.empty(0)
+        while out.size < self.settings.num_samples:
+            draw = self._rng.normal(mu, sigma, 4 * self.settings.num_samples)
+            out = np.concatenate([out, draw[draw > 0]])
+        return out[: self.settings.num_samples].astype(np.float32)
+
+    def plan(self, x, t, warm_start):
+        s = self.settings
+        d = self.kl_bound
+        if d == 0.0:  # no distributional robustness: plain iLQG
+            sol = self._solve(x, warm_start, np.float32(0.0), np.float32(t))
+            return np.asarray(sol.U), {"theta_star": 0.0, "theta_max": 0.0, "theta_ratio": 0.0, "breakdowns": 0,
+                                       "objective": float(sol.value), **_solution_info(sol)}
+        need = max(s.num_elite, int(np.ceil(s.valid_fraction * s.num_samples)))
+        mu_init, sigma_init = self._cem_init
+        mu, sigma = mu_init, sigma_init
+        theta_max, breakdowns, solves = 0.0, 0, 0
+        for iteration in range(s.cem_iterations):
+            for _ in range(s.max_redraws):
+                thetas = self._draw(mu, sigma)
+                values = np.asarray(self._solve_batch(x, warm_start, thetas, np.float32(t)).value, np.float64)
+                solves += 1
+                scores = values + d / thetas
+                valid = np.isfinite(scores)
+                breakdowns += int((~valid).sum())
+                if valid.any():
+                    theta_max = max(theta_max, float(thetas[valid].max()))
+                if iteration == 0:
+                    if valid.sum() < need:  # too many breakdowns: shrink the search
+                        mu_init, sigma_init = 0.5 * mu_init, 0.5 * sigma_init
+                        mu, sigma = mu_init, sigma_init
+                        continue
+                    if valid.all():  # room to grow: start wider at the next control step
+                        self._cem_init = (mu_init / 0.5, sigma_init / 0.5)
+                    else:
+                        self._cem_init = (mu_init, sigma_init)
+                    break
+                if valid.sum() >= need:
+                    break
+            if valid.sum() == 0:
+                break
+            elite = thetas[np.argsort(scores)[: min(s.num_elite, int(valid.sum()))]].astype(np.float64)
+            mu, sigma = float(elite.mean()), float(np.sqrt(np.mean((elite - elite.mean()) ** 2)))
+        if theta_max == 0.0:  # every sample broke down: be as risk-sensitive as the search allowed
+            theta_max = mu = 0.0
+        theta_star = theta_max if s.use_theta_max else mu
+        sol, theta_used, failures = self._final_solve(x, t, warm_start, theta_star, sigma)
+        value = float(sol.value)
+        info = {"theta_star": theta_used, "theta_max": theta_max,
+                "theta_ratio": theta_used / theta_max if theta_max > 0 else 0.0,
+                "breakdowns": breakdowns + failures, "batch_solves": solves, "cem_mu": mu, "cem_sigma": sigma,
+                "objective": value + (d / theta_used if theta_used > 0 else np.inf), **_solution_info(sol)}
+        return np.asarray(sol.U), info
+
+
+def _solution_info(sol) -> dict[str, Any]:
+    return {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
+            "planned_states": np.asarray(sol.X)}
+
+
+__all__ = ["ILEQGAgent", "ILEQGSettings", "RATiLQR", "RATiLQRSettings"]

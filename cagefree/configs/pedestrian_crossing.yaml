@@ -1,0 +1,45 @@
+# Pedestrian crossing (thesis chapter 5). Spec: shared/spec/pedestrian_crossing.md.
+# env: keys of cagefree.models.pedestrian_crossing.PedestrianCrossingParams (its defaults are the spec's).
+# agents: settings per registry name (cagefree.agents.make); defaults = thesis / RATiLQR.jl values.
+env_id: cagefree/PedestrianCrossing-v0
+env: {}
+agents:
+  ilqg: {theta: 0.0, horizon: 20}
+  ileqg: {theta: 1.0, horizon: 20}
+  rat_ilqr: {horizon: 20, num_samples: 10, num_elite: 3, cem_iterations: 5, mu_init: 1.0, sigma_init: 2.0}
+  pets: {horizon: 20, iterations: 5, num_sequences: 25, num_particles: 50, num_elite: 5, smoothing: 0.1}
+
+# Experiments of scripts/benchmark.py (seeds 0..episodes-1). A run is {label, agent, settings, env};
+# runs with the same agent, settings and env are computed once and shared between experiments.
+experiments:
+  table5_1:   # Table 5.1 / Fig 5.3: min separation under the kl = 32.02 truth
+    env: {kl: 32.02}
+    runs:
+      - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}}
+      - {label: "iLQG", agent: ilqg}
+      - {label: "PETS", agent: pets}
+  fig5_4:     # theta*/theta_max against the KL bound d (truth kl = d)
+    runs:
+      - {label: "RAT iLQR d=1.34", agent: rat_ilqr, settings: {kl_bound: 1.34}, env: {kl: 1.34}}
+      - {label: "RAT iLQR d=7.78", agent: rat_ilqr, settings: {kl_bound: 7.78}, env: {kl: 7.78}}
+      - {label: "RAT iLQR d=32.02", agent: rat_ilqr, settings: {kl_bound: 32.02}, env: {kl: 32.02}}
+  table5_2:   # RAT iLQR vs iLEQG with theta_max: collisions and tracking error
+    runs:
+      - {label: "RAT iLQR d=1.34", agent: rat_ilqr, settings: {kl_bound: 1.34}, env: {kl: 1.34}}
+      - {label: "iLEQG theta_max d=1.34", agent: rat_ilqr, settings: {kl_bound: 1.34, use_theta_max: true}, env: {kl: 1.34}}
+      - {label: "RAT iLQR d=7.78", agent: rat_ilqr, settings: {kl_bound: 7.78}, env: {kl: 7.78}}
+      - {label: "iLEQG theta_max d=7.78", agent: rat_ilqr, settings: {kl_bound: 7.78, use_theta_max: true}, env: {kl: 7.78}}
+      - {label: "RAT iLQR d=32.02", agent: rat_ilqr, settings: {kl_bound: 32.02}, env: {kl: 32.02}}
+      - {label: "iLEQG theta_max d=32.02", agent: rat_ilqr, settings: {kl_bound: 32.02, use_theta_max: true}, env: {kl: 32.02}}
+  fig5_5:     # min separation vs tracking error at d = 32.02
+    env: {kl: 32.02}
+    runs:
+      - {label: "iLQG", agent: ilqg}
+      - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}}
+      - {label: "iLEQG theta_max", agent: rat_ilqr, settings: {kl_bound: 32.02, use_theta_max: true}}
+  fig5_2:     # one episode, same seed: RAT iLQR with d = 0 (= iLQG) and d = 32.02, planned trajectories
+    env: {kl: 32.02}
+    trajectory_seed: 0
+    runs:
+      - {label: "RAT iLQR d=0", agent: rat_ilqr, settings: {kl_bound: 0.0}}
+      - {label: "RAT iLQR d=32.02", agent: rat_ilqr, settings: {kl_bound: 32.02}}
