@@ -1,0 +1,77 @@
+"""RAT iLQR's cross-entropy search over θ against a known s0(θ) + d/θ curve; PETS improves on its guess."""
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from cagefree.agents import PETS, RATiLQR, ILEQGAgent
+from cagefree.agents.pets import PETSSettings
+from cagefree.agents.rat_ilqr import RATiLQRSettings
+from oracles import LinearModel, entropic_risk, leqg_riccati
+
+T = 6
+SCALAR = LinearModel(A=np.eye(1), B=np.eye(1), Q=np.eye(1), R=np.eye(1), Qf=np.eye(1), Wm=0.5 * np.eye(1))
+X0 = np.array([1.0])
+OBS = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+ACT = gym.spaces.Box(-10, 10, (1,), np.float32)
+
+
+def objective(theta, d):
+    gains, _ = leqg_riccati(SCALAR, T, theta)
+    return np.inf if gains is None else entropic_risk(SCALAR, gains, X0, theta) + d / theta
+
+
+@pytest.mark.parametrize("d", [0.3, 1.0])
+def test_cem_finds_the_minimiser_of_s0_plus_d_over_theta(d):
+    grid = np.linspace(0.01, 3.0, 3000)
+    curve = np.array([objective(th, d) for th in grid])
+    best = grid[np.argmin(curve)]
+    assert 0.05 < best < grid[np.isfinite(curve)].max() * 0.95  # an interior minimiser
+    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=d, horizon=T, cem_iterations=8))
+    agent.reset(seed=0)
+    agent.act(np.array([1.0, 0.0], np.float32))
+    info = agent.last_info
+    theta_star = info["theta_star"]
+    assert objective(theta_star, d) <= curve.min() * 1.01
+    assert abs(theta_star - best) < 0.15 * best
+    assert 0 < info["theta_ratio"] <= 1 and theta_star <= info["theta_max"]
+    assert info["cost_to_go"] == pytest.approx(objective(theta_star, d) - d / theta_star, rel=1e-3)
+
+
+def test_zero_kl_bound_is_ilqg():
+    rat = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.0, horizon=T))
+    ilqg = ILEQGAgent(SCALAR, ACT, OBS, ILEQGAgent.Settings(horizon=T))  # θ = 0 by default
+    obs = np.array([1.0, 0.0], np.float32)
+    rat.reset(seed=0)
+    ilqg.reset(seed=0)
+    np.testing.assert_allclose(rat.act(obs), ilqg.act(obs), atol=1e-6)
+    assert rat.last_info["theta_star"] == 0.0
+
+
+def test_use_theta_max_executes_theta_max():
+    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.5, horizon=T, use_theta_max=True))
+    agent.reset(seed=1)
+    agent.act(np.array([1.0, 0.0], np.float32))
+    info = agent.last_info
+    assert info["theta_star"] == info["theta_max"] > 0 and info["theta_ratio"] == 1.0
+
+
+def test_pets_lowers_the_cost_of_a_deterministic_problem():
+    model = LinearModel(A=np.eye(2), B=np.eye(2), Q=np.eye(2), R=0.1 * np.eye(2), Qf=5 * np.eye(2),
+                        Wm=1e-6 * np.eye(2), u_max=1.5)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    act_space = gym.spaces.Box(-1.5, 1.5, (2,), np.float32)
+    agent = PETS(model, act_space, obs_space, PETSSettings(horizon=8, num_particles=2))
+    agent.reset(seed=0)
+    x0 = np.array([2.0, -1.0], np.float32)
+
+    def cost(U):
+        x, J = x0.astype(float), 0.0
+        for u in U:
+            J += 0.5 * x @ x + 0.05 * u @ u
+            x = x + u
+        return J + 2.5 * x @ x
+
+    agent.act(np.append(x0, 0.0))
+    plan = agent._plan
+    assert cost(plan) < 0.5 * cost(np.zeros_like(plan))
+    assert agent.last_info["best_sampled_cost"] == pytest.approx(cost(plan), rel=0.5)
