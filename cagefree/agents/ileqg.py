@@ -13,6 +13,14 @@ definite, else *neurotic breakdown*) and ``D = (I − θSW)⁻¹ = I + θSM⁻¹
 Everything is computed from W, never W⁻¹, so nearly deterministic components (W = 1e-11) are harmless.
 
 Breakdown is reported as ``value = inf`` and ``breakdown = True``; it never raises.
+
+Two choices beyond the reference code, both needed for the pedestrian-crossing cost (a prototype without
+them planned saturating, oscillating controls and collided): (1) the Hessians of the stage and terminal
+costs are projected onto the positive semidefinite cone (eigenvalues clipped at 0), a Gauss-Newton-like
+approximation that keeps S PSD; the collision cost's tangential negative curvature otherwise makes the
+quadratic model unbounded, with cost-to-go values far below zero. Quadratic costs with PSD Hessians are
+unchanged (so the LQR/LEQG oracles still hold exactly). (2) Controls are clipped into ``[u_low, u_high]``
+in every rollout (the "clamped" forward pass), so the plan is what the robot can execute.
 """
 from __future__ import annotations
 
@@ -35,6 +43,7 @@ class ILEQGOptions(NamedTuple):
     mu_max: float = 1e10
     line_search_factor: float = 0.5  # ε ← factor·ε
     eps_min: float = 1e-6
+    psd_cost_hessian: bool = True    # project cost Hessians onto the PSD cone (see module docstring)
 
 
 class Linearization(NamedTuple):
@@ -101,8 +110,16 @@ def cho_solve(L, B):
     return jnp.stack(x)
 
 
-def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U, t0, dt) -> Linearization:
-    """First-order dynamics and second-order cost expansions along (X, U)."""
+def _psd(M):
+    """Project symmetric matrices (..., k, k) onto the PSD cone."""
+    ev, V = jnp.linalg.eigh(M)
+    return _sym((V * jnp.maximum(ev, 0.0)[..., None, :]) @ jnp.swapaxes(V, -1, -2))
+
+
+def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U, t0, dt,
+              psd: bool = False) -> Linearization:
+    """First-order dynamics and second-order cost expansions along (X, U); ``psd`` projects the cost
+    Hessians onto the PSD cone."""
     T, m = U.shape
     n = X.shape[1]
     ts = t0 + dt * jnp.arange(T)
@@ -119,6 +136,8 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
     h = terminal_cost(X[-1], tT)
     hx = jax.grad(terminal_cost)(X[-1], tT)
     hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
+    if psd:
+        czz, hxx = _psd(czz), _psd(hxx)
     return Linearization(A, B, c, cz[:, :n], cz[:, n:], czz[:, :n, :n], czz[:, n:, n:], czz[:, n:, :n],
                          h, hx, hxx)
 
@@ -180,8 +199,10 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions):
 
 
 def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
-                options: ILEQGOptions = ILEQGOptions()) -> ILEQGSolution:
+                options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None) -> ILEQGSolution:
     """Solve the iLEQG problem from the initial guess U0 (T, m); jit- and vmap-able (e.g. over θ).
+
+    ``u_low``/``u_high`` (m,) bound the controls (clipped in every rollout); None means unbounded.
 
     Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
     when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
@@ -192,10 +213,14 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     theta = jnp.asarray(theta, dtype=U0.dtype)
     opt = options
 
+    lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
+    hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
+
     def evaluate(X, U, mu, delta):
-        lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt)
+        lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian)
         return _regularized_backward_pass(lin, W, theta, mu, delta, opt)
 
+    U0 = jnp.clip(U0, lo, hi)
     X = rollout(dynamics, x0, U0, t0, dt)
     bp, mu, delta = evaluate(X, U0, jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype))
     breakdown = ~bp.ok_M
@@ -205,7 +230,7 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
 
         def step(x, inp):
             Xk, Uk, Lk, dlk, t = inp
-            u = Uk + eps * dlk + Lk @ (x - Xk)
+            u = jnp.clip(Uk + eps * dlk + Lk @ (x - Xk), lo, hi)
             x_next = dynamics(x, u, t)
             return x_next, (x_next, u)
 

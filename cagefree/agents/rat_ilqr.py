@@ -30,10 +30,12 @@ class ILEQGSettings:
     mu_min: float = 1e-6
     delta0: float = 2.0
     eps_min: float = 1e-6
+    psd_cost_hessian: bool = True   # see cagefree.agents.ileqg
+    clip_controls: bool = True      # plan inside the env's action box
 
     def options(self) -> ILEQGOptions:
         return ILEQGOptions(max_iterations=self.max_iterations, tolerance=self.tolerance, mu_min=self.mu_min,
-                            delta0=self.delta0, eps_min=self.eps_min)
+                            delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian)
 
 
 @dataclass(frozen=True)
@@ -62,9 +64,11 @@ class ILEQGAgent(MPCAgent):
         W = model.noise_cov
         opt = self.settings.options()
         dt = float(model.dt)
+        low, high = (model.action_low, model.action_high) if self.settings.clip_controls else (None, None)
 
         def solve(x0, U0, theta, t0):
-            return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, opt)
+            return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, opt,
+                               low, high)
 
         self._solve = jax.jit(solve)
         self._solve_batch = jax.jit(jax.vmap(solve, in_axes=(None, None, 0, None)))
