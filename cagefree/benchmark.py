@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         factory = partial(agents.make, run["agent"], **run["settings"])
         results[key] = evaluate(factory, env_id, args.episodes, seed=args.seed, config=run["env"],
-                                n_jobs=args.n_jobs, progress=True)
+                                n_jobs=args.n_jobs, progress=run["label"])
         cached.write_text(json.dumps(results[key]))
 
     rows = []

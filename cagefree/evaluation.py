@@ -124,8 +124,11 @@ def _run_seeds(agent: AgentSpec, env: str | gym.Env, config: dict | None, seeds:
 
 
 def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0, config: dict | None = None,
-             n_jobs: int = 1, progress: bool = False) -> list[dict[str, Any]]:
-    """Run ``episodes`` seeded episodes; one result dict per episode (see module docstring)."""
+             n_jobs: int = 1, progress: bool | str = False) -> list[dict[str, Any]]:
+    """Run ``episodes`` seeded episodes; one result dict per episode (see module docstring).
+
+    ``progress``: show a tqdm bar (a string is used as its label).
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     seeds = [seed + i for i in range(episodes)]
@@ -133,7 +136,8 @@ def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0,
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=episodes, desc=getattr(agent, "__name__", str(agent))[:30], leave=False)
+        label = progress if isinstance(progress, str) else type(agent).__name__ if hasattr(agent, "act") else str(agent)
+        bar = tqdm(total=episodes, desc=label[:40], leave=False)
     try:
         if n_jobs <= 1:
             return _run_seeds(agent, env, config, seeds, bar.update if bar else None)

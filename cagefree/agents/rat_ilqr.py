@@ -8,6 +8,7 @@ vmapped, jit-compiled call.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +54,20 @@ class RATiLQRSettings(ILEQGSettings):
     max_redraws: int = 20           # cap on redraws of a CEM batch
 
 
+@functools.lru_cache(maxsize=16)
+def _solvers(model, options: ILEQGOptions, clip_controls: bool):
+    """Jitted iLEQG solve (x0, U0, θ, t0) and its vmap over θ, shared by agents of equal model and options."""
+    W = model.noise_cov
+    dt = float(model.dt)
+    low, high = (model.action_low, model.action_high) if clip_controls else (None, None)
+
+    def solve(x0, U0, theta, t0):
+        return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, options,
+                           low, high)
+
+    return jax.jit(solve), jax.jit(jax.vmap(solve, in_axes=(None, None, 0, None)))
+
+
 class ILEQGAgent(MPCAgent):
     """iLEQG at a fixed θ (θ = 0: iLQG). On breakdown θ is halved until a solve succeeds."""
 
@@ -61,17 +76,7 @@ class ILEQGAgent(MPCAgent):
     def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
         self.settings = settings or self.Settings()
         super().__init__(model, action_space, observation_space, self.settings.horizon)
-        W = model.noise_cov
-        opt = self.settings.options()
-        dt = float(model.dt)
-        low, high = (model.action_low, model.action_high) if self.settings.clip_controls else (None, None)
-
-        def solve(x0, U0, theta, t0):
-            return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, opt,
-                               low, high)
-
-        self._solve = jax.jit(solve)
-        self._solve_batch = jax.jit(jax.vmap(solve, in_axes=(None, None, 0, None)))
+        self._solve, self._solve_batch = _solvers(model, self.settings.options(), self.settings.clip_controls)
 
     @classmethod
     def from_env(cls, env, **overrides: Any):

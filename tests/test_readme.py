@@ -1,0 +1,10 @@
+"""The README's Python quickstart runs as written."""
+import re
+from pathlib import Path
+
+
+def test_readme_quickstart_runs():
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "README has no python example"
+    exec(compile(blocks[0], "README.md quickstart", "exec"), {})
