@@ -4,7 +4,7 @@ RAT iLQR plans against the worst noise distribution within KL ``kl_bound`` (d) o
 which by thesis Theorem 5.1 means choosing θ to minimise ``s_0(θ) + d/θ`` where ``s_0(θ)`` is iLEQG's
 cost-to-go. The outer search over θ is the cross-entropy method of RATiLQR.jl
 (``src/cross_entropy_bilevel_optimization.jl``); the inner iLEQG solves for all θ samples run as one
-vmapped, jit-compiled call.
+jit-compiled call (``lax.map`` over θ: see ``_solvers``).
 """
 from __future__ import annotations
 
@@ -56,7 +56,8 @@ class RATiLQRSettings(ILEQGSettings):
 
 @functools.lru_cache(maxsize=16)
 def _solvers(model, options: ILEQGOptions, clip_controls: bool):
-    """Jitted iLEQG solve (x0, U0, θ, t0) and its vmap over θ, shared by agents of equal model and options."""
+    """Jitted iLEQG solve (x0, U0, θ, t0) and a batched solve over θ (thetas (k,)), shared by agents of
+    equal model and options."""
     W = model.noise_cov
     dt = float(model.dt)
     low, high = (model.action_low, model.action_high) if clip_controls else (None, None)
@@ -65,7 +66,12 @@ def _solvers(model, options: ILEQGOptions, clip_controls: bool):
         return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, options,
                            low, high)
 
-    return jax.jit(solve), jax.jit(jax.vmap(solve, in_axes=(None, None, 0, None)))
+    def solve_batch(x0, U0, thetas, t0):
+        # lax.map, not vmap: under vmap every lane runs the while loops (iterations, line search,
+        # regularisation) as long as the slowest lane; measured 2.7x slower for 10 θ samples on one core.
+        return jax.lax.map(lambda theta: solve(x0, U0, theta, t0), thetas)
+
+    return jax.jit(solve), jax.jit(solve_batch)
 
 
 class ILEQGAgent(MPCAgent):
