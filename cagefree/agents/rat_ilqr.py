@@ -91,14 +91,18 @@ class ILEQGAgent(MPCAgent):
         return cls(unwrapped.model, env.action_space, env.observation_space, settings)
 
     def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
-        """Solve at θ; on breakdown retry at θ − step (halving when step is 0) down to θ = 0 (iLQG)."""
+        """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after
+        three failures) down to θ = 0, which is iLQG and cannot break down."""
         failures = 0
         while True:
             sol = self._solve(x, U0, np.float32(theta), np.float32(t))
             if np.isfinite(float(sol.value)) or theta == 0.0:
                 return sol, theta, failures
             failures += 1
-            theta = max(0.0, theta - step) if step > 0 else (theta * 0.5 if theta > 1e-6 else 0.0)
+            if step > 0 and failures <= 3:
+                theta = max(0.0, theta - step)
+            else:
+                theta = theta * 0.5 if theta > 1e-6 else 0.0
 
     def plan(self, x, t, warm_start):
         sol, theta, failures = self._final_solve(x, t, warm_start, float(self.settings.theta), 0.0)
