@@ -76,6 +76,7 @@ class ILEQGSolution(NamedTuple):
     iterations: jax.Array  # () accepted iterations
     breakdown: jax.Array   # () True when W⁻¹ − θS was not positive definite at the initial nominal
     converged: jax.Array   # ()
+    evaluations: jax.Array  # () linearisations + backward passes (the cost unit), line-search trials included
 
 
 def _sym(M):
@@ -207,7 +208,9 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
     when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
     Unlike the reference code, when ε falls below ``eps_min`` the current solution is kept (a non-finite
-    candidate is never accepted), and μ is decreased after accepted steps (Tassa et al. 2012).
+    candidate is never accepted), the search stops as converged once ``ε·max_k‖dl_k‖ < tolerance`` (the
+    step could not move a control by the tolerance any more), and μ is decreased after accepted steps
+    (Tassa et al. 2012).
     """
     W = jnp.asarray(W)
     theta = jnp.asarray(theta, dtype=U0.dtype)
@@ -238,39 +241,44 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
         return jnp.concatenate([x0[None], xs], axis=0), us
 
     def line_search(X, U, bp, mu, delta):
+        # stop once the step ε·dl can no longer change a control by the tolerance: that is convergence
+        dl_norm = jnp.max(jnp.linalg.norm(bp.dl, axis=1))
+
         def cond(c):
             eps, accepted = c[0], c[1]
-            return ~accepted & (eps >= opt.eps_min)
+            return ~accepted & (eps >= opt.eps_min) & (eps * dl_norm >= opt.tolerance)
 
         def body(c):
-            eps, _, Xc, Uc, bpc, mu_c, delta_c = c
+            eps, _, Xc, Uc, bpc, mu_c, delta_c, trials = c
             Xn, Un = forward(X, U, bp, eps)
             bpn, mun, deltan = evaluate(Xn, Un, mu, delta)
             good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= bp.value + 1e-6 * jnp.abs(bp.value))
             pick = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(good, p, q), a, b)
             Xc, Uc, bpc, mu_c, delta_c = pick((Xn, Un, bpn, mun, deltan), (Xc, Uc, bpc, mu_c, delta_c))
-            return jnp.where(good, eps, eps * opt.line_search_factor), good, Xc, Uc, bpc, mu_c, delta_c
+            return jnp.where(good, eps, eps * opt.line_search_factor), good, Xc, Uc, bpc, mu_c, delta_c, trials + 1
 
-        init = (jnp.asarray(1.0, U.dtype), jnp.array(False), X, U, bp, mu, delta)
-        _, accepted, Xn, Un, bpn, mun, deltan = jax.lax.while_loop(cond, body, init)
-        return accepted, Xn, Un, bpn, mun, deltan
+        init = (jnp.asarray(1.0, U.dtype), jnp.array(False), X, U, bp, mu, delta, jnp.asarray(0, jnp.int32))
+        eps, accepted, Xn, Un, bpn, mun, deltan, trials = jax.lax.while_loop(cond, body, init)
+        return accepted, eps * dl_norm < opt.tolerance, Xn, Un, bpn, mun, deltan, trials
 
     def cond(c):
         it, done = c[0], c[1]
         return ~done & (it < opt.max_iterations)
 
     def body(c):
-        it, _, _, X, U, bp, mu, delta = c
-        accepted, Xn, Un, bpn, mun, deltan = line_search(X, U, bp, mu, delta)
+        it, _, _, X, U, bp, mu, delta, evals = c
+        accepted, small_step, Xn, Un, bpn, mun, deltan, trials = line_search(X, U, bp, mu, delta)
         step = jnp.max(jnp.linalg.norm(Un - U, axis=1))  # max_k ‖Δl_k‖ of the accepted update
-        converged = accepted & (step < opt.tolerance)
+        converged = jnp.where(accepted, step < opt.tolerance, small_step)
         # decrease μ after a successful step
         deltan = jnp.where(accepted, jnp.minimum(1.0 / opt.delta0, deltan / opt.delta0), deltan)
         mun = jnp.where(accepted, jnp.where(mun * deltan > opt.mu_min, mun * deltan, 0.0), mun)
-        return it + accepted.astype(jnp.int32), converged | ~accepted, converged, Xn, Un, bpn, mun, deltan
+        return (it + accepted.astype(jnp.int32), converged | ~accepted, converged, Xn, Un, bpn, mun, deltan,
+                evals + trials)
 
     first_converged = bp.ok_M & (jnp.max(jnp.linalg.norm(bp.dl, axis=1)) < opt.tolerance)
-    init = (jnp.asarray(0, jnp.int32), ~bp.ok_M | first_converged, first_converged, X, U0, bp, mu, delta)
-    it, _, converged, X, U, bp, _, _ = jax.lax.while_loop(cond, body, init)
+    init = (jnp.asarray(0, jnp.int32), ~bp.ok_M | first_converged, first_converged, X, U0, bp, mu, delta,
+            jnp.asarray(1, jnp.int32))
+    it, _, converged, X, U, bp, _, _, evals = jax.lax.while_loop(cond, body, init)
     value = jnp.where(breakdown, jnp.inf, bp.value)
-    return ILEQGSolution(X, U, bp.L, value, it, breakdown, converged)
+    return ILEQGSolution(X, U, bp.L, value, it, breakdown, converged, evals)

@@ -187,7 +187,7 @@ class RATiLQR(ILEQGAgent):
 
 def _solution_info(sol) -> dict[str, Any]:
     return {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
-            "planned_states": np.asarray(sol.X)}
+            "evaluations": int(sol.evaluations), "planned_states": np.asarray(sol.X)}
 
 
 __all__ = ["ILEQGAgent", "ILEQGSettings", "RATiLQR", "RATiLQRSettings"]
