@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import gymnasium as gym
+    import numpy as np
     from tqdm.auto import tqdm
 
     from cagefree import agents, reports
@@ -134,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                 env = gym.make(env_id, config=run["env"])
                 agent = agents.make(run["agent"], env, **run["settings"])
                 trajectories[run["label"]] = run_episode(agent, env, seed, record=True)
+                trajectories[run["label"]]["noise_cov"] = np.asarray(env.unwrapped.model.noise_cov)
                 env.close()
         sections.extend(reports.plot(exp_name, by_label, out, trajectories))
     (out / "summary.md").write_text("\n".join(sections))

@@ -102,8 +102,10 @@ def _separation_vs_tracking(plt, by_label, _):
 
 
 def _trajectories(plt, _, trajectories):
-    """Fig 5.2: executed robot and pedestrian paths with the planned robot trajectories."""
+    """Fig 5.2: executed paths, the planned robot trajectories and sampled pedestrian predictions (random
+    walks with the planner's Gaussian model noise around its nominal prediction), every fifth step."""
     trajectories = trajectories or {}
+    rng = np.random.default_rng(0)
     fig, axes = plt.subplots(1, max(1, len(trajectories)), figsize=(6 * max(1, len(trajectories)), 4), squeeze=False)
     for ax, (label, ep) in zip(axes[0], trajectories.items()):
         X = np.asarray(ep["states"])
@@ -111,7 +113,9 @@ def _trajectories(plt, _, trajectories):
             plan = info.get("planned_states")
             if plan is not None and k % 5 == 0:
                 ax.plot(plan[:, 0], plan[:, 1], color="tab:cyan", lw=0.8, alpha=0.7)
-                ax.plot(plan[:, 4], plan[:, 5], color="tab:pink", lw=0.8, alpha=0.7)
+                std = np.sqrt(np.diag(ep["noise_cov"]))[4:6] if "noise_cov" in ep else np.zeros(2)
+                walks = plan[None, 1:, 4:6] + np.cumsum(rng.standard_normal((10, len(plan) - 1, 2)) * std, axis=1)
+                ax.plot(walks[:, :, 0].T, walks[:, :, 1].T, color="tab:pink", lw=0.5, alpha=0.35)
         ax.plot(X[:, 0], X[:, 1], "b-", lw=2, label="robot")
         ax.plot(X[:, 4], X[:, 5], "r-", lw=2, label="pedestrian")
         ax.axhline(0.0, color="gray", ls=":", label="reference")
