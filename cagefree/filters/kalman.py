@@ -1,0 +1,43 @@
+"""Kalman filter (linear-Gaussian) and extended Kalman filter (first-order linearisation)."""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from cagefree.filters.gaussian import GaussianBelief, symmetrize
+
+
+def kf_predict(belief: GaussianBelief, u, A, B, Q) -> GaussianBelief:
+    """x⁺ = A x + B u + w, w ~ N(0, Q)."""
+    mean = A @ belief.mean + B @ u
+    return GaussianBelief(mean, symmetrize(A @ belief.cov @ A.T + Q))
+
+
+def _gain_update(belief: GaussianBelief, innovation, H, R) -> GaussianBelief:
+    """Joseph-form measurement update with observation Jacobian H (m, n) and noise R (m, m)."""
+    P = belief.cov
+    S = symmetrize(H @ P @ H.T + R)
+    K = jnp.linalg.solve(S, H @ P).T                      # P Hᵀ S⁻¹ (S, P symmetric)
+    I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
+    cov = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return GaussianBelief(belief.mean + K @ innovation, symmetrize(cov))
+
+
+def kf_update(belief: GaussianBelief, y, H, R) -> GaussianBelief:
+    """y = H x + v, v ~ N(0, R)."""
+    return _gain_update(belief, y - H @ belief.mean, H, R)
+
+
+def ekf_predict(belief: GaussianBelief, u, f: Callable, Q) -> GaussianBelief:
+    """x⁺ = f(x, u) + w, w ~ N(0, Q), linearised at the mean."""
+    F = jax.jacfwd(f)(belief.mean, u)
+    return GaussianBelief(f(belief.mean, u), symmetrize(F @ belief.cov @ F.T + Q))
+
+
+def ekf_update(belief: GaussianBelief, y, h: Callable, R) -> GaussianBelief:
+    """y = h(x) + v, v ~ N(0, R); R may be a callable R(x), evaluated at the mean (state-dependent noise)."""
+    H = jax.jacfwd(h)(belief.mean)
+    R_ = R(belief.mean) if callable(R) else R
+    return _gain_update(belief, y - h(belief.mean), H, R_)
