@@ -10,13 +10,23 @@ __version__ = "0.1.0"
 
 ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",
+    "cagefree/RangeOnlyTracking-v0": "cagefree.envs.target_tracking:RangeOnlyTrackingEnv",
+}
+BELIEF_IDS: dict[str, str] = {  # belief-MDP id -> the POMDP id it wraps with BeliefWrapper
+    "cagefree/RangeOnlyTrackingBelief-v0": "cagefree/RangeOnlyTracking-v0",
 }
 
 
 def _register() -> None:
+    from gymnasium.envs.registration import WrapperSpec
+
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry_point)
+    belief = WrapperSpec("BeliefWrapper", "cagefree.wrappers.belief:BeliefWrapper", {})
+    for env_id, base in BELIEF_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=ENV_IDS[base], additional_wrappers=(belief,))
 
 
 _register()

@@ -15,10 +15,16 @@ def test_ids_registered():
     env.close()
 
 
+def _checked(env_id, **kwargs):
+    """The env as users get it (belief ids keep their BeliefWrapper), minus gymnasium's own checker."""
+    env = gym.make(env_id, disable_env_checker=True, **kwargs)
+    return env.env if isinstance(env, gym.wrappers.OrderEnforcing) else env
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_check_env(env_id):
-    env = gym.make(env_id, render_mode="rgb_array")
-    gym_check_env(env.unwrapped)
+    env = _checked(env_id, render_mode="rgb_array")
+    gym_check_env(env)
     env.close()
 
 
@@ -26,8 +32,8 @@ def test_gymnasium_check_env(env_id):
 def test_sb3_check_env(env_id):
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make(env_id)
-    check_env(env.unwrapped, warn=False)
+    env = _checked(env_id)
+    check_env(env, warn=False)
     env.close()
 
 

@@ -63,3 +63,16 @@ def test_flatten_roundtrip_and_errors():
         F.unflatten(v[:-1], 3)
     batched = F.flatten(jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), b))
     assert batched.shape == (2, 9)
+
+
+def test_augmented_ukf_equals_additive_ukf_for_additive_noise():
+    """With h(x, v) = g(x) + v the augmented-state UKF gives the additive-noise UKF (same sigma rule)."""
+    prior = F.GaussianBelief(jnp.array([3.0, 1.0]), jnp.array([[0.3, 0.05], [0.05, 0.2]]))
+    g = lambda x: jnp.linalg.norm(x)[None]
+    R = jnp.array([[0.09]])
+    p = F.UKFParams(alpha=1.0, beta=0.0, kappa=0.0)
+    a = F.ukf_update_augmented(prior, jnp.array([3.3]), lambda x, v: g(x) + v, R, p)
+    # the additive UKF places 2n+1 points over x only; for an additive v the moments coincide when λ = 0
+    b = F.ukf_update(prior, jnp.array([3.3]), g, R, p)
+    np.testing.assert_allclose(a.mean, b.mean, atol=1e-3)
+    np.testing.assert_allclose(a.cov, b.cov, atol=1e-3)

@@ -55,6 +55,14 @@ class TopDownRenderer:
         tip = (centre[0] + length * np.cos(angle), centre[1] + length * np.sin(angle))
         self.line(centre, tip, colour, 3)
 
+    def ellipse(self, centre, cov, chi2: float, colour, width: int = 1) -> None:
+        """The ellipse {x: (x−c)ᵀ cov⁻¹ (x−c) = chi2} of a 2-D covariance (chi2 = 9.21: 99%)."""
+        ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
+        angles = np.linspace(0, 2 * np.pi, 40)
+        circle = np.stack([np.cos(angles), np.sin(angles)])
+        pts = np.asarray(centre)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)
+        self._pg.draw.lines(self.canvas, colour, True, [self._px(q) for q in pts.T], width)
+
     def show(self) -> np.ndarray | None:
         """Return the frame (H, W, 3) uint8, or draw it to the window in human mode."""
         if self.human:

@@ -7,7 +7,7 @@ Covariances are kept symmetric positive definite (Joseph-form updates, symmetris
 """
 from cagefree.filters.gaussian import GaussianBelief, flatten, flat_size, unflatten
 from cagefree.filters.kalman import ekf_predict, ekf_update, kf_predict, kf_update
-from cagefree.filters.ukf import UKFParams, ukf_predict, ukf_update
+from cagefree.filters.ukf import UKFParams, ukf_predict, ukf_update, ukf_update_augmented
 
 __all__ = ["GaussianBelief", "flatten", "unflatten", "flat_size", "kf_predict", "kf_update", "ekf_predict",
-           "ekf_update", "UKFParams", "ukf_predict", "ukf_update"]
+           "ekf_update", "UKFParams", "ukf_predict", "ukf_update", "ukf_update_augmented"]

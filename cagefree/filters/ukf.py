@@ -11,6 +11,8 @@ from cagefree.filters.gaussian import GaussianBelief, symmetrize
 
 
 class UKFParams(NamedTuple):
+    """Scaled sigma points: λ = α²(n + κ) − n. (α, β, κ) = (1, 0, λ) is Julier's basic κ-form."""
+
     alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
@@ -50,4 +52,22 @@ def ukf_update(belief: GaussianBelief, y, h: Callable, R, p: UKFParams = UKFPara
     C = (wc[:, None] * dx).T @ dy                       # cross covariance (n, m)
     K = jnp.linalg.solve(S, C.T).T
     cov = belief.cov - K @ S @ K.T
+    return GaussianBelief(belief.mean + K @ (y - y_mean), symmetrize(cov, 1e-12))
+
+
+def ukf_update_augmented(belief: GaussianBelief, y, h: Callable, R, p: UKFParams = UKFParams()) -> GaussianBelief:
+    """y = h(x, v), v ~ N(0, R) entering non-additively: sigma points on the augmented state [x; v] with
+    covariance blkdiag(P, R); R may be a callable R(x) evaluated at the mean. Shapes: x (n,), v (r,), y (m,)."""
+    n = belief.mean.shape[-1]
+    R_ = R(belief.mean) if callable(R) else R
+    r = R_.shape[-1]
+    aug = GaussianBelief(jnp.concatenate([belief.mean, jnp.zeros(r, belief.mean.dtype)]),
+                         jax.scipy.linalg.block_diag(belief.cov, R_))
+    pts, wm, wc = sigma_points(aug, p)
+    ys = jax.vmap(lambda z: h(z[:n], z[n:]))(pts)
+    y_mean, S, dy = _moments(ys, wm, wc)
+    dx = pts[:, :n] - belief.mean
+    C = (wc[:, None] * dx).T @ dy
+    K = jnp.linalg.solve(symmetrize(S), C.T).T
+    cov = belief.cov - K @ C.T
     return GaussianBelief(belief.mean + K @ (y - y_mean), symmetrize(cov, 1e-12))

@@ -1,0 +1,121 @@
+"""``cagefree/RangeOnlyTracking-v0``: a robot gathers range-only measurements of 20 Brownian targets.
+
+Observation (2 + K + 1,) float32: robot position ``p`` (m), the ranges ``d_1 … d_K`` (m) measured at the end
+of the step, and ``t`` (s). Action (2,) float32: velocity in [−2, 2]² m/s, held for one step of dto = 0.2 s;
+actions outside the box are clipped, non-finite or wrongly shaped ones raise ``ValueError``.
+Reward: −½uᵀCu u·dto (the control part of the belief-space reward; the information part needs a belief, see
+``cagefree/RangeOnlyTrackingBelief-v0``). Episodes are truncated after ``max_steps`` (1000 = 200 s).
+
+Targets start from a fixed layout (``layout_seed``, as in the authors' runs) unless ``randomize_layout``; the
+reset seed drives the target motion and the sensor noise (separate streams). The Brownian increments over one
+step are drawn as one N(0, Q·dto) per target, the exact sum of the 20 sub-steps of dtc.
+
+``info``: ``state`` (robot and true target positions, for evaluation only) and ``cost`` (always 0.0).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cagefree.config import merge_config
+from cagefree.envs._base import check_action
+from cagefree.models import target_tracking as tt
+
+
+class RangeOnlyTrackingEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+    config_name = "target_tracking"
+    episode_metrics = {"worst_entropy": "final"}
+
+    def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
+        self.params = merge_config(tt.TargetTrackingParams(), config)
+        self.model = tt.TargetTrackingModel(self.params)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        p = self.params
+        K = p.num_targets
+        self.action_space = spaces.Box(-p.u_max, p.u_max, (2,), np.float32)
+        high = np.full(2 + K + 1, np.inf, np.float32)
+        low = np.concatenate([np.full(2, -np.inf), np.zeros(K + 1)]).astype(np.float32)
+        high[-1] = p.max_steps * p.dto
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._layout = p.layout(np.random.default_rng(p.layout_seed))
+        self._robot: np.ndarray | None = None
+        self._renderer = None
+        self.belief = None  # set by BeliefWrapper for rendering error ellipses
+
+    def make_filter(self):
+        """The scenario's belief filter (used by ``BeliefWrapper`` and the belief-space planners)."""
+        from cagefree.wrappers.tracking_filter import TrackingFilter
+
+        return TrackingFilter(self.model)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        layout_seed, motion_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=3)
+        p = self.params
+        self._motion_rng = np.random.default_rng(motion_seed)
+        self._sensor_rng = np.random.default_rng(sensor_seed)
+        self._targets = p.layout(np.random.default_rng(layout_seed)) if p.randomize_layout else self._layout.copy()
+        self._robot = np.asarray(p.robot_start, np.float64)
+        self._step = 0
+        self._ranges = np.zeros(p.num_targets)  # no measurement at t = 0
+        self._paths = [(self._robot.copy(), self._targets.copy())]
+        return self._obs(), {"state": self._state(), "cost": 0.0}
+
+    def step(self, action):
+        if self._robot is None:
+            raise RuntimeError("call reset() before step()")
+        u = check_action(action, self.action_space)
+        p = self.params
+        self._robot = self._robot + u * p.dto
+        self._targets = self._targets + np.sqrt(p.target_diffusion * p.dto) * self._motion_rng.standard_normal(
+            self._targets.shape)
+        r = tt.noise_variance(self._robot, self._targets, p, np)
+        v = np.sqrt(r)[:, None] * self._sensor_rng.standard_normal(self._targets.shape)
+        self._ranges = tt.measure(self._robot, self._targets, v, np)
+        self._step += 1
+        self._paths.append((self._robot.copy(), self._targets.copy()))
+        reward = -0.5 * p.control_cost * float(u @ u) * p.dto
+        truncated = self._step >= p.max_steps
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), reward, False, truncated, {"state": self._state(), "cost": 0.0}
+
+    def _state(self) -> np.ndarray:
+        return np.concatenate([self._robot, self._targets.ravel()])
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self._robot, self._ranges, [self._step * self.params.dto]]).astype(np.float32)
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        if self._robot is None:
+            raise RuntimeError("call reset() before render()")
+        from cagefree.envs.rendering import TopDownRenderer
+
+        if self._renderer is None:
+            self._renderer = TopDownRenderer(world=(-5.0, 35.0, -5.0, 35.0), human=self.render_mode == "human",
+                                             fps=self.metadata["render_fps"])
+        r = self._renderer
+        r.clear()
+        robots = np.array([rp for rp, _ in self._paths])
+        r.polyline(robots, (40, 90, 200), 2)
+        for q in self._targets:
+            r.disc(q, 0.3, (200, 70, 40))
+        if self.belief is not None:  # 99% error ellipses of the filter
+            for mean, cov in zip(np.asarray(self.belief.mean), np.asarray(self.belief.cov)):
+                r.ellipse(mean, cov, 9.21, (30, 150, 60))
+        r.disc(self._robot, 0.5, (40, 90, 200))
+        return r.show()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
