@@ -115,8 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for key, run in unique.items():
         for r in results[key]:
+            scalars = {k: v for k, v in r.items() if not isinstance(v, list)}  # curves stay in the cache JSON
             rows.append({"label": run["label"], "agent": run["agent"], "settings": json.dumps(run["settings"]),
-                         "env": json.dumps(run["env"]), **r})
+                         "env": json.dumps(run["env"]), **scalars})
     fields = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("label", "agent", "seed"), k))
     with open(out / "episodes.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
@@ -126,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     sections = [f"# Benchmark `{name}`: {args.episodes} episodes per run, seeds {args.seed}..{args.seed + args.episodes - 1}\n"]
     for exp_name, runs in exps.items():
         by_label = {run["label"]: results[_run_key(run)] for run in runs}
-        sections.append(reports.summary_table(exp_name, by_label))
+        sections.append(reports.summary_table(exp_name, by_label, cfg.get("summary_columns", [])))
         trajectories = None
         if exp_name in reports.TRAJECTORY_EXPERIMENTS:
             seed = int(cfg["experiments"][exp_name].get("trajectory_seed", args.seed))
@@ -135,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
                 env = gym.make(env_id, config=run["env"])
                 agent = agents.make(run["agent"], env, **run["settings"])
                 trajectories[run["label"]] = run_episode(agent, env, seed, record=True)
-                trajectories[run["label"]]["noise_cov"] = np.asarray(env.unwrapped.model.noise_cov)
+                if hasattr(env.unwrapped.model, "noise_cov"):
+                    trajectories[run["label"]]["noise_cov"] = np.asarray(env.unwrapped.model.noise_cov)
                 env.close()
         sections.extend(reports.plot(exp_name, by_label, out, trajectories))
     (out / "summary.md").write_text("\n".join(sections))

@@ -4,8 +4,10 @@
 both reset with the episode's seed) and returns one dict per episode:
 
 - ``seed``, ``return``, ``length``, ``is_success`` (when the env reports it);
-- the env's episode metrics, reduced as ``env.unwrapped.episode_metrics`` says (pedestrian crossing:
-  ``min_separation`` = min over steps, ``tracking_error`` = mean, ``collision`` = 1 if any step had cost);
+- the env's episode metrics: ``env.unwrapped.episode_metrics`` maps a row name to (info key, reduction), see
+  ``reduce_metric`` (pedestrian crossing: ``min_separation`` = min over steps, ``tracking_error`` = mean,
+  ``collision`` = 1 if any step had cost; tracking: ``worst_entropy_final``, at t = 50/100/150 s, and the
+  per-step ``worst_entropy_curve``);
 - planner wall time per ``act`` call: ``step_time_median``, ``step_time_p95`` (the first call of each
   process, which includes compilation, is left out and reported as ``first_step_time``);
 - every scalar number the agent reports in ``last_info``, averaged over the episode as ``<key>_mean``
@@ -54,11 +56,12 @@ def _make_agent(agent: AgentSpec, env: gym.Env):
 
 
 def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[str, Any]:
-    """One seeded episode; ``record=True`` adds ``states`` (T+1, n) and each step's ``last_info``."""
+    """One seeded episode; ``record=True`` adds ``states`` (T+1, n), each step's ``last_info`` and the last
+    step's env ``info`` (``final_info``)."""
     obs, info = env.reset(seed=seed)
     agent.reset(seed=seed)
-    metrics: dict[str, str] = dict(getattr(env.unwrapped, "episode_metrics", {}))
-    values: dict[str, list[float]] = {k: [] for k in metrics}
+    metrics: dict[str, tuple[str, str]] = dict(getattr(env.unwrapped, "episode_metrics", {}))
+    values: dict[str, list[float]] = {key: [] for key, _ in metrics.values()}
     diagnostics: dict[str, list[float]] = {}
     step_times: list[float] = []
     first_step_time = np.nan
@@ -81,7 +84,7 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
         total += float(reward)
         length += 1
         done = terminated or truncated
-        for key in metrics:
+        for key in values:
             if key in info:
                 values[key].append(float(info[key]))
         if record:
@@ -90,16 +93,8 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
     row: dict[str, Any] = {"seed": seed, "return": total, "length": length}
     if "is_success" in info:
         row["is_success"] = float(info["is_success"])
-    for key, how in metrics.items():
-        vals = values[key]
-        name = "collision" if key == "cost" else key
-        if not vals:
-            row[name] = np.nan
-        elif key == "cost":
-            row[name] = float(np.sum(vals) > 0)
-        else:
-            row[name] = float({"min": np.min, "max": np.max, "mean": np.mean, "sum": np.sum,
-                               "final": lambda v: v[-1]}[how](vals))
+    for name, (key, how) in metrics.items():
+        row[name] = reduce_metric(values[key], how)
     row["step_time_median"] = float(np.median(step_times)) if step_times else np.nan
     row["step_time_p95"] = float(np.percentile(step_times, 95)) if step_times else np.nan
     row["first_step_time"] = float(first_step_time)
@@ -108,7 +103,25 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
     if record:
         row["states"] = np.asarray(states)
         row["agent_infos"] = infos
+        row["final_info"] = info
     return row
+
+
+def reduce_metric(values: list[float], how: str):
+    """Episode reduction of a per-step info value: min, max, mean, sum, final, any (1.0 if any is > 0),
+    at:<step> (the value after that many steps, 1-based), or curve (the whole list)."""
+    if how == "curve":
+        return list(values)
+    if not values:
+        return np.nan
+    if how.startswith("at:"):
+        k = int(how[3:])
+        return float(values[k - 1]) if len(values) >= k else np.nan
+    reducers = {"min": np.min, "max": np.max, "mean": np.mean, "sum": np.sum, "final": lambda v: v[-1],
+                "any": lambda v: float(np.any(np.asarray(v) > 0))}
+    if how not in reducers:
+        raise ValueError(f"unknown metric reduction {how!r}; use one of {sorted(reducers)}, at:<step> or curve")
+    return float(reducers[how](values))
 
 
 def _run_seeds(agent: AgentSpec, env: str | gym.Env, config: dict | None, seeds: Sequence[int],

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 Rows = list[dict[str, Any]]
-TRAJECTORY_EXPERIMENTS = {"fig5_2"}
+TRAJECTORY_EXPERIMENTS = {"fig5_2", "fig3_2"}
 
 
 def _col(rows: Rows, key: str) -> np.ndarray:
@@ -20,16 +20,25 @@ def _mean_std(rows: Rows, key: str, digits: int = 3) -> str:
     return "n/a" if v.size == 0 else f"{v.mean():.{digits}f} ± {v.std():.{digits}f}"
 
 
-def summary_table(name: str, by_label: dict[str, Rows]) -> str:
-    """One Markdown table: a row per run label with the scenario metrics and planner timing."""
+COLUMN_TITLES = {"collision": "collisions", "min_separation": "min separation (m)",
+                 "tracking_error": "tracking error (m)", "worst_entropy_t50": "worst entropy t=50 s",
+                 "worst_entropy_t100": "t=100 s", "worst_entropy_t150": "t=150 s",
+                 "worst_entropy_final": "t=200 s (final)"}
+
+
+def summary_table(name: str, by_label: dict[str, Rows], columns: list[str]) -> str:
+    """One Markdown table: a row per run label with the scenario's ``columns`` (mean ± std; counts for
+    ``collision``), the return and planner timing."""
     has_ratio = any("theta_ratio_mean" in r for rows in by_label.values() for r in rows)
-    head = ["run", "episodes", "collisions", "min separation (m)", "tracking error (m)", "return",
-            "step time median (s)", "step time p95 (s)"] + (["θ*/θ_max"] if has_ratio else [])
+    head = (["run", "episodes"] + [COLUMN_TITLES.get(c, c) for c in columns]
+            + ["return", "step time median (s)", "step time p95 (s)"] + (["θ*/θ_max"] if has_ratio else []))
     lines = [f"## {name}\n", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, rows in by_label.items():
-        cells = [label, str(len(rows)), f"{int(np.nansum(_col(rows, 'collision')))}",
-                 _mean_std(rows, "min_separation"), _mean_std(rows, "tracking_error"), _mean_std(rows, "return", 1),
-                 f"{np.nanmedian(_col(rows, 'step_time_median')):.4f}", f"{np.nanmedian(_col(rows, 'step_time_p95')):.4f}"]
+        cells = [label, str(len(rows))]
+        for c in columns:
+            cells.append(f"{int(np.nansum(_col(rows, c)))}" if c == "collision" else _mean_std(rows, c))
+        cells += [_mean_std(rows, "return", 1), f"{np.nanmedian(_col(rows, 'step_time_median')):.4f}",
+                  f"{np.nanmedian(_col(rows, 'step_time_p95')):.4f}"]
         if has_ratio:
             cells.append(_mean_std(rows, "theta_ratio_mean") if any("theta_ratio_mean" in r for r in rows) else "")
         lines.append("| " + " | ".join(cells) + " |")
@@ -48,7 +57,7 @@ def _pyplot():
 def plot(name: str, by_label: dict[str, Rows], out: Path, trajectories: dict[str, dict] | None = None) -> list[str]:
     """Write the PNG figure of experiment ``name``; returns Markdown lines referencing it."""
     plotter = {"table5_1": _histogram, "fig5_4": _theta_ratio, "fig5_5": _separation_vs_tracking,
-               "fig5_2": _trajectories}.get(name)
+               "fig5_2": _trajectories, "fig3_1": _entropy_and_time, "fig3_2": _tracking_paths}.get(name)
     if plotter is None:
         return []
     plt = _pyplot()
@@ -124,4 +133,58 @@ def _trajectories(plt, _, trajectories):
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+def _entropy_and_time(plt, by_label, _, tcalc: float = 0.15):
+    """Fig 3.1 middle and right: worst entropy vs time (mean ± std) and planner time per update."""
+    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
+    for label, rows in by_label.items():
+        curves = [r["worst_entropy_curve"] for r in rows if r.get("worst_entropy_curve")]
+        if not curves:
+            continue
+        n = min(len(c) for c in curves)
+        C = np.array([c[:n] for c in curves])
+        t = 0.2 * np.arange(1, n + 1)
+        m, sd = C.mean(0), C.std(0, ddof=1) if len(C) > 1 else np.zeros(n)
+        ax.plot(t, m, label=label)
+        ax.fill_between(t, m - sd, m + sd, alpha=0.2)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("worst entropy")
+    ax.legend()
+    labels = list(by_label)
+    med = [np.nanmedian(_col(by_label[k], "step_time_median")) for k in labels]
+    p95 = [np.nanmedian(_col(by_label[k], "step_time_p95")) for k in labels]
+    ax_t.bar(range(len(labels)), med, color="tab:blue", label="median")
+    ax_t.scatter(range(len(labels)), p95, color="k", marker="_", s=400, label="p95")
+    ax_t.axhline(tcalc, color="r", ls="--", label="tcalc = 0.15 s")
+    ax_t.set_xticks(range(len(labels)), labels, rotation=20)
+    ax_t.set_ylabel("planner time per update (s)")
+    ax_t.set_yscale("log")
+    ax_t.legend()
+    return fig
+
+
+def _tracking_paths(plt, _, trajectories):
+    """Fig 3.2: robot path, target paths and the 99% error ellipses of the final belief, one run per method."""
+    trajectories = trajectories or {}
+    k = max(1, len(trajectories))
+    fig, axes = plt.subplots(1, k, figsize=(5 * k, 5), squeeze=False)
+    angles = np.linspace(0, 2 * np.pi, 50)
+    circle = np.stack([np.cos(angles), np.sin(angles)])
+    for ax, (label, ep) in zip(axes[0], trajectories.items()):
+        X = np.asarray(ep["states"])
+        targets = X[:, 2:].reshape(len(X), -1, 2)
+        for i in range(targets.shape[1]):
+            ax.plot(targets[:, i, 0], targets[:, i, 1], color="tab:red", lw=0.6)
+        ax.plot(X[:, 0], X[:, 1], color="tab:blue", lw=1.2, label="robot")
+        belief = ep["final_info"].get("belief")
+        if belief is not None:
+            for mean, cov in zip(np.asarray(belief.mean), np.asarray(belief.cov)):
+                ev, V = np.linalg.eigh(cov)
+                pts = mean[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * 9.21)[:, None] * circle)
+                ax.plot(pts[0], pts[1], color="tab:green", lw=0.8)
+        ax.set_title(f"{label}: final worst entropy {ep.get('worst_entropy_final', np.nan):.2f}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
     return fig

@@ -11,8 +11,10 @@ from typing import Any
 import gymnasium as gym
 
 from cagefree.agents.base import Agent, BaseAgent, MPCAgent, RandomAgent
+from cagefree.agents.mcts_dpw import MCTSDPW
 from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
+from cagefree.agents.sacbp import SACBP, Greedy
 from cagefree.agents.sb3 import SB3Agent
 from cagefree.config import load_yaml
 
@@ -26,6 +28,9 @@ REGISTRY: dict[str, Callable[..., Agent]] = {
     "ileqg": ILEQGAgent.from_env,         # iLEQG at a fixed θ
     "rat_ilqr": RATiLQR.from_env,         # use_theta_max=True: iLEQG with θ_max
     "pets": PETS.from_env,
+    "sacbp": SACBP.from_env,              # belief envs (…Belief-v0)
+    "greedy": Greedy.from_env,            # belief envs: gradient step on h after one filter update
+    "mcts_dpw": MCTSDPW.from_env,         # belief envs: MCTS with double progressive widening
     "random": RandomAgent.from_env,
     "sb3": _sb3,                          # path=<model.zip>, algo=ppo|sac|...
 }
@@ -52,4 +57,5 @@ def register(name: str, factory: Callable[..., Agent]) -> None:
 
 
 __all__ = ["Agent", "BaseAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS", "SB3Agent",
+           "SACBP", "Greedy", "MCTSDPW",
            "REGISTRY", "make", "register", "agent_defaults"]

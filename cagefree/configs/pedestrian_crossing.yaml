@@ -43,3 +43,4 @@ experiments:
     runs:
       - {label: "RAT iLQR d=0", agent: rat_ilqr, settings: {kl_bound: 0.0}}
       - {label: "RAT iLQR d=32.02", agent: rat_ilqr, settings: {kl_bound: 32.02}}
+summary_columns: [collision, min_separation, tracking_error]

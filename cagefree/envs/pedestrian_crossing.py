@@ -31,7 +31,8 @@ from cagefree.models import pedestrian_crossing as pc
 class PedestrianCrossingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     config_name = "pedestrian_crossing"  # configs/pedestrian_crossing.yaml holds the agents' settings
-    episode_metrics = {"cost": "sum", "min_separation": "min", "tracking_error": "mean"}  # for evaluate()
+    episode_metrics = {"collision": ("cost", "any"), "min_separation": ("min_separation", "min"),
+                       "tracking_error": ("tracking_error", "mean")}  # row name: (info key, reduction)
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         self.params = merge_config(pc.PedestrianCrossingParams(), config)

@@ -28,7 +28,11 @@ from cagefree.models import target_tracking as tt
 class RangeOnlyTrackingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
     config_name = "target_tracking"
-    episode_metrics = {"worst_entropy": "final"}
+    episode_metrics = {"worst_entropy_final": ("worst_entropy", "final"),  # belief ids report worst_entropy
+                       "worst_entropy_t50": ("worst_entropy", "at:250"),
+                       "worst_entropy_t100": ("worst_entropy", "at:500"),
+                       "worst_entropy_t150": ("worst_entropy", "at:750"),
+                       "worst_entropy_curve": ("worst_entropy", "curve")}
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         self.params = merge_config(tt.TargetTrackingParams(), config)
