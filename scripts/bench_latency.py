@@ -27,12 +27,16 @@ from cagefree import agents  # noqa: E402
 PLANNERS = {
     "cagefree/PedestrianCrossing-v0": [("ilqg", {}, 0.005), ("rat_ilqr", {}, 0.05),
                                        ("rat_ilqr", {"use_theta_max": True}, 0.05), ("pets", {}, 0.05)],
+    "cagefree/RangeOnlyTrackingBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.05), ("greedy", {}, 0.005)],
 }
-ENV_TARGETS = {"cagefree/PedestrianCrossing-v0": 20_000}
+ENV_TARGETS = {"cagefree/PedestrianCrossing-v0": 20_000, "cagefree/RangeOnlyTracking-v0": 10_000,
+               "cagefree/RangeOnlyTrackingBelief-v0": 2_000}
+SACBP_TARGET_COUNTS = (5, 10, 20, 40, 80)
 
 
-def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: int = 0) -> dict:
-    env = gym.make(env_id)
+def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: int = 0,
+                    env_config: dict | None = None) -> dict:
+    env = gym.make(env_id, config=env_config) if env_config else gym.make(env_id)
     agent = agents.make(name, env, **overrides)
     obs, info = env.reset(seed=seed)
     agent.reset(seed=seed)
@@ -53,7 +57,9 @@ def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: i
 
 
 def env_throughput(env_id: str, steps: int = 20_000) -> float:
-    env = gym.make(env_id).unwrapped  # the raw env, no checker/order wrappers
+    env = gym.make(env_id, disable_env_checker=True)
+    env = env.unwrapped if env_id not in cagefree.BELIEF_IDS else env  # raw envs without the order wrapper
+    steps = steps if env_id not in cagefree.BELIEF_IDS else steps // 10
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(1000)]
@@ -81,7 +87,15 @@ def main() -> None:
             label = name + ("".join(f" {k}={v}" for k, v in overrides.items()))
             lines.append(f"| {env_id} | {label} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | ≤ {target} |")
             print(lines[-1], flush=True)
-    lines += ["", "| env | raw steps/s | target |", "|---|---|---|"]
+    lines += ["", "SACBP time per update against the number of targets (N = 10 samples):", "",
+              "| targets | median (s) | p95 (s) | compile (s) |", "|---|---|---|---|"]
+    for k in SACBP_TARGET_COUNTS:
+        corners = [[0.0, 0.0], [20.0, 20.0]] if k >= 2 else [[0.0, 0.0]]
+        r = planner_latency("cagefree/RangeOnlyTrackingBelief-v0", "sacbp", {}, max(20, args.steps // 4),
+                            env_config={"num_targets": k, "group_corners": corners})
+        lines.append(f"| {k} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
+        print(lines[-1], flush=True)
+    lines += ["", "| env | steps/s | target |", "|---|---|---|"]
     for env_id, target in ENV_TARGETS.items():
         lines.append(f"| {env_id} | {env_throughput(env_id):,.0f} | ≥ {target:,} |")
     text = "\n".join(lines)
