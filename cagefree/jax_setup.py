@@ -1,7 +1,9 @@
 """JAX settings cagefree applies once, when the first planner is built."""
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 _configured = False
@@ -31,3 +33,12 @@ def configure_jax(cache_dir: str | os.PathLike | None = None) -> None:
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+@functools.lru_cache(maxsize=64)
+def shared_jit(fn: Callable, *static) -> Callable:
+    """``jax.jit(partial(fn, *static))``, made once per (fn, static) so that agents with equal (hashable)
+    models and settings share one compiled function instead of tracing and compiling their own."""
+    import jax
+
+    return jax.jit(functools.partial(fn, *static))

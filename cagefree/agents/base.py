@@ -7,6 +7,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from cagefree.config import merge_config
 from cagefree.jax_setup import configure_jax
 
 
@@ -24,13 +25,27 @@ class Agent(Protocol):
 class BaseAgent:
     """Base class: SB3-style ``predict`` on top of ``act`` so ``evaluate_policy`` scores any agent.
 
-    Subclasses implement ``act`` (one unbatched observation) and may override ``reset``.
+    Subclasses implement ``act`` (one unbatched observation) and may override ``reset``. Planners take
+    ``(model, action_space, observation_space[, settings])``; ``from_env`` builds them from an env.
     """
+
+    Settings: type | None = None  # a frozen dataclass of the planner's settings, if it has any
 
     def __init__(self, action_space: gym.spaces.Box, observation_space: gym.spaces.Space):
         self.action_space = action_space
         self.observation_space = observation_space
         self.last_info: dict[str, Any] = {}
+
+    @classmethod
+    def from_env(cls, env: gym.Env, **overrides: Any):
+        """Build from ``env.unwrapped.model`` and the env's spaces; ``overrides`` replace ``Settings`` fields
+        (unknown keys raise ValueError)."""
+        args = (env.unwrapped.model, env.action_space, env.observation_space)
+        if cls.Settings is None:
+            if overrides:
+                raise ValueError(f"{cls.__name__} takes no settings, got {sorted(overrides)}")
+            return cls(*args)
+        return cls(*args, merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting"))
 
     def reset(self, seed: int | None = None) -> None:
         self.last_info = {}
@@ -109,7 +124,9 @@ class RandomAgent(BaseAgent):
         self._rng = np.random.default_rng()
 
     @classmethod
-    def from_env(cls, env: gym.Env) -> RandomAgent:
+    def from_env(cls, env: gym.Env, **overrides: Any) -> RandomAgent:
+        if overrides:
+            raise ValueError(f"RandomAgent takes no settings, got {sorted(overrides)}")
         return cls(env.action_space, env.observation_space)
 
     def reset(self, seed: int | None = None) -> None:

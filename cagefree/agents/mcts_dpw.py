@@ -11,20 +11,17 @@ model: hold u for dto, then one UKF update with a sampled observation; reward âˆ
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import BaseAgent
-from cagefree.config import merge_config
-from cagefree.jax_setup import configure_jax
+from cagefree.jax_setup import configure_jax, shared_jit
 
 
 @dataclass(frozen=True)
@@ -114,7 +111,7 @@ class BeliefMDP:
     def __init__(self, model, actions: Sequence[np.ndarray]):
         self.model = model
         self.actions = list(actions)
-        self._step = _belief_step(model)
+        self._step = shared_jit(belief_step, model)
 
     def step(self, state, action, rng):
         p, belief = state
@@ -123,18 +120,15 @@ class BeliefMDP:
         return (p_next, b_next), float(r)
 
 
-@functools.lru_cache(maxsize=8)
-def _belief_step(model):
+def belief_step(model, p, belief, u, z):
+    """Generative step of the belief MDP: hold u for dto, one UKF update with the observation sampled from
+    z (K, 2) ~ N(0, I); returns (p', b', reward)."""
     dto = model.params.dto
-
-    def step(p, belief, u, z):
-        p_next = p + u * dto
-        pred = model.belief_predict(belief)
-        b_next = model.belief_update(pred, p_next, model.sample_observation(pred, p_next, z))
-        cost = 0.5 * jnp.sum(model.control_cost_diag * u**2) * dto
-        return p_next, b_next, -(cost + model.terminal_cost(b_next) - model.terminal_cost(belief))
-
-    return jax.jit(step)
+    p_next = p + u * dto
+    pred = model.belief_predict(belief)
+    b_next = model.belief_update(pred, p_next, model.sample_observation(pred, p_next, z))
+    cost = 0.5 * jnp.sum(model.control_cost_diag * u**2) * dto
+    return p_next, b_next, -(cost + model.terminal_cost(b_next) - model.terminal_cost(belief))
 
 
 def grid_actions(low: np.ndarray, high: np.ndarray, points: int) -> list[np.ndarray]:
@@ -154,11 +148,6 @@ class MCTSDPW(BaseAgent):
         self.settings = settings or DPWSettings()
         self.mdp = BeliefMDP(model, grid_actions(action_space.low, action_space.high, self.settings.grid_points))
         self._rng = np.random.default_rng()
-
-    @classmethod
-    def from_env(cls, env, **overrides: Any) -> MCTSDPW:
-        settings = merge_config(DPWSettings(), overrides, what="MCTS-DPW setting")
-        return cls(env.unwrapped.model, env.action_space, env.observation_space, settings)
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)

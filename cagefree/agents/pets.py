@@ -8,9 +8,7 @@ noise draws (common random numbers). The elite mean and variance are smoothed as
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +16,7 @@ import numpy as np
 
 from cagefree.agents.base import MPCAgent
 from cagefree.agents.trajectory import rollout, trajectory_cost
-from cagefree.config import merge_config
+from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
@@ -68,12 +66,6 @@ def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
     return jnp.clip(mean, low, high), best_cost
 
 
-@functools.lru_cache(maxsize=16)
-def _planner(model, settings: PETSSettings):
-    """Jitted ``pets_plan`` shared by agents of equal model and settings."""
-    return jax.jit(lambda key, x0, t0, mean0: pets_plan(model, settings, key, x0, t0, mean0))
-
-
 class PETS(MPCAgent):
     """PETS baseline: executes the first control of the final CEM mean, replanning every step."""
 
@@ -85,12 +77,7 @@ class PETS(MPCAgent):
         if not (1 < s.num_elite <= s.num_sequences) or s.num_particles < 1 or s.iterations < 1:
             raise ValueError("PETS needs 1 < num_elite <= num_sequences, num_particles >= 1, iterations >= 1")
         super().__init__(model, action_space, observation_space, s.horizon)
-        self._solve = _planner(model, s)
-
-    @classmethod
-    def from_env(cls, env, **overrides: Any) -> PETS:
-        settings = merge_config(PETSSettings(), overrides, what="PETS setting")
-        return cls(env.unwrapped.model, env.action_space, env.observation_space, settings)
+        self._solve = shared_jit(pets_plan, model, s)
 
     def plan(self, x, t, warm_start):
         key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))

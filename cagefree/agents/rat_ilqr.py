@@ -17,7 +17,6 @@ import numpy as np
 
 from cagefree.agents.base import MPCAgent
 from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
-from cagefree.config import merge_config
 
 
 @dataclass(frozen=True)
@@ -83,12 +82,6 @@ class ILEQGAgent(MPCAgent):
         self.settings = settings or self.Settings()
         super().__init__(model, action_space, observation_space, self.settings.horizon)
         self._solve, self._solve_batch = _solvers(model, self.settings.options(), self.settings.clip_controls)
-
-    @classmethod
-    def from_env(cls, env, **overrides: Any):
-        settings = merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting")
-        unwrapped = env.unwrapped
-        return cls(unwrapped.model, env.action_space, env.observation_space, settings)
 
     def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
         """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after

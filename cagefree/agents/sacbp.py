@@ -14,11 +14,9 @@ single integrator ``p⁺ = p + u·dtc``.
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -26,8 +24,7 @@ import numpy as np
 
 from cagefree.agents import sac
 from cagefree.agents.base import BaseAgent
-from cagefree.config import merge_config
-from cagefree.jax_setup import configure_jax
+from cagefree.jax_setup import configure_jax, shared_jit
 
 
 @dataclass(frozen=True)
@@ -91,11 +88,6 @@ def sacbp_step(model, settings: SACBPSettings, p0, belief0, U, z):
     return U_new, pert, jnp.mean(costs)
 
 
-@functools.lru_cache(maxsize=8)
-def _compiled(model, settings: SACBPSettings):
-    return jax.jit(lambda p0, b0, U, z: sacbp_step(model, settings, p0, b0, U, z))
-
-
 class SACBP(BaseAgent):
     """SACBP on a belief env (``cagefree/RangeOnlyTrackingBelief-v0``): reads the belief observation only."""
 
@@ -111,13 +103,8 @@ class SACBP(BaseAgent):
         self._per = _steps(p.dto, p.dtc)
         if self._T % self._per or s.num_samples < 1 or not (0 < s.epsilon <= s.horizon):
             raise ValueError("horizon must be a multiple of dto, num_samples >= 1, 0 < epsilon <= horizon")
-        self._plan = _compiled(model, s)
+        self._plan = shared_jit(sacbp_step, model, s)
         self.reset()
-
-    @classmethod
-    def from_env(cls, env, **overrides: Any) -> SACBP:
-        settings = merge_config(SACBPSettings(), overrides, what="SACBP setting")
-        return cls(env.unwrapped.model, env.action_space, env.observation_space, settings)
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
@@ -151,11 +138,6 @@ def greedy_direction(model, p, belief):
     return jax.grad(h_after)(p)
 
 
-@functools.lru_cache(maxsize=8)
-def _greedy(model):
-    return jax.jit(lambda p, b: greedy_direction(model, p, b))
-
-
 class Greedy(BaseAgent):
     """The greedy baseline: a unit-norm (1 m/s) step down the gradient of h after one UKF update."""
 
@@ -163,11 +145,7 @@ class Greedy(BaseAgent):
         super().__init__(action_space, observation_space)
         configure_jax()
         self.model = model
-        self._grad = _greedy(model)
-
-    @classmethod
-    def from_env(cls, env) -> Greedy:
-        return cls(env.unwrapped.model, env.action_space, env.observation_space)
+        self._grad = shared_jit(greedy_direction, model)
 
     def act(self, observation, info=None) -> np.ndarray:
         p, belief, _ = self.model.split_belief_observation(observation)

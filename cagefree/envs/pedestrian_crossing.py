@@ -23,12 +23,12 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.config import merge_config
-from cagefree.envs._base import check_action
+from cagefree.envs._base import TopDownRendering, check_action
 from cagefree.models import _scalar as sx
 from cagefree.models import pedestrian_crossing as pc
 
 
-class PedestrianCrossingEnv(gym.Env):
+class PedestrianCrossingEnv(TopDownRendering, gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     config_name = "pedestrian_crossing"  # configs/pedestrian_crossing.yaml holds the agents' settings
     episode_metrics = {"collision": ("cost", "any"), "min_separation": ("min_separation", "min"),
@@ -49,7 +49,6 @@ class PedestrianCrossingEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._offset_ratio = self.model.offset_ratio
         self._state: np.ndarray | None = None
-        self._renderer = None
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -104,18 +103,9 @@ class PedestrianCrossingEnv(gym.Env):
 
     # -- rendering -------------------------------------------------------------------------------
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+        r = self._frame((-1.0, 9.0, -5.0, 5.0), self._state is not None)
+        if r is None:
             return None
-        if self._state is None:
-            raise RuntimeError("call reset() before render()")
-        from cagefree.envs.rendering import TopDownRenderer
-
-        if self._renderer is None:
-            self._renderer = TopDownRenderer(world=(-1.0, 9.0, -5.0, 5.0), human=self.render_mode == "human",
-                                             fps=self.metadata["render_fps"])
-        r = self._renderer
-        r.clear()
         p = self.params
         r.line((-1.0, 0.0), (9.0, 0.0), (160, 160, 160), 2)          # reference line
         traj = np.asarray(self._trajectory)
@@ -126,8 +116,3 @@ class PedestrianCrossingEnv(gym.Env):
         r.heading(x[:2], x[3], 2 * p.radius, (10, 30, 90))
         r.disc(x[4:6], p.radius, (200, 70, 40))
         return r.show()
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None

@@ -21,11 +21,11 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.config import merge_config
-from cagefree.envs._base import check_action
+from cagefree.envs._base import TopDownRendering, check_action
 from cagefree.models import target_tracking as tt
 
 
-class RangeOnlyTrackingEnv(gym.Env):
+class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
     config_name = "target_tracking"
     episode_metrics = {"worst_entropy_final": ("worst_entropy", "final"),  # belief ids report worst_entropy
@@ -49,7 +49,6 @@ class RangeOnlyTrackingEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._layout = p.layout(np.random.default_rng(p.layout_seed))
         self._robot: np.ndarray | None = None
-        self._renderer = None
         self.belief = None  # set by BeliefWrapper for rendering error ellipses
 
     def make_filter(self):
@@ -97,18 +96,9 @@ class RangeOnlyTrackingEnv(gym.Env):
         return np.concatenate([self._robot, self._ranges, [self._step * self.params.dto]]).astype(np.float32)
 
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
+        r = self._frame((-5.0, 35.0, -5.0, 35.0), self._robot is not None)
+        if r is None:
             return None
-        if self._robot is None:
-            raise RuntimeError("call reset() before render()")
-        from cagefree.envs.rendering import TopDownRenderer
-
-        if self._renderer is None:
-            self._renderer = TopDownRenderer(world=(-5.0, 35.0, -5.0, 35.0), human=self.render_mode == "human",
-                                             fps=self.metadata["render_fps"])
-        r = self._renderer
-        r.clear()
         robots = np.array([rp for rp, _ in self._paths])
         r.polyline(robots, (40, 90, 200), 2)
         for q in self._targets:
@@ -118,8 +108,3 @@ class RangeOnlyTrackingEnv(gym.Env):
                 r.ellipse(mean, cov, 9.21, (30, 150, 60))
         r.disc(self._robot, 0.5, (40, 90, 200))
         return r.show()
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
