@@ -67,7 +67,7 @@ def _solvers(model, options: ILEQGOptions, clip_controls: bool):
 
     def solve_batch(x0, U0, thetas, t0):
         # lax.map, not vmap: under vmap every lane runs the while loops (iterations, line search,
-        # regularisation) as long as the slowest lane; measured 2.7x slower for 10 θ samples on one core.
+        # regularisation) as long as the slowest lane; measured 4.5x slower for 10 θ samples on one core.
         return jax.lax.map(lambda theta: solve(x0, U0, theta, t0), thetas)
 
     return jax.jit(solve), jax.jit(solve_batch)
@@ -166,7 +166,7 @@ class RATiLQR(ILEQGAgent):
                 break
             elite = thetas[np.argsort(scores)[: min(s.num_elite, int(valid.sum()))]].astype(np.float64)
             mu, sigma = float(elite.mean()), float(np.sqrt(np.mean((elite - elite.mean()) ** 2)))
-        if theta_max == 0.0:  # every sample broke down: be as risk-sensitive as the search allowed
+        if theta_max == 0.0:  # every sample broke down: fall back to iLQG (θ = 0)
             theta_max = mu = 0.0
         theta_star = theta_max if s.use_theta_max else mu
         sol, theta_used, failures = self._final_solve(x, t, warm_start, theta_star, sigma)
