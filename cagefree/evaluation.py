@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import multiprocessing
 import time
+import weakref
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from numbers import Number
@@ -30,7 +31,7 @@ import numpy as np
 
 AgentSpec = Any  # an Agent, a registry name, or a factory(env) -> Agent
 
-_compiled: set[int] = set()  # ids of agents whose first (compiling) call has been made
+_compiled: weakref.WeakSet = weakref.WeakSet()  # agents whose first (compiling) call has been made
 
 
 def _make_env(env: str | gym.Env, config: dict | None) -> gym.Env:
@@ -71,10 +72,10 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
         start = time.perf_counter()
         action = agent.act(obs, info)
         elapsed = time.perf_counter() - start
-        if id(agent) in _compiled:
+        if agent in _compiled:
             step_times.append(elapsed)
         else:
-            _compiled.add(id(agent))
+            _compiled.add(agent)
             first_step_time = elapsed
         last = getattr(agent, "last_info", {}) or {}
         for key, value in last.items():
