@@ -8,7 +8,6 @@ jit-compiled call (``lax.map`` over θ: see ``_solvers``).
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy as np
 
 from cagefree.agents.base import MPCAgent
 from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
+from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
@@ -53,24 +53,18 @@ class RATiLQRSettings(ILEQGSettings):
     max_redraws: int = 20           # cap on redraws of a CEM batch
 
 
-@functools.lru_cache(maxsize=16)
-def _solvers(model, options: ILEQGOptions, clip_controls: bool):
-    """Jitted iLEQG solve (x0, U0, θ, t0) and a batched solve over θ (thetas (k,)), shared by agents of
-    equal model and options."""
-    W = model.noise_cov
-    dt = float(model.dt)
+def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
+    """iLEQG on a planner model (noise W = ``model.noise_cov``; controls clipped to its box if asked)."""
     low, high = (model.action_low, model.action_high) if clip_controls else (None, None)
+    return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, x0, U0, theta, t0,
+                       float(model.dt), options, low, high)
 
-    def solve(x0, U0, theta, t0):
-        return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, W, x0, U0, theta, t0, dt, options,
-                           low, high)
 
-    def solve_batch(x0, U0, thetas, t0):
-        # lax.map, not vmap: under vmap every lane runs the while loops (iterations, line search,
-        # regularisation) as long as the slowest lane; measured 4.5x slower for 10 θ samples on one core.
-        return jax.lax.map(lambda theta: solve(x0, U0, theta, t0), thetas)
-
-    return jax.jit(solve), jax.jit(solve_batch)
+def ileqg_model_solve_batch(model, options: ILEQGOptions, clip_controls: bool, x0, U0, thetas, t0):
+    """``ileqg_model_solve`` for each θ in thetas (k,). lax.map, not vmap: under vmap every lane runs the
+    while loops (iterations, line search, regularisation) as long as the slowest lane; measured 4.5x
+    slower for 10 θ samples on one core."""
+    return jax.lax.map(lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0), thetas)
 
 
 class ILEQGAgent(MPCAgent):
@@ -81,7 +75,9 @@ class ILEQGAgent(MPCAgent):
     def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
         self.settings = settings or self.Settings()
         super().__init__(model, action_space, observation_space, self.settings.horizon)
-        self._solve, self._solve_batch = _solvers(model, self.settings.options(), self.settings.clip_controls)
+        static = (model, self.settings.options(), self.settings.clip_controls)
+        self._solve = shared_jit(ileqg_model_solve, *static)
+        self._solve_batch = shared_jit(ileqg_model_solve_batch, *static)
 
     def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
         """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after
