@@ -1,19 +1,21 @@
 """cagefree: Gymnasium environments and JAX planners from H. Nishimura's thesis (Stanford, 2021).
 
-Importing the package registers every ``cagefree/…`` env id (idempotently).
+Importing the package registers every ``cagefree/…`` env id (idempotently). A scenario adds its lines to
+``ENV_IDS`` and, for a belief-MDP id, to ``BELIEF_IDS``.
 """
 from __future__ import annotations
 
 import gymnasium as gym
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",
     "cagefree/RangeOnlyTracking-v0": "cagefree.envs.target_tracking:RangeOnlyTrackingEnv",
 }
-BELIEF_IDS: dict[str, str] = {  # belief-MDP id -> the POMDP id it wraps with BeliefWrapper
-    "cagefree/RangeOnlyTrackingBelief-v0": "cagefree/RangeOnlyTracking-v0",
+BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
+    "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",
+                                            "cagefree.models.target_tracking:make_filter"),
 }
 
 
@@ -23,9 +25,9 @@ def _register() -> None:
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry_point)
-    belief = WrapperSpec("BeliefWrapper", "cagefree.wrappers.belief:BeliefWrapper", {})
-    for env_id, base in BELIEF_IDS.items():
+    for env_id, (base, filter_factory) in BELIEF_IDS.items():
         if env_id not in gym.registry:
+            belief = WrapperSpec("BeliefWrapper", "cagefree.wrappers.belief:BeliefWrapper", {"filter": filter_factory})
             gym.register(id=env_id, entry_point=ENV_IDS[base], additional_wrappers=(belief,))
 
 

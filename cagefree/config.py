@@ -1,11 +1,23 @@
-"""Config dicts -> frozen params dataclasses, and the YAML files under ``configs/``."""
+"""Config dicts -> validated frozen dataclasses, and the YAML files under ``configs/``.
+
+Every params and settings dataclass of the package derives from ``Validated`` and declares its fields with
+``param(default, ...)``: on construction each value is checked against its type annotation (``bool`` only
+accepts a bool, ``int`` an integral finite number, ``float`` a finite number, tuples their length) and its
+declared range, lists become tuples, and a bad value raises ``ValueError`` naming the field, the value and
+what is allowed. Cross-field rules go in ``check()``.
+"""
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+import types
+import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
 import yaml
 
 P = TypeVar("P")
@@ -13,18 +25,131 @@ P = TypeVar("P")
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
 
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """Allowed values of a field (or of each entry of a tuple field)."""
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple | None = None
+    length: int | None = None      # tuple fields: required length
+    allow_inf: bool = False        # float fields: accept ±inf
+
+    def describe(self) -> str:
+        parts = [f">= {self.ge}" * (self.ge is not None), f"> {self.gt}" * (self.gt is not None),
+                 f"<= {self.le}" * (self.le is not None), f"< {self.lt}" * (self.lt is not None)]
+        text = " and ".join(p for p in parts if p)
+        if self.choices is not None:
+            text = f"one of {list(self.choices)}"
+        return text
+
+    def contains(self, v) -> bool:
+        if self.choices is not None:
+            return v in self.choices
+        return ((self.ge is None or v >= self.ge) and (self.gt is None or v > self.gt)
+                and (self.le is None or v <= self.le) and (self.lt is None or v < self.lt))
+
+
+def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, length=None,
+          allow_inf: bool = False) -> Any:
+    """A dataclass field with a default and the bounds ``Validated`` checks (``choices`` for strings)."""
+    bounds = Bounds(ge, gt, le, lt, tuple(choices) if choices is not None else None, length, allow_inf)
+    return dataclasses.field(default=default, metadata={"bounds": bounds})
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _fail(where: str, value: Any, expected: str):
+    raise ValueError(f"{where}={value!r} is invalid: expected {expected}")
+
+
+def coerce(value: Any, tp: Any, where: str, bounds: Bounds = Bounds()) -> Any:
+    """Check ``value`` against the annotation ``tp`` and ``bounds``; return it normalised (lists -> tuples,
+    integral floats -> int for int fields, ints -> float for float fields)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return coerce(value, inner[0], where, bounds)
+    if tp is Any:
+        return value
+    if origin is tuple:
+        if isinstance(value, str) or not hasattr(value, "__iter__"):
+            _fail(where, value, f"a list of {_type_name(args[0]) if args else 'values'}")
+        items = list(value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            types_ = [args[0]] * len(items)
+            if bounds.length is not None and len(items) != bounds.length:
+                _fail(where, value, f"a list of length {bounds.length}")
+        else:
+            types_ = list(args)
+            if len(items) != len(types_):
+                _fail(where, value, f"a list of length {len(types_)}")
+        entry = dataclasses.replace(bounds, length=None)
+        return tuple(coerce(v, t, f"{where}[{i}]", entry) for i, (v, t) in enumerate(zip(items, types_)))
+    if tp is bool:
+        if not isinstance(value, bool | np.bool_):
+            _fail(where, value, "true or false")
+        return bool(value)
+    if tp is str:
+        if not isinstance(value, str):
+            _fail(where, value, "a string" + (f", {bounds.describe()}" if bounds.describe() else ""))
+        if not bounds.contains(value):
+            _fail(where, value, bounds.describe())
+        return value
+    if tp in (int, float):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            _fail(where, value, f"a number ({_type_name(tp)})")
+        v = float(value)
+        if math.isnan(v) or (math.isinf(v) and not (tp is float and bounds.allow_inf)):
+            _fail(where, value, "a finite number")
+        if tp is int:
+            if v != int(v):
+                _fail(where, value, "an integer")
+            v = int(v)
+        if not bounds.contains(v):
+            _fail(where, value, bounds.describe())
+        return v
+    return value  # other annotations (nested dataclasses, arrays) are the class's own business
+
+
+class Validated:
+    """Mixin for frozen dataclasses: validates every field on construction (see module docstring)."""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            if not f.init:
+                continue
+            bounds = f.metadata.get("bounds", Bounds())
+            value = coerce(getattr(self, f.name), hints.get(f.name, Any), f"{type(self).__name__}.{f.name}", bounds)
+            object.__setattr__(self, f.name, value)
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field rules; raise ValueError naming the fields."""
+
+
 def merge_config(params: P, config: Mapping[str, Any] | None, what: str = "config") -> P:
-    """Return ``params`` (a dataclass instance) with the keys of ``config`` replaced.
+    """Return ``params`` (a dataclass instance) with the keys of ``config`` replaced (and validated).
 
     Raises:
-        ValueError: a key is not a field of the dataclass; the message lists the allowed keys.
+        ValueError: a key is not a field of the dataclass (the message lists the allowed keys), or a value
+            is invalid.
     """
-    if not config:
+    if config is None:
         return params
     if not isinstance(config, Mapping):
         raise ValueError(f"{what} must be a dict, got {type(config).__name__}")
+    if not config:
+        return params
     allowed = [f.name for f in dataclasses.fields(params) if f.init]
-    unknown = sorted(set(config) - set(allowed))
+    unknown = sorted(set(config) - set(allowed), key=str)
     if unknown:
         raise ValueError(f"unknown {what} key(s) {unknown}; allowed keys are {sorted(allowed)}")
     return dataclasses.replace(params, **dict(config))
@@ -38,4 +163,7 @@ def load_yaml(name_or_path: str | Path) -> dict[str, Any]:
     if not path.exists():
         raise FileNotFoundError(f"config file {path} not found (expected a YAML file or a name in {CONFIG_DIR})")
     with open(path) as f:
-        return yaml.safe_load(f) or {}
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path} must hold a mapping, got {type(data).__name__}")
+    return data

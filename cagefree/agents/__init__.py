@@ -1,61 +1,95 @@
 """Agents behind one API: ``agent.reset(seed)``, ``agent.act(obs, info) -> action``, ``agent.last_info``.
 
 ``make(name, env, **overrides)`` builds a registered agent from an env, with defaults from the scenario's
-``configs/<scenario>.yaml`` (the thesis' settings) and ``overrides`` on top; unknown keys raise ValueError.
+``configs/<scenario>.yaml`` (the thesis' settings) and ``overrides`` on top; unknown keys and bad values raise
+``ValueError``, and so does an env whose model does not satisfy the protocol the agent declares
+(``cagefree.protocols``).
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
 
-from cagefree.agents.base import Agent, BaseAgent, MPCAgent, RandomAgent
+from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
+from cagefree.agents.greedy import Greedy
 from cagefree.agents.mcts_dpw import MCTSDPW
 from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
-from cagefree.agents.sacbp import SACBP, Greedy
+from cagefree.agents.sacbp import SACBP
 from cagefree.agents.sb3 import SB3Agent
-from cagefree.config import load_yaml
+from cagefree.config import load_yaml, merge_config
+
+# name -> an Agent class (``from_env`` and ``Settings``) or a factory(env, **settings) -> Agent
+REGISTRY: dict[str, Callable[..., Agent]] = {}
 
 
-def _sb3(env: gym.Env, path: str, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
-    return SB3Agent.load(path, algo=algo, deterministic=deterministic)
+def register(name: str, factory: Callable[..., Agent], overwrite: bool = False) -> None:
+    """Register an Agent class (built with ``from_env``) or ``factory(env, **settings) -> Agent`` under
+    ``name`` (e.g. a user's own planner). A name registered already raises unless ``overwrite``."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"an agent name must be a non-empty string, got {name!r}")
+    if name in REGISTRY and not overwrite:
+        raise ValueError(f"agent {name!r} is registered already (pass overwrite=True to replace it)")
+    REGISTRY[name] = factory
 
 
-REGISTRY: dict[str, Callable[..., Agent]] = {
-    "ilqg": ILEQGAgent.from_env,          # iLEQG at θ = 0
-    "ileqg": ILEQGAgent.from_env,         # iLEQG at a fixed θ
-    "rat_ilqr": RATiLQR.from_env,         # use_theta_max=True: iLEQG with θ_max
-    "pets": PETS.from_env,
-    "sacbp": SACBP.from_env,              # belief envs (…Belief-v0)
-    "greedy": Greedy.from_env,            # belief envs: gradient step on h after one filter update
-    "mcts_dpw": MCTSDPW.from_env,         # belief envs: MCTS with double progressive widening
-    "random": RandomAgent.from_env,
-    "sb3": _sb3,                          # path=<model.zip>, algo=ppo|sac|...
-}
+def _settings_class(factory: Callable) -> type | None:
+    return getattr(factory, "Settings", None)
 
 
-def agent_defaults(name: str, env: gym.Env) -> dict[str, Any]:
-    """The thesis settings of agent ``name`` for the env's scenario (``configs/<scenario>.yaml``)."""
-    scenario = getattr(env.unwrapped, "config_name", None)
-    if scenario is None:
-        return {}
-    return dict((load_yaml(scenario).get("agents") or {}).get(name) or {})
+def agent_defaults(name: str, env: gym.Env, agent_configs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The settings of agent ``name`` from ``agent_configs`` (a config's ``agents:`` section) or, when None,
+    from the env's scenario file ``configs/<env.unwrapped.config_name>.yaml``."""
+    if agent_configs is None:
+        scenario = getattr(env.unwrapped, "config_name", None)
+        agent_configs = (load_yaml(scenario).get("agents") or {}) if scenario else {}
+    defaults = agent_configs.get(name) or {}
+    if not isinstance(defaults, Mapping):
+        raise ValueError(f"the settings of agent {name!r} must be a mapping, got {defaults!r}")
+    return dict(defaults)
+
+
+def resolve_settings(name: str, env: gym.Env, overrides: Mapping[str, Any] | None = None,
+                     agent_configs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Every setting agent ``name`` would run with on ``env``: its dataclass defaults, then the config's
+    (``agent_defaults``), then ``overrides``; validated. Agents without a settings class return the merge."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
+    merged = {**agent_defaults(name, env, agent_configs), **(overrides or {})}
+    settings_cls = _settings_class(REGISTRY[name])
+    if settings_cls is None:
+        return merged
+    return dataclasses.asdict(merge_config(settings_cls(), merged, what=f"{name} setting"))
 
 
 def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
     """Build the registered agent ``name`` for ``env``: scenario defaults, then ``overrides``."""
-    if name not in REGISTRY:
-        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
-    return REGISTRY[name](env, **{**agent_defaults(name, env), **overrides})
+    settings = resolve_settings(name, env, overrides)
+    factory = REGISTRY[name]
+    build = factory.from_env if isinstance(factory, type) else factory
+    return build(env, **settings)
 
 
-def register(name: str, factory: Callable[..., Agent]) -> None:
-    """Register ``factory(env, **settings) -> Agent`` under ``name`` (e.g. a user's own planner)."""
-    REGISTRY[name] = factory
+def _sb3(env: gym.Env, path: str, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
+    return SB3Agent.load(path, algo=algo, deterministic=deterministic, env=env)
 
 
-__all__ = ["Agent", "BaseAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS", "SB3Agent",
-           "SACBP", "Greedy", "MCTSDPW",
-           "REGISTRY", "make", "register", "agent_defaults"]
+for _name, _factory in {
+    "ilqg": ILEQGAgent,          # iLEQG at θ = 0 (configs set theta: 0)
+    "ileqg": ILEQGAgent,         # iLEQG at a fixed θ
+    "rat_ilqr": RATiLQR,         # use_theta_max=True: iLEQG with θ_max
+    "pets": PETS,
+    "sacbp": SACBP,              # belief envs (…Belief-v0)
+    "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
+    "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
+    "random": RandomAgent,
+    "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
+}.items():
+    register(_name, _factory)
+
+__all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
+           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "REGISTRY", "make", "register", "agent_defaults",
+           "resolve_settings"]

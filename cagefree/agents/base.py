@@ -1,14 +1,22 @@
-"""The Agent protocol and the model-predictive-control plumbing shared by the planners."""
+"""The Agent protocol and the plumbing the planners share.
+
+``BaseAgent``: settings from ``from_env``, the model-protocol check, observation checks, SB3's ``predict``,
+the env-compatibility check of the evaluation loop and pickling (compiled functions are rebuilt by
+``_build`` after unpickling). ``MPCAgent``: receding-horizon trajectory planners. ``BeliefAgent``: planners on
+a belief env (splitting the belief observation, timing, seeding, clipping).
+"""
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
 
+from cagefree.actions import clip_action
 from cagefree.config import merge_config
 from cagefree.jax_setup import configure_jax
+from cagefree.protocols import BeliefModel, TrajectoryModel, check_model
 
 
 @runtime_checkable
@@ -26,26 +34,70 @@ class BaseAgent:
     """Base class: SB3-style ``predict`` on top of ``act`` so ``evaluate_policy`` scores any agent.
 
     Subclasses implement ``act`` (one unbatched observation) and may override ``reset``. Planners take
-    ``(model, action_space, observation_space[, settings])``; ``from_env`` builds them from an env.
+    ``(model, action_space, observation_space[, settings])``; ``from_env`` builds them from an env and checks
+    its model against ``Model`` (a protocol of ``cagefree.protocols``; None for model-free agents).
+    Compiled functions are made in ``_build`` (called by ``__init__`` and after unpickling) and named in
+    ``_compiled_attributes`` so that pickling leaves them out.
     """
 
-    Settings: type | None = None  # a frozen dataclass of the planner's settings, if it has any
+    Settings: ClassVar[type | None] = None  # a frozen dataclass of the planner's settings, if it has any
+    Model: ClassVar[type | None] = None     # the protocol env.unwrapped.model must satisfy
+    _compiled_attributes: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, action_space: gym.spaces.Box, observation_space: gym.spaces.Space):
+    def __init__(self, action_space: gym.Space, observation_space: gym.Space, model: Any = None):
+        if self.Model is not None:
+            check_model(model, self.Model, type(self).__name__)
         self.action_space = action_space
         self.observation_space = observation_space
+        self.model = model
         self.last_info: dict[str, Any] = {}
 
     @classmethod
     def from_env(cls, env: gym.Env, **overrides: Any):
         """Build from ``env.unwrapped.model`` and the env's spaces; ``overrides`` replace ``Settings`` fields
-        (unknown keys raise ValueError)."""
-        args = (env.unwrapped.model, env.action_space, env.observation_space)
+        (unknown keys or bad values raise ValueError, and so does a model that lacks what ``Model`` needs)."""
+        model = getattr(env.unwrapped, "model", None)
+        if cls.Model is not None:
+            check_model(model, cls.Model, cls.__name__)
+        args = (model, env.action_space, env.observation_space)
         if cls.Settings is None:
             if overrides:
                 raise ValueError(f"{cls.__name__} takes no settings, got {sorted(overrides)}")
             return cls(*args)
         return cls(*args, merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting"))
+
+    # -- compiled state and pickling ---------------------------------------------------------------
+    def _build(self) -> None:
+        """Make the compiled functions (jitted closures cannot be pickled)."""
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in self._compiled_attributes}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._build()
+
+    # -- checks ------------------------------------------------------------------------------------
+    def check_observation(self, observation) -> np.ndarray:
+        """The observation as float32 of the agent's observation space; ValueError on a wrong shape or
+        non-finite entries (a planner never turns NaN into an action)."""
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.shape != self.observation_space.shape:
+            raise ValueError(f"observation must have shape {self.observation_space.shape}, got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation must be finite, got {obs.tolist()}")
+        return obs
+
+    def check_compatible(self, env: gym.Env) -> None:
+        """Raise ValueError if the agent was built for another env (other spaces or model parameters)."""
+        if env.action_space != self.action_space or env.observation_space != self.observation_space:
+            raise ValueError(f"{type(self).__name__} was built for action space {self.action_space} and "
+                             f"observation space {self.observation_space}; this env has {env.action_space} "
+                             f"and {env.observation_space}")
+        model = getattr(env.unwrapped, "model", None)
+        if self.model is not None and model != self.model:
+            raise ValueError(f"{type(self).__name__} was built on another env config: its model is "
+                             f"{self.model!r}, the env's is {model!r}; build the agent from this env")
 
     def reset(self, seed: int | None = None) -> None:
         self.last_info = {}
@@ -69,21 +121,21 @@ class BaseAgent:
 
 
 class MPCAgent(BaseAgent):
-    """Receding-horizon planner over a ``model`` (see ``PedestrianCrossingModel``).
+    """Receding-horizon planner over a ``TrajectoryModel``.
 
     Keeps the plan ``U`` (horizon, m) between calls, shifted by one step as the next warm start, times
     each call into ``last_info["compute_time"]`` and clips the first control into the action box.
     """
 
+    Model = TrajectoryModel
+
     def __init__(self, model, action_space, observation_space, horizon: int):
-        super().__init__(action_space, observation_space)
+        super().__init__(action_space, observation_space, model)
         configure_jax()
-        self.model = model
         self.horizon = int(horizon)
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
         self._plan = np.zeros((self.horizon, model.action_dim), np.float32)
         self._rng = np.random.default_rng()
+        self._build()
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
@@ -95,12 +147,7 @@ class MPCAgent(BaseAgent):
         return np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
-        obs = np.asarray(observation, dtype=np.float32)
-        if obs.shape != self.observation_space.shape:
-            raise ValueError(f"observation must have shape {self.observation_space.shape}, got {obs.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("observation must be finite")
-        x, t = self.model.split_observation(obs)
+        x, t = self.model.split_observation(self.check_observation(observation))
         start = time.perf_counter()
         plan, diagnostics = self.plan(x, t, self.warm_start())
         plan = np.asarray(plan, np.float32)
@@ -109,30 +156,58 @@ class MPCAgent(BaseAgent):
             plan = self.warm_start()
         self._plan = plan
         self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
-        return np.clip(plan[0], self.action_space.low, self.action_space.high).astype(self.action_space.dtype)
+        return clip_action(plan[0], self.action_space)
 
     def plan(self, x: np.ndarray, t: float, warm_start: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Return the new control plan (horizon, m) and diagnostics for ``last_info``."""
         raise NotImplementedError
 
 
-class RandomAgent(BaseAgent):
-    """Uniform random actions from a seeded generator (a reference, not a planner)."""
+class BeliefAgent(BaseAgent):
+    """A planner on a belief env (``BeliefModel``): checks and splits the belief observation, seeds a
+    generator on ``reset``, times ``decide`` into ``last_info["compute_time"]`` and clips its action.
+    A non-finite decision is replaced by the zero action and reported as ``failed``."""
 
-    def __init__(self, action_space, observation_space):
-        super().__init__(action_space, observation_space)
+    Model = BeliefModel
+
+    def __init__(self, model, action_space, observation_space):
+        super().__init__(action_space, observation_space, model)
+        configure_jax()
         self._rng = np.random.default_rng()
-
-    @classmethod
-    def from_env(cls, env: gym.Env, **overrides: Any) -> RandomAgent:
-        if overrides:
-            raise ValueError(f"RandomAgent takes no settings, got {sorted(overrides)}")
-        return cls(env.action_space, env.observation_space)
+        self._build()
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
         self._rng = np.random.default_rng(seed)
 
     def act(self, observation, info=None) -> np.ndarray:
-        low, high = self.action_space.low, self.action_space.high
-        return self._rng.uniform(low, high).astype(self.action_space.dtype)
+        robot, belief, t = self.model.split_belief_observation(self.check_observation(observation))
+        start = time.perf_counter()
+        action, diagnostics = self.decide(robot, belief, t)
+        action = np.asarray(action, np.float64)
+        if not np.all(np.isfinite(action)):
+            action, diagnostics = np.zeros(self.action_space.shape), {**diagnostics, "failed": True}
+        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
+        return clip_action(action, self.action_space)
+
+    def decide(self, robot, belief, t: float) -> tuple[np.ndarray, dict[str, Any]]:
+        """The action for this belief and diagnostics for ``last_info``."""
+        raise NotImplementedError
+
+
+class RandomAgent(BaseAgent):
+    """Uniform random actions from a seeded generator (a reference, not a planner)."""
+
+    def __init__(self, model, action_space, observation_space):
+        super().__init__(action_space, observation_space)
+        self._rng = np.random.default_rng()
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._rng = np.random.default_rng(seed)
+
+    def act(self, observation, info=None) -> np.ndarray:
+        space = self.action_space
+        if isinstance(space, gym.spaces.Discrete):
+            return np.int64(space.start + self._rng.integers(space.n))
+        return self._rng.uniform(space.low, space.high).astype(space.dtype)

@@ -15,19 +15,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
+from cagefree.protocols import SampledNoiseModel
 from cagefree.agents.trajectory import rollout, trajectory_cost
+from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
-class PETSSettings:
-    horizon: int = 20
-    iterations: int = 5          # CEM iterations
-    num_sequences: int = 25      # control sequences per iteration
-    num_particles: int = 50      # noise trajectories per sequence
-    num_elite: int = 5
-    smoothing: float = 0.1       # α
-    init_std_fraction: float = 0.5  # initial std = fraction × (high − low)
+class PETSSettings(Validated):
+    horizon: int = param(20, ge=1, le=10_000)
+    iterations: int = param(5, ge=1, le=1000)            # CEM iterations
+    num_sequences: int = param(25, ge=2, le=100_000)     # control sequences per iteration
+    num_particles: int = param(50, ge=1, le=100_000)     # noise trajectories per sequence
+    num_elite: int = param(5, ge=2)
+    smoothing: float = param(0.1, ge=0, lt=1)            # α
+    init_std_fraction: float = param(0.5, gt=0)          # initial std = fraction × (high − low)
+
+    def check(self) -> None:
+        if self.num_elite > self.num_sequences:
+            raise ValueError(f"PETSSettings needs num_elite ({self.num_elite}) <= num_sequences "
+                             f"({self.num_sequences})")
 
 
 def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
@@ -70,14 +77,15 @@ class PETS(MPCAgent):
     """PETS baseline: executes the first control of the final CEM mean, replanning every step."""
 
     Settings = PETSSettings
+    Model = SampledNoiseModel
+    _compiled_attributes = ("_solve",)
 
     def __init__(self, model, action_space, observation_space, settings: PETSSettings | None = None):
         self.settings = settings or PETSSettings()
-        s = self.settings
-        if not (1 < s.num_elite <= s.num_sequences) or s.num_particles < 1 or s.iterations < 1:
-            raise ValueError("PETS needs 1 < num_elite <= num_sequences, num_particles >= 1, iterations >= 1")
-        super().__init__(model, action_space, observation_space, s.horizon)
-        self._solve = shared_jit(pets_plan, model, s)
+        super().__init__(model, action_space, observation_space, self.settings.horizon)
+
+    def _build(self) -> None:
+        self._solve = shared_jit(pets_plan, self.model, self.settings)
 
     def plan(self, x, t, warm_start):
         key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))

@@ -16,20 +16,21 @@ import numpy as np
 
 from cagefree.agents.base import MPCAgent
 from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
+from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
-class ILEQGSettings:
+class ILEQGSettings(Validated):
     """iLEQG settings (reference-code defaults; horizon 20 controls = the thesis' N = 19)."""
 
-    theta: float = 0.0            # risk sensitivity; 0 = iLQG
-    horizon: int = 20
-    max_iterations: int = 100
-    tolerance: float = 1e-2
-    mu_min: float = 1e-6
-    delta0: float = 2.0
-    eps_min: float = 1e-6
+    theta: float = param(0.0, ge=0)           # risk sensitivity; 0 = iLQG
+    horizon: int = param(20, ge=1, le=10_000)
+    max_iterations: int = param(100, ge=1, le=100_000)
+    tolerance: float = param(1e-2, gt=0)
+    mu_min: float = param(1e-6, gt=0)
+    delta0: float = param(2.0, gt=1)
+    eps_min: float = param(1e-6, gt=0, lt=1)
     psd_cost_hessian: bool = True   # see cagefree.agents.ileqg
     clip_controls: bool = True      # plan inside the env's action box
 
@@ -42,15 +43,20 @@ class ILEQGSettings:
 class RATiLQRSettings(ILEQGSettings):
     """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
 
-    kl_bound: float | None = None   # d; None = the env's configured KL estimate (``params.kl``)
-    num_samples: int = 10           # ms
-    num_elite: int = 3              # me
-    cem_iterations: int = 5         # M
-    mu_init: float = 1.0
-    sigma_init: float = 2.0
-    valid_fraction: float = 0.5     # λ: need max(me, λ·ms) valid samples
+    kl_bound: float | None = param(None, ge=0)  # d; required (agents.make takes it from configs/<scenario>.yaml)
+    num_samples: int = param(10, ge=1, le=10_000)   # ms
+    num_elite: int = param(3, ge=1)                 # me
+    cem_iterations: int = param(5, ge=1, le=1000)   # M
+    mu_init: float = param(1.0, gt=0)
+    sigma_init: float = param(2.0, gt=0)
+    valid_fraction: float = param(0.5, gt=0, le=1)  # λ: need max(me, λ·ms) valid samples
     use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
-    max_redraws: int = 20           # cap on redraws of a CEM batch
+    max_redraws: int = param(20, ge=1, le=1000)     # cap on redraws of a CEM batch
+
+    def check(self) -> None:
+        if self.num_elite > self.num_samples:
+            raise ValueError(f"RATiLQRSettings needs num_elite ({self.num_elite}) <= num_samples "
+                             f"({self.num_samples})")
 
 
 def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
@@ -72,10 +78,14 @@ class ILEQGAgent(MPCAgent):
 
     Settings = ILEQGSettings
 
+    _compiled_attributes = ("_solve", "_solve_batch")
+
     def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
         self.settings = settings or self.Settings()
         super().__init__(model, action_space, observation_space, self.settings.horizon)
-        static = (model, self.settings.options(), self.settings.clip_controls)
+
+    def _build(self) -> None:
+        static = (self.model, self.settings.options(), self.settings.clip_controls)
         self._solve = shared_jit(ileqg_model_solve, *static)
         self._solve_batch = shared_jit(ileqg_model_solve_batch, *static)
 
@@ -83,15 +93,16 @@ class ILEQGAgent(MPCAgent):
         """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after
         three failures) down to θ = 0, which is iLQG and cannot break down."""
         failures = 0
-        while True:
+        for _ in range(80):  # θ reaches 0 after at most 3 + log2(θ / 1e-6) + 1 retries
             sol = self._solve(x, U0, np.float32(theta), np.float32(t))
             if np.isfinite(float(sol.value)) or theta == 0.0:
-                return sol, theta, failures
+                break
             failures += 1
             if step > 0 and failures <= 3:
                 theta = max(0.0, theta - step)
             else:
                 theta = theta * 0.5 if theta > 1e-6 else 0.0
+        return sol, theta, failures
 
     def plan(self, x, t, warm_start):
         sol, theta, failures = self._final_solve(x, t, warm_start, float(self.settings.theta), 0.0)
@@ -106,11 +117,10 @@ class RATiLQR(ILEQGAgent):
     def __init__(self, model, action_space, observation_space, settings: RATiLQRSettings | None = None):
         super().__init__(model, action_space, observation_space, settings)
         s = self.settings
-        if s.num_elite < 1 or s.num_samples < s.num_elite:
-            raise ValueError("need 1 <= num_elite <= num_samples")
-        self.kl_bound = float(model.params.kl if s.kl_bound is None else s.kl_bound)
-        if not (np.isfinite(self.kl_bound) and self.kl_bound >= 0):
-            raise ValueError(f"kl_bound must be finite and >= 0, got {self.kl_bound}")
+        if s.kl_bound is None:
+            raise ValueError("RAT iLQR needs kl_bound (d, the KL bound it is robust to); agents.make takes it "
+                             "from configs/<scenario>.yaml, RATiLQR(...) needs RATiLQRSettings(kl_bound=...)")
+        self.kl_bound = float(s.kl_bound)
         self._cem_init = (s.mu_init, s.sigma_init)
 
     def reset(self, seed: int | None = None) -> None:
@@ -118,12 +128,16 @@ class RATiLQR(ILEQGAgent):
         self._cem_init = (self.settings.mu_init, self.settings.sigma_init)
 
     def _draw(self, mu: float, sigma: float) -> np.ndarray:
-        """ms samples of θ ~ N(μ, σ²), rejecting θ <= 0."""
+        """ms samples of θ ~ N(μ, σ²), rejecting θ <= 0 (at most 100 rounds; then μ fills the rest)."""
+        n = self.settings.num_samples
         out = np.empty(0)
-        while out.size < self.settings.num_samples:
-            draw = self._rng.normal(mu, sigma, 4 * self.settings.num_samples)
+        for _ in range(100):
+            draw = self._rng.normal(mu, sigma, 4 * n)
             out = np.concatenate([out, draw[draw > 0]])
-        return out[: self.settings.num_samples].astype(np.float32)
+            if out.size >= n:
+                break
+        out = np.concatenate([out, np.full(max(0, n - out.size), max(mu, 1e-6))])
+        return out[:n].astype(np.float32)
 
     def plan(self, x, t, warm_start):
         s = self.settings

@@ -1,156 +1,136 @@
-"""SACBP (thesis Algorithm 3.1): sequential action control in belief space, and the greedy baseline.
+"""SACBP (thesis Algorithm 3.1): sequential action control in belief space.
 
 SACBP keeps a control schedule over the horizon (``horizon`` s on a ``dtc`` grid, zero nominal), and at
 each call: samples ``num_samples`` observation sequences from the belief along the nominal (forward pass),
 differentiates each sample's cost with its sampled observations held fixed (the adjoint, by reverse-mode
-autodiff of the filter updates), and inserts the SAC perturbation (``cagefree.agents.sac``) whose time τ is
-searched in ``(t0 + tcalc + ε, t0 + tcalc + dto]``. The env executes one constant action per step: the mean
-of the schedule over the step, then the schedule shifts by one step with zeros appended.
+autodiff of the robot motion and the filter updates), and inserts the SAC perturbation
+(``cagefree.agents.sac``) whose time τ is searched in ``(t0 + tcalc + ε, t0 + tcalc + dto]``. The env executes
+one constant action per step: the mean of the schedule over the step, then the schedule shifts by one step
+with zeros appended.
 
-The model protocol (``TargetTrackingModel``): ``split_belief_observation``, ``belief_predict``,
-``belief_update(belief, p, y)``, ``sample_observation(predicted, p, z)``, ``terminal_cost(belief)``,
-``control_cost_diag``, ``action_low/high`` and ``params.dto``, ``params.dtc``; the controlled state is a
-single integrator ``p⁺ = p + u·dtc``.
+The model is any ``cagefree.protocols.BeliefModel``: the robot's motion, the observation noise shape and the
+costs come from it. The cost of a schedule U (T, m) is Σ ½uᵀCu·dtc + information_cost(b_T).
 """
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents import sac
-from cagefree.agents.base import BaseAgent
-from cagefree.jax_setup import configure_jax, shared_jit
+from cagefree.agents.base import BeliefAgent
+from cagefree.config import Validated, param
+from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
-class SACBPSettings:
-    horizon: float = 2.0        # s
-    num_samples: int = 10       # N Monte Carlo observation sequences
-    epsilon: float = 0.16       # s, perturbation duration
-    tcalc: float = 0.15         # s, computation time budget assumed by the τ window
+class SACBPSettings(Validated):
+    horizon: float = param(2.0, gt=0)            # s
+    num_samples: int = param(10, ge=1)           # N Monte Carlo observation sequences
+    epsilon: float = param(0.16, gt=0)           # s, perturbation duration
+    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window
+
+    def check(self) -> None:
+        if self.epsilon > self.horizon or self.tcalc >= self.horizon:
+            raise ValueError(f"SACBPSettings needs epsilon <= horizon and tcalc < horizon, got epsilon="
+                             f"{self.epsilon}, tcalc={self.tcalc}, horizon={self.horizon}")
 
 
-def _steps(x: float, dtc: float) -> int:
-    return int(round(x / dtc))
+def steps(seconds: float, dtc: float) -> int:
+    """Number of dtc cells in ``seconds``."""
+    return int(round(seconds / dtc))
 
 
-def belief_cost(model, p0, belief0, U, ys):
-    """Cost of schedule U (T, 2) with the observations ys (n_updates, K) held fixed: Σ½uᵀCu u·dtc + h(b_T)."""
-    dtc = model.params.dtc
-    per = _steps(model.params.dto, dtc)
-    positions = p0 + jnp.cumsum(U, axis=0)[per - 1::per] * dtc  # robot at each update time
+def update_states(model, r0, U):
+    """Robot states at the observation times along U (T, m): (T // per, d), per = dto / dtc cells."""
+    dtc = model.dtc
+
+    def cell(r, u):
+        r = model.robot_motion(r, u, dtc)
+        return r, r
+
+    _, rs = jax.lax.scan(cell, r0, U)
+    per = steps(model.dto, dtc)
+    return rs[per - 1::per]
+
+
+def belief_cost(model, r0, belief0, U, ys):
+    """Cost of schedule U (T, m) with the observations ys (n_updates, ...) held fixed."""
 
     def update(b, inp):
-        p, y = inp
-        return model.belief_update(model.belief_predict(b), p, y), None
+        r, y = inp
+        return model.belief_update(model.belief_predict(b), r, y), None
 
-    b, _ = jax.lax.scan(update, belief0, (positions, ys))
-    return jnp.sum(0.5 * model.control_cost_diag * U**2) * dtc + model.terminal_cost(b)
+    b, _ = jax.lax.scan(update, belief0, (update_states(model, r0, U), ys))
+    return jnp.sum(0.5 * model.control_cost_diag * U**2) * model.dtc + model.information_cost(b)
 
 
-def sample_observations(model, p0, belief0, U, z):
-    """One sampled observation sequence along U: z (n_updates, K, 2) standard normal -> ys (n_updates, K)."""
-    dtc = model.params.dtc
-    per = _steps(model.params.dto, dtc)
-    positions = p0 + jnp.cumsum(U, axis=0)[per - 1::per] * dtc
+def sample_observations(model, r0, belief0, U, z):
+    """One sampled observation sequence along U: z (n_updates, *observation_noise_shape) ~ N(0, I)."""
 
     def step(b, inp):
-        p, zk = inp
+        r, zk = inp
         pred = model.belief_predict(b)
-        y = model.sample_observation(pred, p, zk)
-        return model.belief_update(pred, p, y), y
+        y = model.sample_observation(pred, r, zk)
+        return model.belief_update(pred, r, y), y
 
-    _, ys = jax.lax.scan(step, belief0, (positions, z))
+    _, ys = jax.lax.scan(step, belief0, (update_states(model, r0, U), z))
     return ys
 
 
-def sacbp_step(model, settings: SACBPSettings, p0, belief0, U, z):
-    """One SACBP update: U (T, 2), z (N, n_updates, K, 2) -> (new U, Perturbation, expected cost)."""
-    dtc = model.params.dtc
-    ys = jax.vmap(lambda zj: sample_observations(model, p0, belief0, U, zj))(z)
-    costs, grads = jax.vmap(jax.value_and_grad(lambda U_, y: belief_cost(model, p0, belief0, U_, y)),
+def sacbp_step(model, settings: SACBPSettings, r0, belief0, U, z):
+    """One SACBP update: U (T, m), z (N, n_updates, ...) -> (new U, Perturbation, expected cost)."""
+    dtc = model.dtc
+    ys = jax.vmap(lambda zj: sample_observations(model, r0, belief0, U, zj))(z)
+    costs, grads = jax.vmap(jax.value_and_grad(lambda U_, y: belief_cost(model, r0, belief0, U_, y)),
                             in_axes=(None, 0))(U, ys)
-    rho = grads / dtc - model.control_cost_diag * U          # (N, T, 2): ρ_p just after each grid step
-    T = U.shape[0]
-    t = dtc * jnp.arange(1, T + 1)                            # τ of index k is the end of cell k
+    rho = grads / dtc - model.control_cost_diag * U          # (N, T, m): H(x)ᵀρ just after each grid step
+    t = dtc * jnp.arange(1, U.shape[0] + 1)                  # τ of index k is the end of cell k
     lo = settings.tcalc + settings.epsilon
-    hi = settings.tcalc + model.params.dto
+    hi = settings.tcalc + model.dto
     window = (t > lo + 1e-9) & (t <= hi + 1e-9)
     weights = jnp.full(z.shape[0], 1.0 / z.shape[0])
     pert = sac.optimal_perturbation(rho, weights, U, model.control_cost_diag, jnp.asarray(model.action_low),
                                     jnp.asarray(model.action_high), window)
-    U_new = sac.insert(U, pert, _steps(settings.epsilon, dtc))
+    U_new = sac.insert(U, pert, steps(settings.epsilon, dtc))
     return U_new, pert, jnp.mean(costs)
 
 
-class SACBP(BaseAgent):
-    """SACBP on a belief env (``cagefree/RangeOnlyTrackingBelief-v0``): reads the belief observation only."""
+class SACBP(BeliefAgent):
+    """SACBP on a belief env (e.g. ``cagefree/RangeOnlyTrackingBelief-v0``): reads the belief observation only."""
 
     Settings = SACBPSettings
+    _compiled_attributes = ("_plan",)
 
     def __init__(self, model, action_space, observation_space, settings: SACBPSettings | None = None):
-        super().__init__(action_space, observation_space)
-        configure_jax()
-        self.model = model
         self.settings = s = settings or SACBPSettings()
-        p = model.params
-        self._T = _steps(s.horizon, p.dtc)
-        self._per = _steps(p.dto, p.dtc)
-        if self._T % self._per or s.num_samples < 1 or not (0 < s.epsilon <= s.horizon):
-            raise ValueError("horizon must be a multiple of dto, num_samples >= 1, 0 < epsilon <= horizon")
-        self._plan = shared_jit(sacbp_step, model, s)
+        super().__init__(model, action_space, observation_space)
+        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dto, model.dtc)
+        if self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dto:
+            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a multiple of dto ({model.dto} s) and "
+                             f"dtc ({model.dtc} s) <= epsilon ({s.epsilon} s) < dto")
         self.reset()
+
+    def _build(self) -> None:
+        self._plan = shared_jit(sacbp_step, self.model, self.settings)
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
-        self._rng = np.random.default_rng(seed)
-        self._schedule = np.zeros((self._T, 2), np.float32)
+        self._schedule = np.zeros((self._T, *self.action_space.shape), np.float32)
 
-    def act(self, observation, info=None) -> np.ndarray:
-        p0, belief, _ = self.model.split_belief_observation(observation)
-        start = time.perf_counter()
-        K = self.model.num_targets
-        z = self._rng.standard_normal((self.settings.num_samples, self._T // self._per, K, 2)).astype(np.float32)
-        U, pert, cost = self._plan(p0, belief, self._schedule, z)
+    def decide(self, robot, belief, t) -> tuple[np.ndarray, dict[str, Any]]:
+        shape = (self.settings.num_samples, self._T // self._per, *self.model.observation_noise_shape)
+        z = self._rng.standard_normal(shape).astype(np.float32)
+        U, pert, cost = self._plan(robot, belief, self._schedule, z)
         U = np.asarray(U)
-        action = U[: self._per].mean(axis=0)
-        self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, 2), np.float32)])
-        dtc = self.model.params.dtc
-        self.last_info = {"compute_time": time.perf_counter() - start, "tau": float((int(pert.tau_index) + 1) * dtc),
-                          "perturbation_duration": self.settings.epsilon, "score": float(pert.score),
-                          "expected_cost": float(cost), "inserted": bool(float(pert.score) < 0)}
-        return np.clip(action, self.action_space.low, self.action_space.high).astype(np.float32)
+        self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, *U.shape[1:]), np.float32)])
+        score = float(pert.score)
+        return U[: self._per].mean(axis=0), {
+            "tau": float((int(pert.tau_index) + 1) * self.model.dtc), "perturbation_duration": self.settings.epsilon,
+            "score": score, "expected_cost": float(cost), "inserted": bool(score < 0)}
 
 
-def greedy_direction(model, p, belief):
-    """Gradient of h after one predict + UKF update w.r.t. the robot position (dummy y = 0: the covariance
-    update does not depend on y)."""
-    K = model.num_targets
-
-    def h_after(p_):
-        return model.terminal_cost(model.belief_update(model.belief_predict(belief), p_, jnp.zeros(K)))
-
-    return jax.grad(h_after)(p)
-
-
-class Greedy(BaseAgent):
-    """The greedy baseline: a unit-norm (1 m/s) step down the gradient of h after one UKF update."""
-
-    def __init__(self, model, action_space, observation_space):
-        super().__init__(action_space, observation_space)
-        configure_jax()
-        self.model = model
-        self._grad = shared_jit(greedy_direction, model)
-
-    def act(self, observation, info=None) -> np.ndarray:
-        p, belief, _ = self.model.split_belief_observation(observation)
-        start = time.perf_counter()
-        g = np.asarray(self._grad(p, belief), np.float64)
-        u = -g / (math.hypot(*g) + 1e-10)
-        self.last_info = {"compute_time": time.perf_counter() - start}
-        return np.clip(u, self.action_space.low, self.action_space.high).astype(np.float32)
+__all__ = ["SACBP", "SACBPSettings", "sacbp_step", "belief_cost", "sample_observations"]

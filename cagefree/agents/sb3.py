@@ -4,24 +4,31 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
+from cagefree.actions import clip_action
 from cagefree.agents.base import BaseAgent
 
-ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
+ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg", "dqn")
 
 
 class SB3Agent(BaseAgent):
-    """Wraps an SB3 model (``model.predict``); deterministic actions unless ``deterministic=False``."""
+    """Wraps an SB3 model (``policy.predict``); deterministic actions unless ``deterministic=False``.
 
-    def __init__(self, model, deterministic: bool = True):
-        super().__init__(model.action_space, model.observation_space)
-        self.model = model
+    ``policy`` is the SB3 algorithm object (``PPO``, ``SAC``, ...); pickling the agent pickles it.
+    """
+
+    def __init__(self, policy, deterministic: bool = True):
+        super().__init__(policy.action_space, policy.observation_space)
+        self.policy = policy
         self.deterministic = deterministic
 
     @classmethod
-    def load(cls, path: str | Path, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
-        """Load a saved model (``.zip``); ``algo`` is guessed from the file name when not given."""
+    def load(cls, path: str | Path, algo: str | None = None, deterministic: bool = True,
+             env: gym.Env | None = None) -> SB3Agent:
+        """Load a saved model (``.zip``); ``algo`` is guessed from the file name when not given. With ``env``,
+        a model trained on other observation or action spaces raises ValueError."""
         import stable_baselines3 as sb3
 
         path = Path(path)
@@ -30,9 +37,13 @@ class SB3Agent(BaseAgent):
         algo = (algo or next((a for a in ALGORITHMS if a in path.stem.lower()), "")).lower()
         if algo not in ALGORITHMS:
             raise ValueError(f"cannot tell the SB3 algorithm of {path}; pass algo= one of {ALGORITHMS}")
-        return cls(getattr(sb3, algo.upper()).load(path, device="cpu"), deterministic)
+        agent = cls(getattr(sb3, algo.upper()).load(path, device="cpu"), deterministic)
+        if env is not None:
+            agent.check_compatible(env)
+        return agent
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
-        action, _ = self.model.predict(np.asarray(observation, np.float32), deterministic=self.deterministic)
+        obs = self.check_observation(observation)
+        action, _ = self.policy.predict(obs, deterministic=self.deterministic)
         self.last_info: dict[str, Any] = {}
-        return np.clip(action, self.action_space.low, self.action_space.high)
+        return clip_action(action, self.action_space)

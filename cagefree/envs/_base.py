@@ -1,46 +1,84 @@
-"""Shared input checks for the envs."""
+"""What the cagefree envs share: config validation, the episode guard (no step before reset or after the
+end), top-down rendering and pickling."""
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
-import numpy as np
-from gymnasium import spaces
+
+from cagefree.config import merge_config
 
 
-def check_action(action, space: spaces.Box) -> np.ndarray:
-    """Validate a Box action and clip it into the box.
+class CagefreeEnv(gym.Env):
+    """Base of the scenario envs.
 
-    Raises:
-        ValueError: wrong shape or a non-finite entry (the env is left unchanged).
+    Subclasses set ``metadata``, ``config_name`` (their ``configs/<name>.yaml``) and ``episode_metrics``
+    (row name -> (info key, reduction), see ``cagefree.evaluation``), call ``_setup(params, config,
+    render_mode)`` first in ``__init__``, ``_begin_episode()`` in ``reset`` and ``_check_step()`` at the start
+    of ``step``, ``_end_episode()`` when the episode terminates or truncates; they provide ``dt`` (seconds per
+    step) and ``_draw(renderer, belief)``.
     """
-    a = np.asarray(action, dtype=np.float64)
-    if a.shape != space.shape:
-        raise ValueError(f"action must have shape {space.shape} (got shape {np.shape(action)})")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite, got {a.tolist()}")
-    return np.minimum(np.maximum(a, space.low), space.high)
 
-
-class TopDownRendering:
-    """Mixin for the 2-D envs: ``_frame(world, started)`` returns a cleared ``TopDownRenderer`` (created on
-    first use; None without a render_mode) and ``close`` releases it. Needs ``render_mode``, ``metadata``."""
-
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    config_name: str = ""
+    episode_metrics: dict[str, tuple[str, str]] = {}
+    world: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)  # rendered area (xmin, xmax, ymin, ymax), m
     _renderer = None
+    _status = "new"  # "new" (never reset), "running", "ended"
 
-    def _frame(self, world: tuple[float, float, float, float], started: bool):
+    def _setup(self, default_params, config, render_mode: str | None):
+        """Validate ``config`` into the params dataclass and ``render_mode``; returns the params."""
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.params = merge_config(default_params, config)
+        return self.params
+
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        raise NotImplementedError
+
+    def _begin_episode(self) -> None:
+        self._status = "running"
+
+    def _end_episode(self) -> None:
+        self._status = "ended"
+
+    def _check_step(self) -> None:
+        if self._status == "new":
+            raise RuntimeError("call reset() before step()")
+        if self._status == "ended":
+            raise RuntimeError("the episode has ended (terminated or truncated); call reset() before step()")
+
+    # -- rendering -------------------------------------------------------------------------------
+    def render(self):
+        return self.render_belief(None)
+
+    def render_belief(self, belief):
+        """Render the frame with a belief drawn over it (``BeliefWrapper.render`` calls this); None: the
+        plain frame. Returns (H, W, 3) uint8 for ``rgb_array``."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make")
             return None
-        if not started:
+        if self._status == "new":
             raise RuntimeError("call reset() before render()")
         from cagefree.envs.rendering import TopDownRenderer
 
         if self._renderer is None:
-            self._renderer = TopDownRenderer(world=world, human=self.render_mode == "human",
+            self._renderer = TopDownRenderer(world=self.world, human=self.render_mode == "human",
                                              fps=self.metadata["render_fps"])
         self._renderer.clear()
-        return self._renderer
+        self._draw(self._renderer, belief)
+        return self._renderer.show()
+
+    def _draw(self, renderer, belief) -> None:
+        raise NotImplementedError
 
     def close(self):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_renderer"}

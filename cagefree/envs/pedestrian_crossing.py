@@ -5,7 +5,7 @@ Action (2,) float32: ``(a, b)``, acceleration in [−3, 3] m/s² and turn rate i
 the box are clipped to it, non-finite or wrongly shaped actions raise ``ValueError``.
 Reward: minus the stage cost of ``cagefree.models.pedestrian_crossing`` (the planners' objective), plus
 minus the terminal cost on the last step. Episodes are truncated after ``max_steps`` (80 = 8 s); collisions
-do not end them unless ``terminate_on_collision``.
+do not end them unless ``terminate_on_collision``. Stepping after the end raises until ``reset``.
 
 The true pedestrian noise is the Gaussian mixture of ``config["kl"]`` (presets 0, 1.34, 7.78, 32.02);
 planners see the Gaussian model via ``env.unwrapped.model``.
@@ -18,29 +18,25 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cagefree.config import merge_config
-from cagefree.envs._base import TopDownRendering, check_action
+from cagefree.actions import check_action
+from cagefree.envs._base import CagefreeEnv
 from cagefree.models import _scalar as sx
 from cagefree.models import pedestrian_crossing as pc
 
 
-class PedestrianCrossingEnv(TopDownRendering, gym.Env):
+class PedestrianCrossingEnv(CagefreeEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     config_name = "pedestrian_crossing"  # configs/pedestrian_crossing.yaml holds the agents' settings
     episode_metrics = {"collision": ("cost", "any"), "min_separation": ("min_separation", "min"),
                        "tracking_error": ("tracking_error", "mean")}  # row name: (info key, reduction)
+    world = (-1.0, 9.0, -5.0, 5.0)
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
-        self.params = merge_config(pc.PedestrianCrossingParams(), config)
-        self.model = pc.PedestrianCrossingModel(self.params)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.render_mode = render_mode
-        p = self.params
+        p = self._setup(pc.PedestrianCrossingParams(), config, render_mode)
+        self.model = pc.PedestrianCrossingModel(p)
         self.action_space = spaces.Box(np.asarray(p.action_low, np.float32), np.asarray(p.action_high, np.float32))
         t_end = p.max_steps * p.dt
         high = np.array([np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, t_end], np.float32)
@@ -48,7 +44,11 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         low[6] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._offset_ratio = self.model.offset_ratio
-        self._state: np.ndarray | None = None
+
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return self.params.dt
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -65,11 +65,11 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         self._step = 0
         self._min_separation = float(pc.separation(self._state, p, sx))
         self._trajectory = [self._state.copy()]
+        self._begin_episode()
         return self._obs(), {"state": self._state.copy(), "min_separation": self._min_separation}
 
     def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
+        self._check_step()
         u = check_action(action, self.action_space)
         p = self.params
         t = self._step * p.dt
@@ -87,6 +87,7 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         truncated = self._step >= p.max_steps
         if truncated or terminated:
             cost += float(pc.terminal_cost(x_next, t_next, p, sx))
+            self._end_episode()
         info = {"cost": float(collided), "separation": sep, "min_separation": self._min_separation,
                 "tracking_error": float(pc.tracking_error(x_next, t_next, p, sx)), "state": x_next}
         if terminated or truncated:
@@ -102,10 +103,7 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         return obs
 
     # -- rendering -------------------------------------------------------------------------------
-    def render(self):
-        r = self._frame((-1.0, 9.0, -5.0, 5.0), self._state is not None)
-        if r is None:
-            return None
+    def _draw(self, r, belief) -> None:
         p = self.params
         r.line((-1.0, 0.0), (9.0, 0.0), (160, 160, 160), 2)          # reference line
         traj = np.asarray(self._trajectory)
@@ -115,4 +113,3 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         r.disc(x[:2], p.radius, (40, 90, 200))
         r.heading(x[:2], x[3], 2 * p.radius, (10, 30, 90))
         r.disc(x[4:6], p.radius, (200, 70, 40))
-        return r.show()

@@ -3,8 +3,10 @@
 Observation (2 + K + 1,) float32: robot position ``p`` (m), the ranges ``d_1 … d_K`` (m) measured at the end
 of the step, and ``t`` (s). Action (2,) float32: velocity in [−2, 2]² m/s, held for one step of dto = 0.2 s;
 actions outside the box are clipped, non-finite or wrongly shaped ones raise ``ValueError``.
-Reward: −½uᵀCu u·dto (the control part of the belief-space reward; the information part needs a belief, see
-``cagefree/RangeOnlyTrackingBelief-v0``). Episodes are truncated after ``max_steps`` (1000 = 200 s).
+Reward: −½uᵀCu u·dto only, the control part of the belief-space reward: the information part needs a
+belief, so RL on this id learns nothing about tracking — use ``cagefree/RangeOnlyTrackingBelief-v0``, whose
+reward is −(½uᵀCu u·dto + h(b⁺) − h(b)) (``cagefree.models.target_tracking.belief_reward``). Episodes are
+truncated after ``max_steps`` (1000 = 200 s); stepping after that raises until ``reset``.
 
 Targets start from a fixed layout (``layout_seed``, as in the authors' runs) unless ``randomize_layout``; the
 reset seed drives the target motion and the sensor noise (separate streams). The Brownian increments over one
@@ -16,31 +18,27 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cagefree.config import merge_config
-from cagefree.envs._base import TopDownRendering, check_action
+from cagefree.actions import check_action
+from cagefree.envs._base import CagefreeEnv
 from cagefree.models import target_tracking as tt
 
 
-class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
+class RangeOnlyTrackingEnv(CagefreeEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
     config_name = "target_tracking"
-    episode_metrics = {"worst_entropy_final": ("worst_entropy", "final"),  # belief ids report worst_entropy
-                       "worst_entropy_t50": ("worst_entropy", "at:250"),
-                       "worst_entropy_t100": ("worst_entropy", "at:500"),
-                       "worst_entropy_t150": ("worst_entropy", "at:750"),
+    episode_metrics = {"worst_entropy_final": ("worst_entropy", "final"),  # the belief id reports worst_entropy
+                       "worst_entropy_t50": ("worst_entropy", "at:50s"),
+                       "worst_entropy_t100": ("worst_entropy", "at:100s"),
+                       "worst_entropy_t150": ("worst_entropy", "at:150s"),
                        "worst_entropy_curve": ("worst_entropy", "curve")}
+    world = (-5.0, 35.0, -5.0, 35.0)
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
-        self.params = merge_config(tt.TargetTrackingParams(), config)
-        self.model = tt.TargetTrackingModel(self.params)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.render_mode = render_mode
-        p = self.params
+        p = self._setup(tt.TargetTrackingParams(), config, render_mode)
+        self.model = tt.TargetTrackingModel(p)
         K = p.num_targets
         self.action_space = spaces.Box(-p.u_max, p.u_max, (2,), np.float32)
         high = np.full(2 + K + 1, np.inf, np.float32)
@@ -48,14 +46,11 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
         high[-1] = p.max_steps * p.dto
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._layout = p.layout(np.random.default_rng(p.layout_seed))
-        self._robot: np.ndarray | None = None
-        self.belief = None  # set by BeliefWrapper for rendering error ellipses
 
-    def make_filter(self):
-        """The scenario's belief filter (used by ``BeliefWrapper`` and the belief-space planners)."""
-        from cagefree.wrappers.tracking_filter import TrackingFilter
-
-        return TrackingFilter(self.model)
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return self.params.dto
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -68,14 +63,14 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
         self._step = 0
         self._ranges = np.zeros(p.num_targets)  # no measurement at t = 0
         self._paths = [(self._robot.copy(), self._targets.copy())]
+        self._begin_episode()
         return self._obs(), {"state": self._state(), "cost": 0.0}
 
     def step(self, action):
-        if self._robot is None:
-            raise RuntimeError("call reset() before step()")
+        self._check_step()
         u = check_action(action, self.action_space)
         p = self.params
-        self._robot = self._robot + u * p.dto
+        self._robot = tt.robot_motion(self._robot, u, p.dto)
         self._targets = self._targets + np.sqrt(p.target_diffusion * p.dto) * self._motion_rng.standard_normal(
             self._targets.shape)
         r = tt.noise_variance(self._robot, self._targets, p, np)
@@ -83,8 +78,10 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
         self._ranges = tt.measure(self._robot, self._targets, v, np)
         self._step += 1
         self._paths.append((self._robot.copy(), self._targets.copy()))
-        reward = -0.5 * p.control_cost * float(u @ u) * p.dto
+        reward = -float(tt.control_cost(u, p, np)) * p.dto
         truncated = self._step >= p.max_steps
+        if truncated:
+            self._end_episode()
         if self.render_mode == "human":
             self.render()
         return self._obs(), reward, False, truncated, {"state": self._state(), "cost": 0.0}
@@ -95,16 +92,13 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
     def _obs(self) -> np.ndarray:
         return np.concatenate([self._robot, self._ranges, [self._step * self.params.dto]]).astype(np.float32)
 
-    def render(self):
-        r = self._frame((-5.0, 35.0, -5.0, 35.0), self._robot is not None)
-        if r is None:
-            return None
+    def _draw(self, r, belief) -> None:
+        """Robot path, true targets and, given a belief, the 99% error ellipses of its targets."""
         robots = np.array([rp for rp, _ in self._paths])
         r.polyline(robots, (40, 90, 200), 2)
         for q in self._targets:
             r.disc(q, 0.3, (200, 70, 40))
-        if self.belief is not None:  # 99% error ellipses of the filter
-            for mean, cov in zip(np.asarray(self.belief.mean), np.asarray(self.belief.cov)):
+        if belief is not None:
+            for mean, cov in zip(np.asarray(belief.mean), np.asarray(belief.cov)):
                 r.ellipse(mean, cov, 9.21, (30, 150, 60))
         r.disc(self._robot, 0.5, (40, 90, 200))
-        return r.show()

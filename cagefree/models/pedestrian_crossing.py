@@ -10,7 +10,7 @@ horizon (``kl_horizon`` = 20 steps) equals ``kl``. ``kl = 0`` makes truth = mode
 """
 from __future__ import annotations
 
-import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -20,47 +20,40 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-KL_PRESETS = (0.0, 1.34, 7.78, 32.02)
-
+from cagefree.config import Validated, param
 
 @dataclass(frozen=True)
-class PedestrianCrossingParams:
+class PedestrianCrossingParams(Validated):
     """Scenario settings; defaults are the thesis' values or the spec's documented choices."""
 
-    dt: float = 0.1                                   # s, Euler step
-    max_steps: int = 80                               # episode length (8 s), then truncated
-    kl: float = 32.02                                 # KL(true || model) of the noise over kl_horizon steps
-    kl_horizon: int = 20                              # N + 1 noise steps the KL bound refers to
+    dt: float = param(0.1, gt=0, le=10)                 # s, Euler step
+    max_steps: int = param(80, ge=1, le=10**6)          # episode length (8 s), then truncated
+    kl: float = param(32.02, ge=0)                      # KL(true || model) of the noise over kl_horizon steps
+    kl_horizon: int = param(20, ge=1)                   # N + 1 noise steps the KL bound refers to
     terminate_on_collision: bool = False
-    action_low: tuple[float, float] = (-3.0, -2.0)    # (m/s², rad/s)
+    action_low: tuple[float, float] = (-3.0, -2.0)      # (m/s², rad/s)
     action_high: tuple[float, float] = (3.0, 2.0)
     robot_start: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0)  # rx, ry, v, heading
     pedestrian_start_low: tuple[float, float] = (3.5, -4.5)                # px0, py0 ~ U[low, high]
     pedestrian_start_high: tuple[float, float] = (4.5, -3.5)
     pedestrian_velocity: tuple[float, float] = (0.0, 1.0)                  # m/s, nominal
     reference_speed: float = 1.0                                           # r(t) = (speed·t, 0)
-    noise_variance: tuple[float, ...] = (1e-10, 1e-10, 1e-3, 1e-4, 2e-2, 2e-2)  # W / dt
-    tracking_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)  # Q on (ex, ey, ev, eθ)
-    control_weights: tuple[float, float] = (0.1, 0.1)                           # R on (a, b)
-    collision_weight: float = 10.0        # c_coll = weight / (scale·dist + offset)^power (eq. 5.34)
-    collision_scale: float = 0.2
-    collision_offset: float = 0.9
-    collision_power: float = 10.0
-    radius: float = 0.25                  # m, both agents are discs
+    noise_variance: tuple[float, ...] = param((1e-10, 1e-10, 1e-3, 1e-4, 2e-2, 2e-2), gt=0, length=6)  # W / dt
+    tracking_weights: tuple[float, float, float, float] = param((1.0, 1.0, 1.0, 1.0), ge=0)  # Q on (ex, ey, ev, eθ)
+    control_weights: tuple[float, float] = param((0.1, 0.1), gt=0)                           # R on (a, b)
+    collision_weight: float = param(10.0, ge=0)  # c_coll = weight / (scale·dist + offset)^power (eq. 5.34)
+    collision_scale: float = param(0.2, gt=0)
+    collision_offset: float = param(0.9, gt=0)
+    collision_power: float = param(10.0, gt=0)
+    radius: float = param(0.25, gt=0)            # m, both agents are discs
 
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, list):
-                object.__setattr__(self, f.name, tuple(float(v) for v in value))
-        if not (math.isfinite(self.kl) and self.kl >= 0):
-            raise ValueError(f"kl must be a finite number >= 0, got {self.kl}")
-        if self.dt <= 0 or self.max_steps < 1 or self.kl_horizon < 1:
-            raise ValueError("dt must be > 0, max_steps and kl_horizon >= 1")
-        if len(self.noise_variance) != 6 or min(self.noise_variance) <= 0:
-            raise ValueError("noise_variance must hold 6 positive variances (per second)")
+    def check(self) -> None:
         if any(lo >= hi for lo, hi in zip(self.action_low, self.action_high)):
-            raise ValueError("action_low must be below action_high component-wise")
+            raise ValueError(f"action_low {self.action_low} must be below action_high {self.action_high} "
+                             f"component-wise")
+        if any(lo > hi for lo, hi in zip(self.pedestrian_start_low, self.pedestrian_start_high)):
+            raise ValueError(f"pedestrian_start_low {self.pedestrian_start_low} must not exceed "
+                             f"pedestrian_start_high {self.pedestrian_start_high}")
 
     @property
     def noise_cov_diag(self) -> np.ndarray:
@@ -87,11 +80,10 @@ def dynamics(x, u, params: PedestrianCrossingParams, xp: Any = jnp):
                      th + b * dt, px + vx * dt, py + vy * dt], axis=-1)
 
 
-def reference(t, params: PedestrianCrossingParams, xp: Any = jnp):
-    """Target robot state (rx, ry, v, heading) at time t (s): shape (..., 4)."""
-    t = xp.asarray(t)
+def reference(t, params: PedestrianCrossingParams):
+    """Target robot state (rx, ry, v, heading) at time t (s): (speed·t, 0, speed, 0); any array namespace."""
     s = params.reference_speed
-    return xp.stack([s * t, 0.0 * t, 0.0 * t + s, 0.0 * t], axis=-1)
+    return s * t, 0.0, s, 0.0
 
 
 def distance(x, xp: Any = jnp):
@@ -108,7 +100,8 @@ def separation(x, params: PedestrianCrossingParams, xp: Any = jnp):
 def tracking_error(x, t, params: PedestrianCrossingParams, xp: Any = jnp):
     """Position error ‖(rx, ry) − r(t)‖ (m)."""
     rx, ry = _unstack(x, xp)[:2]
-    return xp.sqrt((rx - params.reference_speed * t) ** 2 + ry**2)
+    ref_x, ref_y = reference(t, params)[:2]
+    return xp.sqrt((rx - ref_x) ** 2 + (ry - ref_y) ** 2)
 
 
 def collision_cost(x, params: PedestrianCrossingParams, xp: Any = jnp):
@@ -118,11 +111,10 @@ def collision_cost(x, params: PedestrianCrossingParams, xp: Any = jnp):
 
 
 def _tracking_cost(x, t, params, xp):
-    """½ eᵀQe with e = (rx − s·t, ry, v − s, heading): the deviation from ``reference``."""
-    s = params.reference_speed
-    qx, qy, qv, qh = params.tracking_weights
-    rx, ry, v, th = _unstack(x, xp)[:4]
-    return 0.5 * (qx * (rx - s * t) ** 2 + qy * ry**2 + qv * (v - s) ** 2 + qh * th**2)
+    """½ eᵀQe with e = (rx, ry, v, heading) − reference(t)."""
+    q = params.tracking_weights
+    e = [xi - ri for xi, ri in zip(_unstack(x, xp)[:4], reference(t, params))]
+    return 0.5 * (q[0] * e[0] ** 2 + q[1] * e[1] ** 2 + q[2] * e[2] ** 2 + q[3] * e[3] ** 2)
 
 
 def stage_cost(x, u, t, params: PedestrianCrossingParams, xp: Any = jnp):
@@ -157,15 +149,19 @@ def mixture_kl_per_step(offset_ratio: float) -> float:
     return float(-0.5 * a * a + np.sum(weights * _log_cosh(a * (nodes + a))) / math.sqrt(2 * math.pi))
 
 
+@functools.lru_cache(maxsize=256)
 def solve_mixture_offset(kl: float, kl_horizon: int = 20) -> float:
-    """The offset ratio a = c/σ whose mixture has KL ``kl`` over ``kl_horizon`` i.i.d. steps."""
+    """The offset ratio a = c/σ whose mixture has KL ``kl`` over ``kl_horizon`` i.i.d. steps (solved once per
+    process for each value)."""
     if not (math.isfinite(kl) and kl >= 0):
         raise ValueError(f"kl must be finite and >= 0, got {kl}")
     target = kl / kl_horizon
     if target == 0:
         return 0.0
     lo, hi = 0.0, 1.0
-    while mixture_kl_per_step(hi) < target:
+    for _ in range(64):  # KL grows like a²/2: a bracket is found long before the bound
+        if mixture_kl_per_step(hi) >= target:
+            break
         hi *= 2.0
     for _ in range(100):  # KL is increasing in a: bisection
         mid = 0.5 * (lo + hi)

@@ -1,56 +1,54 @@
 """Range-only tracking of moving targets (thesis §3.4.1; values of the authors' SACBP.jl code).
 
-Robot position ``p`` (2,) m, single integrator ``p⁺ = p + u·dt``; velocity ``u`` in [−2, 2]² m/s.
-Targets ``q`` (K, 2) m, independent Brownian motion ``q⁺ = q + N(0, Q·dt)``, Q = 0.1·I.
+Robot position ``p`` (2,) m, single integrator ``p⁺ = p + u·dt`` (``robot_motion``); velocity ``u`` in
+[−2, 2]² m/s. Targets ``q`` (K, 2) m, independent Brownian motion ``q⁺ = q + N(0, Q·dt)``, Q = 0.1·I.
 Measurement per target ``d_i = ‖p − q_i − v_i‖``, ``v_i ~ N(0, R(p, q_i))``, ``R = (r0 + r1·‖p − q‖)·I₂``
 (code: r0 = 0.001, r1 = 0.01; ``noise="thesis"``: ``R = (0.01 + 0.001·‖p − q‖²)·I₂``).
 Belief: one UKF per target on the augmented state [q; v] (λ = 2, weights 1/3 and 1/12), prediction
-``Σ ← Σ + Q·dto`` with the mean unchanged, R evaluated at the predicted mean.
+``Σ ← Σ + Q·dto`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
+Belief-space reward per step: −(½uᵀCu u·dto + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.filters import GaussianBelief, UKFParams, ukf_update_augmented
+from cagefree.config import Validated, param
+from cagefree.filters import GaussianBelief, UKFParams, flat_size, flatten, ukf_update_augmented, unflatten
+from cagefree.jax_setup import shared_jit
 
 UKF = UKFParams(alpha=1.0, beta=0.0, kappa=2.0)  # λ = 2 on the 4-dimensional augmented state
 TWO_PI_E = 2.0 * math.pi * math.e
+PER_TARGET = flat_size(2)  # mean (2) and Σ11, Σ12, Σ22 in the belief observation
 
 
 @dataclass(frozen=True)
-class TargetTrackingParams:
-    num_targets: int = 20
-    dto: float = 0.2                 # s, observation / control interval (one env step)
-    dtc: float = 0.01                # s, control discretisation of the planners
-    max_steps: int = 1000            # 200 s
+class TargetTrackingParams(Validated):
+    num_targets: int = param(20, ge=1, le=1000)
+    dto: float = param(0.2, gt=0)              # s, observation / control interval (one env step)
+    dtc: float = param(0.01, gt=0)             # s, control discretisation of the planners
+    max_steps: int = param(1000, ge=1, le=10**7)  # 200 s
     robot_start: tuple[float, float] = (12.0, 12.0)
-    u_max: float = 2.0               # m/s, box [−u_max, u_max]²
-    target_diffusion: float = 0.1    # Q = target_diffusion·I (m²/s)
-    layout_seed: int = 1234          # initial target positions, fixed across episodes
-    randomize_layout: bool = False   # draw the layout from the reset seed instead
-    group_corners: tuple[tuple[float, float], ...] = ((0.0, 0.0), (20.0, 20.0))  # groups of U(corner + [0,10]²)
-    group_width: float = 10.0
-    noise: str = "code"              # "code": R = (0.001 + 0.01‖p−q‖) I; "thesis": (0.01 + 0.001‖p−q‖²) I
-    prior_variance: float = 300.0    # prior Σ = prior_variance·I, mean 0
-    control_cost: float = 0.1        # Cu = control_cost·I
+    u_max: float = param(2.0, gt=0)            # m/s, box [−u_max, u_max]²
+    target_diffusion: float = param(0.1, ge=0)  # Q = target_diffusion·I (m²/s)
+    layout_seed: int = param(1234, ge=0)        # initial target positions, fixed across episodes
+    randomize_layout: bool = False              # draw the layout from the reset seed instead
+    group_corners: tuple[tuple[float, float], ...] = ((0.0, 0.0), (20.0, 20.0))  # groups of U(corner + [0,w]²)
+    group_width: float = param(10.0, gt=0)
+    noise: str = param("code", choices=("code", "thesis"))  # sensor noise law, see the module docstring
+    prior_variance: float = param(300.0, gt=0)  # prior Σ = prior_variance·I, mean 0
+    control_cost: float = param(0.1, gt=0)      # Cu = control_cost·I
 
-    def __post_init__(self) -> None:
-        if isinstance(self.group_corners, list):
-            object.__setattr__(self, "group_corners", tuple(tuple(map(float, c)) for c in self.group_corners))
-        if isinstance(self.robot_start, list):
-            object.__setattr__(self, "robot_start", tuple(map(float, self.robot_start)))
-        if self.noise not in ("code", "thesis"):
-            raise ValueError(f"noise must be 'code' or 'thesis', got {self.noise!r}")
-        if self.num_targets < 1 or self.max_steps < 1 or self.dto <= 0 or self.dtc <= 0:
-            raise ValueError("num_targets and max_steps must be >= 1, dto and dtc > 0")
-        if abs(self.dto / self.dtc - round(self.dto / self.dtc)) > 1e-9:
-            raise ValueError("dto must be a multiple of dtc")
+    def check(self) -> None:
+        if abs(self.dto / self.dtc - round(self.dto / self.dtc)) > 1e-9 or self.dtc > self.dto:
+            raise ValueError(f"dto ({self.dto}) must be a multiple of dtc ({self.dtc})")
+        if not self.group_corners:
+            raise ValueError("group_corners must name at least one group corner")
 
     def layout(self, rng: np.random.Generator) -> np.ndarray:
         """Initial target positions (K, 2): the targets split evenly into the groups (authors' order)."""
@@ -58,6 +56,11 @@ class TargetTrackingParams:
         sizes = [self.num_targets // groups + (g < self.num_targets % groups) for g in range(groups)]
         return np.concatenate([np.asarray(c) + self.group_width * rng.random((k, 2))
                                for c, k in zip(self.group_corners, sizes)])
+
+
+def robot_motion(p, u, dt):
+    """The robot after holding velocity u for dt seconds (any array namespace)."""
+    return p + u * dt
 
 
 def noise_variance(p, q, params: TargetTrackingParams, xp=jnp):
@@ -79,10 +82,9 @@ def prior(params: TargetTrackingParams) -> GaussianBelief:
     return GaussianBelief(jnp.zeros((K, 2)), jnp.tile(params.prior_variance * jnp.eye(2), (K, 1, 1)))
 
 
-def belief_predict(belief: GaussianBelief, params: TargetTrackingParams, dt: float | None = None) -> GaussianBelief:
-    """Σ ← Σ + Q·dt (dt = dto by default); the mean is unchanged (Brownian targets)."""
-    dt = params.dto if dt is None else dt
-    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * dt * jnp.eye(2))
+def belief_predict(belief: GaussianBelief, params: TargetTrackingParams) -> GaussianBelief:
+    """Σ ← Σ + Q·dto; the mean is unchanged (Brownian targets)."""
+    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * params.dto * jnp.eye(2))
 
 
 def belief_update(belief: GaussianBelief, p, y, params: TargetTrackingParams) -> GaussianBelief:
@@ -107,25 +109,39 @@ def information_cost(belief: GaussianBelief):
     return jnp.sum(jnp.exp(entropies(belief)))
 
 
-def control_cost(u, params: TargetTrackingParams):
+def control_cost(u, params: TargetTrackingParams, xp: Any = jnp):
     """½ uᵀ Cu u (per second)."""
-    return 0.5 * params.control_cost * jnp.sum(u**2, axis=-1)
+    return 0.5 * params.control_cost * xp.sum(u**2, axis=-1)
 
 
 def belief_reward(belief, next_belief, u, params: TargetTrackingParams):
-    """−(½uᵀCu u·dto + h(b⁺) − h(b))."""
+    """The belief-space reward of one step: −(½uᵀCu u·dto + h(b⁺) − h(b))."""
     return -(control_cost(u, params) * params.dto + information_cost(next_belief) - information_cost(belief))
+
+
+def belief_observation(p, belief: GaussianBelief, t, params: TargetTrackingParams):
+    """The belief env's observation (2 + 5K + 1,): p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
+    return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel(), jnp.asarray(t, jnp.float32)[None]])
 
 
 @dataclass(frozen=True)
 class TargetTrackingModel:
-    """What planners know: robot dynamics, the targets' motion model, the sensor model and the UKF."""
+    """What planners know (a ``cagefree.protocols.BeliefModel``): the robot's motion, the targets' motion
+    model, the sensor model, the UKF and the information cost."""
 
     params: TargetTrackingParams = field(default_factory=TargetTrackingParams)
 
     @property
     def num_targets(self) -> int:
         return self.params.num_targets
+
+    @property
+    def dto(self) -> float:
+        return self.params.dto
+
+    @property
+    def dtc(self) -> float:
+        return self.params.dtc
 
     @property
     def action_low(self) -> np.ndarray:
@@ -140,18 +156,24 @@ class TargetTrackingModel:
         """Diagonal of Cu, (2,)."""
         return jnp.full(2, self.params.control_cost)
 
-    def replace(self, **changes) -> TargetTrackingModel:
-        return TargetTrackingModel(dataclasses.replace(self.params, **changes))
+    @property
+    def observation_noise_shape(self) -> tuple[int, int]:
+        return (self.num_targets, 2)
+
+    @property
+    def observation_size(self) -> int:
+        return 2 + PER_TARGET * self.num_targets + 1
 
     def split_belief_observation(self, observation) -> tuple[np.ndarray, GaussianBelief, float]:
         """Belief-env observation (2 + 5K + 1,) -> robot position (2,), belief, time (s)."""
         obs = np.asarray(observation, np.float32)
-        K = self.num_targets
-        if obs.shape != (2 + 5 * K + 1,):
-            raise ValueError(f"belief observation must have shape {(2 + 5 * K + 1,)}, got {obs.shape}")
-        per = obs[2:2 + 5 * K].reshape(K, 5)
-        cov = np.stack([np.stack([per[:, 2], per[:, 3]], -1), np.stack([per[:, 3], per[:, 4]], -1)], -2)
-        return obs[:2], GaussianBelief(jnp.asarray(per[:, :2]), jnp.asarray(cov)), float(obs[-1])
+        if obs.shape != (self.observation_size,):
+            raise ValueError(f"belief observation must have shape {(self.observation_size,)}, got {obs.shape}")
+        belief = unflatten(obs[2:-1].reshape(self.num_targets, PER_TARGET), 2)
+        return obs[:2], belief, float(obs[-1])
+
+    def robot_motion(self, p, u, dt):
+        return robot_motion(p, u, dt)
 
     def belief_predict(self, belief: GaussianBelief) -> GaussianBelief:
         return belief_predict(belief, self.params)
@@ -165,5 +187,62 @@ class TargetTrackingModel:
         w = jnp.einsum("kij,kj->ki", jnp.linalg.cholesky(S), z)
         return measure(p, predicted.mean, w)
 
-    def terminal_cost(self, belief: GaussianBelief):
+    def information_cost(self, belief: GaussianBelief):
         return information_cost(belief)
+
+    def belief_transition(self, p, belief: GaussianBelief, u, z):
+        """Generative belief-MDP step: hold u for dto, one UKF update with the range sampled from z (K, 2)."""
+        p_next = robot_motion(p, u, self.dto)
+        predicted = self.belief_predict(belief)
+        b_next = self.belief_update(predicted, p_next, self.sample_observation(predicted, p_next, z))
+        return p_next, b_next, belief_reward(belief, b_next, u, self.params)
+
+
+def _filter_step(model: TargetTrackingModel, belief, u, p, ranges, t):
+    """One env step of the filter: predict, update with the measured ranges, reward and worst entropy."""
+    nxt = belief_update(belief_predict(belief, model.params), p, ranges, model.params)
+    return (nxt, belief_observation(p, nxt, t, model.params), belief_reward(belief, nxt, u, model.params),
+            jnp.max(entropies(nxt)))
+
+
+def _filter_initial(model: TargetTrackingModel, p, t):
+    belief = prior(model.params)
+    return belief, belief_observation(p, belief, t, model.params), jnp.max(entropies(belief))
+
+
+@dataclass(frozen=True)
+class TrackingFilter:
+    """The ``cagefree.protocols.BeliefFilter`` of ``RangeOnlyTracking-v0``: one UKF per target, prior at
+    t = 0 (no measurement yet), metric ``worst_entropy`` = max_i ½ log det(2πe Σ_i). Raw observation:
+    (p (2,), ranges (K,), t)."""
+
+    model: TargetTrackingModel
+
+    @property
+    def observation_low(self) -> np.ndarray:
+        low = np.full(self.model.observation_size, -np.inf, np.float32)
+        low[-1] = 0.0
+        return low
+
+    @property
+    def observation_high(self) -> np.ndarray:
+        high = np.full(self.model.observation_size, np.inf, np.float32)
+        high[-1] = self.model.params.max_steps * self.model.dto
+        return high
+
+    def initial(self, observation):
+        obs = np.asarray(observation, np.float32)
+        belief, flat, worst = shared_jit(_filter_initial, self.model)(obs[:2], obs[-1])
+        return belief, np.asarray(flat), {"worst_entropy": float(worst)}
+
+    def step(self, belief: GaussianBelief, action, observation):
+        obs = np.asarray(observation, np.float32)
+        K = self.model.num_targets
+        nxt, flat, reward, worst = shared_jit(_filter_step, self.model)(
+            belief, np.asarray(action, np.float32), obs[:2], obs[2:2 + K], obs[-1])
+        return nxt, np.asarray(flat), float(reward), {"worst_entropy": float(worst)}
+
+
+def make_filter(model: TargetTrackingModel) -> TrackingFilter:
+    """The filter ``BeliefWrapper`` uses for this scenario (named in the belief id's registration)."""
+    return TrackingFilter(model)

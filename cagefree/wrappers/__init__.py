@@ -1,4 +1,4 @@
-"""Wrappers: ``BeliefWrapper`` (POMDP -> belief MDP) and the scenarios' filters."""
-from cagefree.wrappers.belief import BeliefWrapper
+"""Generic wrappers: ``BeliefWrapper`` (POMDP -> belief MDP)."""
+from cagefree.wrappers.belief import BeliefWrapper, load_filter
 
-__all__ = ["BeliefWrapper"]
+__all__ = ["BeliefWrapper", "load_filter"]

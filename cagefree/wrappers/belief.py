@@ -1,39 +1,56 @@
 """``BeliefWrapper``: turns a POMDP env into the belief MDP its filter defines.
 
 The observation becomes the filter's flattened belief, the reward the scenario's belief-space reward, and
-``info`` gains ``belief`` (the structured belief pytree, NumPy leaves) plus the filter's per-step metrics (for example
-``worst_entropy``). A filter needs the action, so this is a ``gym.Wrapper``, not an ``ObservationWrapper``.
-
-A filter object provides (see ``cagefree.wrappers.tracking_filter.TrackingFilter``):
-``observation_space``, ``initial(observation) -> (belief, belief_observation, metrics)`` and
-``step(belief, action, observation) -> (belief, belief_observation, reward, metrics)``, where
-``belief_observation`` is the flat float32 vector in ``observation_space``.
+``info`` gains ``belief`` (the structured belief pytree, NumPy leaves) plus the filter's per-step metrics (for
+example ``worst_entropy``). A filter needs the action, so this is a ``gym.Wrapper``, not an
+``ObservationWrapper``. The filter is any ``cagefree.protocols.BeliefFilter``.
 """
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import jax
 import numpy as np
+from gymnasium import spaces
 
-from cagefree.envs._base import check_action
+from cagefree.actions import check_action
+from cagefree.protocols import BeliefFilter, missing_members
+
+
+def load_filter(spec: Any, env: gym.Env) -> BeliefFilter:
+    """A filter object, or one built from ``env.unwrapped.model`` by a factory: a callable or an entry point
+    string ``"module:function"`` (what the ``…Belief-v0`` registrations name, so the spec stays picklable)."""
+    if isinstance(spec, str):
+        module, _, name = spec.partition(":")
+        try:
+            spec = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"filter entry point {spec!r} not found (expected 'module:function')") from err
+    if isinstance(spec, Callable) and missing_members(spec, BeliefFilter):
+        spec = spec(env.unwrapped.model)
+    missing = missing_members(spec, BeliefFilter)
+    if missing:
+        raise ValueError(f"{type(spec).__name__} is not a BeliefFilter (cagefree.protocols): it lacks {missing}")
+    return spec
 
 
 class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """``filter=None`` takes the env's own (``env.unwrapped.make_filter()``)."""
+    """``filter``: a ``BeliefFilter``, a factory ``factory(model) -> BeliefFilter`` or its entry point string."""
 
-    def __init__(self, env: gym.Env, filter: Any | None = None):
+    def __init__(self, env: gym.Env, filter: Any):
         gym.utils.RecordConstructorArgs.__init__(self, filter=filter)
         gym.Wrapper.__init__(self, env)
-        self.filter = filter if filter is not None else env.unwrapped.make_filter()
-        self.observation_space = self.filter.observation_space
+        self.filter = load_filter(filter, env)
+        self.observation_space = spaces.Box(self.filter.observation_low, self.filter.observation_high,
+                                            dtype=np.float32)
         self.belief = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.belief, belief_obs, metrics = self.filter.initial(obs)
-        self.env.unwrapped.belief = self.belief
         return belief_obs, {**info, **metrics, "belief": _numpy(self.belief)}
 
     def step(self, action):
@@ -42,8 +59,12 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         u = check_action(action, self.action_space)  # the env clips the same way
         obs, _, terminated, truncated, info = self.env.step(u)
         self.belief, belief_obs, reward, metrics = self.filter.step(self.belief, u, obs)
-        self.env.unwrapped.belief = self.belief
         return belief_obs, float(reward), terminated, truncated, {**info, **metrics, "belief": _numpy(self.belief)}
+
+    def render(self):
+        """The env's frame with the current belief drawn over it (``env.unwrapped.render_belief``)."""
+        draw = getattr(self.env.unwrapped, "render_belief", None)
+        return draw(self.belief) if draw is not None and self.belief is not None else self.env.render()
 
 
 def _numpy(belief):
@@ -51,4 +72,4 @@ def _numpy(belief):
     return jax.tree_util.tree_map(np.asarray, belief)
 
 
-__all__ = ["BeliefWrapper"]
+__all__ = ["BeliefWrapper", "load_filter"]

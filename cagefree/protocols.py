@@ -1,0 +1,140 @@
+"""The contracts between envs, filters and planners, as ``typing.Protocol``s (in the style of mctx's base.py).
+
+An agent class names the protocol its model must satisfy (``Agent.Model``); ``agents.make`` and ``from_env``
+check ``env.unwrapped.model`` against it with ``check_model`` and raise ``ValueError`` listing what is
+missing. Any object with these members works: a user's own model needs nothing else (see the README's
+pendulum example). Shapes: n state, m control; times ``t`` are absolute, in seconds.
+"""
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+Array = Any  # a jax.Array or np.ndarray
+Belief = Any  # a pytree of arrays (e.g. cagefree.filters.GaussianBelief)
+
+
+@runtime_checkable
+class TrajectoryModel(Protocol):
+    """What iLQG, iLEQG and RAT iLQR plan on: ``x⁺ = dynamics(x, u, t) + w``, ``w ~ N(0, noise_cov)``.
+
+    Methods are pure, jit-able JAX functions; the model must be hashable (a frozen dataclass) so that
+    agents with equal models share compiled code.
+    """
+
+    dt: float                 # s, one control step
+    action_dim: int           # m
+    action_low: np.ndarray    # (m,)
+    action_high: np.ndarray   # (m,)
+    noise_cov: Array          # (n, n) W of the planner's Gaussian noise model, positive definite
+
+    def split_observation(self, observation: np.ndarray) -> tuple[np.ndarray, float]:
+        """Env observation -> (state x (n,), time t in s)."""
+
+    def dynamics(self, x: Array, u: Array, t: Array) -> Array:
+        """Noiseless step f(x (n,), u (m,), t) -> (n,)."""
+
+    def cost(self, x: Array, u: Array, t: Array) -> Array:
+        """Stage cost c(x, u, t) -> ()."""
+
+    def terminal_cost(self, x: Array, t: Array) -> Array:
+        """Terminal cost h(x, t) -> ()."""
+
+
+@runtime_checkable
+class SampledNoiseModel(TrajectoryModel, Protocol):
+    """A trajectory model that can also sample the noise it is scored on (PETS)."""
+
+    def sample_true_noise(self, key: Array, shape: tuple[int, ...]) -> Array:
+        """Noise draws (*shape, n) from a jax.random key."""
+
+
+@runtime_checkable
+class BeliefModel(Protocol):
+    """What SACBP, greedy and MCTS-DPW plan on: a robot with known deterministic motion and a belief over
+    what it cannot see, updated every ``dto`` seconds from an observation.
+
+    Robot state r (d,), control u (m,) held constant over cells of ``dtc`` seconds; a running cost
+    ½uᵀ diag(control_cost_diag) u per second; the information cost ``information_cost(belief)`` at the end.
+    """
+
+    dto: float                      # s, observation / env step interval (a multiple of dtc)
+    dtc: float                      # s, control discretisation of the planners
+    action_low: np.ndarray          # (m,)
+    action_high: np.ndarray         # (m,)
+    control_cost_diag: Array        # (m,) diagonal of the running control cost
+    observation_noise_shape: tuple[int, ...]  # shape of the N(0, I) draws ``sample_observation`` takes
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (robot r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def robot_motion(self, r: Array, u: Array, dt: float) -> Array:
+        """The robot after holding u for dt seconds."""
+
+    def belief_predict(self, belief: Belief) -> Belief:
+        """Prediction over one observation interval dto."""
+
+    def belief_update(self, belief: Belief, r: Array, y: Array) -> Belief:
+        """Measurement update with observation y taken at robot state r."""
+
+    def sample_observation(self, predicted: Belief, r: Array, z: Array) -> Array:
+        """An observation the robot at r may receive under the predicted belief; z ~ N(0, I) of
+        ``observation_noise_shape``."""
+
+    def information_cost(self, belief: Belief) -> Array:
+        """Information cost of a belief -> () (lower is better)."""
+
+    def belief_transition(self, r: Array, belief: Belief, u: Array, z: Array) -> tuple[Array, Belief, Array]:
+        """The belief MDP's generative step: hold u for dto, one predict + update with an observation sampled
+        from z; returns (r', belief', reward). The belief env's reward is the same function."""
+
+
+@runtime_checkable
+class BeliefFilter(Protocol):
+    """What ``BeliefWrapper`` needs to turn a POMDP env into its belief MDP.
+
+    ``observation_low``/``high`` bound the flat float32 belief observation; ``initial`` and ``step`` return
+    it together with the belief pytree and per-step metrics (e.g. ``{"worst_entropy": ...}``).
+    """
+
+    observation_low: np.ndarray
+    observation_high: np.ndarray
+
+    def initial(self, observation: np.ndarray) -> tuple[Belief, np.ndarray, dict[str, float]]:
+        """Belief before any action, from the env's first observation."""
+
+    def step(self, belief: Belief, action: np.ndarray, observation: np.ndarray
+             ) -> tuple[Belief, np.ndarray, float, dict[str, float]]:
+        """(belief', flat observation, belief-space reward, metrics) after ``action`` and ``observation``."""
+
+
+def protocol_members(protocol: type) -> list[str]:
+    """The attribute and method names a protocol requires (its own and its bases')."""
+    names: list[str] = []
+    for cls in reversed(protocol.__mro__):
+        if cls is object or cls is Protocol or not getattr(cls, "_is_protocol", False):
+            continue
+        for name in list(getattr(cls, "__annotations__", {})) + [k for k, v in vars(cls).items() if callable(v)]:
+            if not name.startswith("_") and name not in names:
+                names.append(name)
+    return names
+
+
+def missing_members(obj: Any, protocol: type) -> list[str]:
+    return [name for name in protocol_members(protocol) if not hasattr(obj, name)]
+
+
+def check_model(model: Any, protocol: type, who: str) -> None:
+    """Raise ValueError unless ``model`` has every member of ``protocol``; the message says what ``who``
+    needs and what the model provides instead."""
+    if model is None:
+        raise ValueError(f"{who} needs a {protocol.__name__} model, but the env provides no `model` attribute "
+                         f"(env.unwrapped.model)")
+    missing = missing_members(model, protocol)
+    if missing:
+        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel)
+                    if not missing_members(model, p)]
+        raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
+                         f"{type(model).__name__} lacks {missing}; it provides "
+                         f"{' and '.join(provides) if provides else 'none of the planner protocols'}")
