@@ -156,7 +156,7 @@ def merge_config(params: P, config: Mapping[str, Any] | None, what: str = "confi
 
 
 def load_yaml(name_or_path: str | Path) -> dict[str, Any]:
-    """Load a YAML config by path, or by name from ``configs/`` (``"pedestrian_crossing"``)."""
+    """Load a YAML config by path, or by name from ``configs/`` (its file stem)."""
     path = Path(name_or_path)
     if not path.suffix:
         path = CONFIG_DIR / f"{name_or_path}.yaml"

@@ -95,7 +95,7 @@ class BeliefFilter(Protocol):
     """What ``BeliefWrapper`` needs to turn a POMDP env into its belief MDP.
 
     ``observation_low``/``high`` bound the flat float32 belief observation; ``initial`` and ``step`` return
-    it together with the belief pytree and per-step metrics (e.g. ``{"worst_entropy": ...}``).
+    it together with the belief pytree and per-step metrics (e.g. an entropy).
     """
 
     observation_low: np.ndarray

@@ -1,10 +1,16 @@
-"""The README's Python quickstart runs as written."""
+"""The README's Python examples run as written (the quickstart and the pendulum on a user's own model)."""
 import re
 from pathlib import Path
 
+import pytest
 
-def test_readme_quickstart_runs():
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert blocks, "README has no python example"
-    exec(compile(blocks[0], "README.md quickstart", "exec"), {})
+BLOCKS = re.findall(r"```python\n(.*?)```", (Path(__file__).resolve().parents[1] / "README.md").read_text(), flags=re.S)
+
+
+def test_readme_has_examples():
+    assert len(BLOCKS) >= 2
+
+
+@pytest.mark.parametrize("index", range(len(BLOCKS)))
+def test_readme_example_runs(index):
+    exec(compile(BLOCKS[index], f"README.md python block {index}", "exec"), {"__name__": "readme"})

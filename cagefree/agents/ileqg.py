@@ -14,13 +14,13 @@ Everything is computed from W, never W⁻¹, so nearly deterministic components 
 
 Breakdown is reported as ``value = inf`` and ``breakdown = True``; it never raises.
 
-Two choices beyond the reference code, both needed for the pedestrian-crossing cost (a prototype without
-them planned saturating, oscillating controls and collided): (1) the Hessians of the stage and terminal
-costs are projected onto the positive semidefinite cone (eigenvalues clipped at 0), a Gauss-Newton-like
-approximation that keeps S PSD; the collision cost's tangential negative curvature otherwise makes the
-quadratic model unbounded, with cost-to-go values far below zero. Quadratic costs with PSD Hessians are
-unchanged (so the LQR/LEQG oracles still hold exactly). (2) Controls are clipped into ``[u_low, u_high]``
-in every rollout (the "clamped" forward pass), so the plan is what the robot can execute.
+Two choices beyond the reference code, both needed for costs with a repulsive obstacle term (on such a
+cost a prototype without them planned saturating, oscillating controls and collided): (1) the Hessians of
+the stage and terminal costs are projected onto the positive semidefinite cone (eigenvalues clipped at 0),
+a Gauss-Newton-like approximation that keeps S PSD; a repulsive term's tangential negative curvature
+otherwise makes the quadratic model unbounded, with cost-to-go values far below zero. Quadratic costs with
+PSD Hessians are unchanged (so the LQR/LEQG oracles still hold exactly). (2) Controls are clipped into
+``[u_low, u_high]`` in every rollout (the "clamped" forward pass), so the plan is what the robot can execute.
 """
 from __future__ import annotations
 

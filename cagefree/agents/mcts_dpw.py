@@ -144,7 +144,7 @@ class BeliefMDP:
 
 
 class MCTSDPW(BeliefAgent):
-    """MCTS-DPW in the belief space of a belief env (tracking: 5×5 action grid, depth 10, 25 iterations)."""
+    """MCTS-DPW in the belief space of a belief env; Box actions become a ``grid_points``-per-axis grid."""
 
     Settings = DPWSettings
     _compiled_attributes = ("mdp", "_rollout_policy")

@@ -100,7 +100,7 @@ def sacbp_step(model, settings: SACBPSettings, r0, belief0, U, z):
 
 
 class SACBP(BeliefAgent):
-    """SACBP on a belief env (e.g. ``cagefree/RangeOnlyTrackingBelief-v0``): reads the belief observation only."""
+    """SACBP on a belief env (a ``…Belief-v0`` id): reads the belief observation only."""
 
     Settings = SACBPSettings
     _compiled_attributes = ("_plan",)

@@ -2,7 +2,7 @@
 
 The observation becomes the filter's flattened belief, the reward the scenario's belief-space reward, and
 ``info`` gains ``belief`` (the structured belief pytree, NumPy leaves) plus the filter's per-step metrics (for
-example ``worst_entropy``). A filter needs the action, so this is a ``gym.Wrapper``, not an
+example an entropy). A filter needs the action, so this is a ``gym.Wrapper``, not an
 ``ObservationWrapper``. The filter is any ``cagefree.protocols.BeliefFilter``.
 """
 from __future__ import annotations

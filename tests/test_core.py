@@ -1,0 +1,208 @@
+"""The scenario-agnostic core: no generic module names a scenario; protocols and their errors; validated
+configs and settings; the episode guard; pickling; action checks; the belief wrapper's contract."""
+import pickle
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from cagefree import agents
+from cagefree.actions import check_action
+from cagefree.agents.mcts_dpw import action_set
+from cagefree.models import pedestrian_crossing as pc
+from conftest import PC
+
+BELIEF = "cagefree/RangeOnlyTrackingBelief-v0"
+RAW = "cagefree/RangeOnlyTracking-v0"
+IDS = sorted(i for i in gym.registry if i.startswith("cagefree/"))
+PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
+GENERIC = ["evaluation.py", "benchmark.py", "reports/__init__.py", "protocols.py", "actions.py", "config.py",
+           "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters", "wrappers"]
+SCENARIO_WORDS = re.compile(r"pedestrian|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|"
+                            r"\btargets?\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
+
+
+def _generic_files():
+    for entry in GENERIC:
+        path = PACKAGE / entry
+        yield from (sorted(path.rglob("*.py")) if path.is_dir() else [path] if path.exists() else [])
+
+
+def test_generic_modules_never_name_a_scenario():
+    hits = []
+    for path in _generic_files():
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if SCENARIO_WORDS.search(line):
+                hits.append(f"{path.relative_to(PACKAGE)}:{n}: {line.strip()}")
+    assert not hits, "generic modules name a scenario:\n" + "\n".join(hits)
+    assert len(list(_generic_files())) >= 15
+
+
+# -- protocols ----------------------------------------------------------------------------------------
+def test_agent_that_does_not_fit_the_env_model_says_what_it_needs():
+    with pytest.raises(ValueError, match=r"SACBP needs a BeliefModel.*provides TrajectoryModel"):
+        agents.make("sacbp", gym.make(PC))
+    with pytest.raises(ValueError, match=r"ILEQGAgent needs a TrajectoryModel.*provides BeliefModel"):
+        agents.make("ilqg", gym.make(BELIEF))
+    with pytest.raises(ValueError, match=r"needs a BeliefModel.*no `model`"):
+        agents.make("mcts_dpw", gym.make("CartPole-v1"))
+
+
+def test_registering_a_name_twice_raises():
+    with pytest.raises(ValueError, match="registered already"):
+        agents.register("ilqg", agents.ILEQGAgent)
+    agents.register("ilqg", agents.ILEQGAgent, overwrite=True)
+
+
+def test_rat_ilqr_takes_its_kl_bound_from_the_config_not_the_env():
+    env = gym.make(PC, config={"kl": 7.78, "max_steps": 4})
+    agent = agents.make("rat_ilqr", env)
+    assert agent.kl_bound == 32.02  # configs/pedestrian_crossing.yaml, not the truth's 7.78
+    with pytest.raises(ValueError, match="kl_bound"):
+        agents.RATiLQR.from_env(env)
+
+
+# -- validation ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id,config,key", [
+    (PC, {"dt": float("inf")}, "dt"), (PC, {"noise_variance": [1e-3, float("nan"), 1, 1, 1, 1]}, "noise_variance"),
+    (PC, {"max_steps": 2.5}, "max_steps"), (PC, {"max_steps": float("inf")}, "max_steps"),
+    (PC, {"radius": -1}, "radius"), (PC, {"robot_start": [0.0]}, "robot_start"),
+    (PC, {"terminate_on_collision": "false"}, "terminate_on_collision"), (PC, {"kl": float("nan")}, "kl"),
+    (RAW, {"target_diffusion": -0.1}, "target_diffusion"), (RAW, {"prior_variance": -1.0}, "prior_variance"),
+    (RAW, {"robot_start": [1.0]}, "robot_start"), (RAW, {"u_max": 0}, "u_max"),
+    (RAW, {"noise": "other"}, "noise"), (RAW, {"num_targets": "20"}, "num_targets"),
+])
+def test_bad_config_values_raise_naming_key_and_value(env_id, config, key):
+    with pytest.raises(ValueError, match=rf"\.{key}(\[\d\])?=.*invalid: expected"):
+        gym.make(env_id, config=config)
+
+
+@pytest.mark.parametrize("name,env_id,settings,key", [
+    ("ilqg", PC, {"horizon": 2.7}, "horizon"), ("ileqg", PC, {"theta": float("nan")}, "theta"),
+    ("rat_ilqr", PC, {"cem_iterations": 0}, "cem_iterations"), ("rat_ilqr", PC, {"mu_init": -1.0}, "mu_init"),
+    ("rat_ilqr", PC, {"sigma_init": 0.0}, "sigma_init"), ("pets", PC, {"smoothing": float("nan")}, "smoothing"),
+    ("rat_ilqr", PC, {"use_theta_max": "false"}, "use_theta_max"), ("mcts_dpw", BELIEF, {"depth": -1}, "depth"),
+    ("sacbp", BELIEF, {"tcalc": 5.0}, "tcalc"), ("sacbp", BELIEF, {"horizon": 2.7}, "horizon"),
+    ("sacbp", BELIEF, {"num_samples": 0}, "num_samples"),
+])
+def test_bad_settings_raise_naming_key(name, env_id, settings, key):
+    with pytest.raises(ValueError, match=key):
+        agents.make(name, gym.make(env_id, config={"max_steps": 4}), **settings)
+
+
+def test_settings_resolution_includes_yaml_defaults_and_is_validated():
+    env = gym.make(PC)
+    resolved = agents.resolve_settings("pets", env, {"iterations": 3})
+    assert resolved["num_particles"] == 50 and resolved["iterations"] == 3 and "init_std_fraction" in resolved
+    assert agents.resolve_settings("pets", env, agent_configs={})["num_particles"] == 50  # dataclass default
+    with pytest.raises(ValueError, match="allowed keys"):
+        agents.resolve_settings("pets", env, {"num_particle": 3})
+
+
+def test_theta_draws_are_bounded():
+    agent = agents.make("rat_ilqr", gym.make(PC, config={"max_steps": 4}))
+    draws = agent._draw(-1e6, 1.0)  # (nearly) every draw is rejected: still returns at once
+    assert draws.shape == (10,) and np.all(draws > 0)
+
+
+# -- episodes, observations, compatibility ------------------------------------------------------------
+@pytest.mark.parametrize("env_id", IDS)
+def test_stepping_after_the_episode_ended_raises(env_id):
+    env = gym.make(env_id, config={"max_steps": 2})
+    env.reset(seed=0)
+    for _ in range(2):
+        *_, trunc, _ = env.step(env.action_space.sample())
+    assert trunc
+    with pytest.raises(RuntimeError, match="episode has ended"):
+        env.step(env.action_space.sample())
+    env.reset(seed=1)
+    env.step(env.action_space.sample())  # usable again
+
+
+@pytest.mark.parametrize("name", ["sacbp", "greedy", "mcts_dpw"])
+def test_belief_agents_reject_bad_observations(name):
+    env = gym.make(BELIEF, config={"max_steps": 4})
+    agent = agents.make(name, env, **({"n_iterations": 2, "depth": 2} if name == "mcts_dpw" else {}))
+    obs, _ = env.reset(seed=0)
+    bad = obs.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        agent.act(bad)
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(obs[:-1])
+
+
+def test_agent_built_on_another_env_config_is_detected():
+    agent = agents.make("ilqg", gym.make(PC, config={"kl": 32.02}))
+    agent.check_compatible(gym.make(PC, config={"kl": 32.02}))
+    with pytest.raises(ValueError, match="another env config"):
+        agent.check_compatible(gym.make(PC, config={"kl": 1.34}))
+    with pytest.raises(ValueError, match="observation space"):
+        agent.check_compatible(gym.make(PC, config={"max_steps": 9}))
+
+
+def test_mixture_offset_is_solved_once_per_process():
+    pc.solve_mixture_offset.cache_clear()
+    for _ in range(4):
+        gym.make(PC, config={"kl": 5.5})
+    info = pc.solve_mixture_offset.cache_info()
+    assert info.misses == 1 and info.hits == 3
+
+
+# -- pickling -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", IDS)
+def test_every_env_pickles_mid_episode(env_id):
+    env = gym.make(env_id, config={"max_steps": 5})
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    copy = pickle.loads(pickle.dumps(env))
+    action = env.action_space.sample()
+    a, b = env.step(action), copy.step(action)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1] == b[1]
+
+
+AGENTS = [("ilqg", PC, {}), ("ileqg", PC, {}), ("rat_ilqr", PC, {"num_samples": 4, "num_elite": 2, "cem_iterations": 1}),
+          ("pets", PC, {"iterations": 1, "num_particles": 3}), ("random", PC, {}), ("sacbp", BELIEF, {"num_samples": 2}),
+          ("greedy", BELIEF, {}), ("mcts_dpw", BELIEF, {"n_iterations": 3, "depth": 2}), ("random", BELIEF, {})]
+
+
+@pytest.mark.parametrize("name,env_id,settings", AGENTS)
+def test_every_agent_pickles_and_acts_the_same(name, env_id, settings):
+    env = gym.make(env_id, config={"max_steps": 4})
+    agent = agents.make(name, env, **settings)
+    obs, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    copy = pickle.loads(pickle.dumps(agent))
+    np.testing.assert_allclose(agent.act(obs), copy.act(obs), atol=1e-6)
+
+
+# -- actions and the belief wrapper -------------------------------------------------------------------
+def test_discrete_action_checks_and_action_sets():
+    space = gym.spaces.Discrete(35)
+    assert check_action(3, space) == 3 and check_action(np.int64(34), space) == 34 and check_action(2.0, space) == 2
+    for bad in (35, -1, 2.5, np.nan, "a", [1, 2], True):
+        with pytest.raises(ValueError, match="integer|in \\["):
+            check_action(bad, space)
+    assert [int(a) for a in action_set(gym.spaces.Discrete(3, start=1), 5)] == [1, 2, 3]
+    grid = action_set(gym.spaces.Box(-1, 1, (2,), np.float32), 3)
+    assert len(grid) == 9 and grid[0].dtype == np.float32
+    with pytest.raises(ValueError, match="shape"):
+        check_action(0.5, gym.spaces.Box(-1, 1, (2,)))
+
+
+def test_belief_wrapper_takes_its_filter_from_the_registration_and_leaves_the_env_alone():
+    spec = gym.spec(BELIEF)
+    assert spec.additional_wrappers[0].kwargs == {"filter": "cagefree.models.target_tracking:make_filter"}
+    env = gym.make(BELIEF, config={"max_steps": 5}, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    assert "belief" not in vars(env.unwrapped)
+    with_belief, plain = env.render(), env.unwrapped.render()
+    assert with_belief.shape == plain.shape and not np.array_equal(with_belief, plain)  # ellipses drawn
+    from cagefree.wrappers import BeliefWrapper
+
+    with pytest.raises(ValueError, match="not found"):
+        BeliefWrapper(gym.make(RAW), filter="cagefree.models.target_tracking:nope")
