@@ -192,5 +192,3 @@ def _solution_info(sol) -> dict[str, Any]:
     return {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
             "evaluations": int(sol.evaluations), "planned_states": np.asarray(sol.X)}
 
-
-__all__ = ["ILEQGAgent", "ILEQGSettings", "RATiLQR", "RATiLQRSettings"]

@@ -132,5 +132,3 @@ class SACBP(BeliefAgent):
             "tau": float((int(pert.tau_index) + 1) * self.model.dtc), "perturbation_duration": self.settings.epsilon,
             "score": score, "expected_cost": float(cost), "inserted": bool(score < 0)}
 
-
-__all__ = ["SACBP", "SACBPSettings", "sacbp_step", "belief_cost", "sample_observations"]

@@ -1,4 +1,5 @@
-"""Gymnasium environments: thin shells over ``cagefree.models``."""
+"""Gymnasium environments: thin shells over ``cagefree.models``, one module per scenario."""
 from cagefree.envs.pedestrian_crossing import PedestrianCrossingEnv
+from cagefree.envs.target_tracking import RangeOnlyTrackingEnv
 
-__all__ = ["PedestrianCrossingEnv"]
+__all__ = ["PedestrianCrossingEnv", "RangeOnlyTrackingEnv"]

@@ -1,8 +1,10 @@
-"""Pure model layer: dynamics, observation, cost and noise of each scenario (no Gymnasium import).
+"""Pure model layer: dynamics, observation, cost, noise and belief filter of each scenario (no Gymnasium).
 
-Functions take an array namespace ``xp`` (``jax.numpy`` by default, ``numpy`` for the envs' fast
-stepping); the same definition therefore serves the env, the filters and the jit-compiled planners.
+Functions take an array namespace ``xp`` where the envs step them with NumPy (``jax.numpy`` by default), so
+the same definition serves the env, the filters and the jit-compiled planners. One module per scenario.
 """
 from cagefree.models.pedestrian_crossing import PedestrianCrossingModel, PedestrianCrossingParams
+from cagefree.models.target_tracking import TargetTrackingModel, TargetTrackingParams, TrackingFilter
 
-__all__ = ["PedestrianCrossingModel", "PedestrianCrossingParams"]
+__all__ = ["PedestrianCrossingModel", "PedestrianCrossingParams", "TargetTrackingModel", "TargetTrackingParams",
+           "TrackingFilter"]

@@ -194,8 +194,7 @@ class PedestrianCrossingModel:
     the true mixture. Methods are jit-able JAX functions; ``t`` is absolute time in seconds."""
 
     params: PedestrianCrossingParams = field(default_factory=PedestrianCrossingParams)
-    state_dim: int = 6
-    action_dim: int = 2
+    action_dim: int = 2  # (a, b)
 
     @cached_property
     def offset_ratio(self) -> float:

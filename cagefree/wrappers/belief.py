@@ -71,5 +71,3 @@ def _numpy(belief):
     """The belief pytree with NumPy leaves (what ``info`` carries)."""
     return jax.tree_util.tree_map(np.asarray, belief)
 
-
-__all__ = ["BeliefWrapper", "load_filter"]
