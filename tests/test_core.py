@@ -206,3 +206,98 @@ def test_belief_wrapper_takes_its_filter_from_the_registration_and_leaves_the_en
 
     with pytest.raises(ValueError, match="not found"):
         BeliefWrapper(gym.make(RAW), filter="cagefree.models.target_tracking:nope")
+
+
+# -- the belief planners on a model that is not ours ---------------------------------------------------
+from dataclasses import dataclass  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+
+from cagefree.agents import SACBP, Greedy, MCTSDPW  # noqa: E402
+from cagefree.agents.mcts_dpw import DPWSettings  # noqa: E402
+from cagefree.agents.sacbp import SACBPSettings  # noqa: E402
+from cagefree.filters import GaussianBelief  # noqa: E402
+
+
+@dataclass(frozen=True)
+class LineSearch:
+    """A robot at r (1,) on a line looks for a static landmark q ~ N(μ, σ²): y = q − r + v with
+    v ~ N(0, 0.01 + 0.1(μ − r)²): measurements are better close by. Belief observation (r, μ, σ², t)."""
+
+    dto: float = 0.2
+    dtc: float = 0.05
+    action_low = np.array([-5.0], np.float32)
+    action_high = np.array([5.0], np.float32)
+    control_cost_diag = jnp.array([0.01])
+    observation_noise_shape = (1,)
+
+    def split_belief_observation(self, obs):
+        obs = np.asarray(obs, np.float32)
+        if obs.shape != (4,):
+            raise ValueError(f"belief observation must have shape (4,), got {obs.shape}")
+        return obs[:1], GaussianBelief(jnp.asarray(obs[1:2]), jnp.asarray(obs[2:3]).reshape(1, 1)), float(obs[3])
+
+    def robot_motion(self, r, u, dt):
+        return r + u * dt
+
+    def belief_predict(self, belief):
+        return belief
+
+    def _noise(self, belief, r):
+        return 0.01 + 0.1 * (belief.mean[0] - r[0]) ** 2
+
+    def belief_update(self, belief, r, y):
+        S = belief.cov[0, 0] + self._noise(belief, r)
+        gain = belief.cov[0, 0] / S
+        mean = belief.mean + gain * (y - (belief.mean - r))
+        return GaussianBelief(mean, (belief.cov * (1 - gain)))
+
+    def sample_observation(self, predicted, r, z):
+        return predicted.mean - r + jnp.sqrt(predicted.cov[0, 0] + self._noise(predicted, r)) * z
+
+    def information_cost(self, belief):
+        return belief.cov[0, 0]
+
+    def belief_transition(self, r, belief, u, z):
+        r_next = self.robot_motion(r, u, self.dto)
+        b_next = self.belief_update(belief, r_next, self.sample_observation(belief, r_next, z))
+        cost = 0.5 * jnp.sum(self.control_cost_diag * u**2) * self.dto
+        return r_next, b_next, -(cost + self.information_cost(b_next) - self.information_cost(belief))
+
+
+@pytest.mark.parametrize("make_agent", [
+    lambda m, a, o: Greedy(m, a, o),
+    lambda m, a, o: SACBP(m, a, o, SACBPSettings(horizon=1.0, num_samples=8, epsilon=0.1, tcalc=0.05)),
+    lambda m, a, o: MCTSDPW(m, a, o, DPWSettings(depth=3, n_iterations=60, grid_points=3, exploration_constant=0.5)),
+], ids=["greedy", "sacbp", "mcts_dpw"])
+def test_belief_planners_move_towards_the_informative_place_on_a_user_model(make_agent):
+    """With the landmark believed at +5 m, every planner's first action moves the robot towards it."""
+    model = LineSearch()
+    agent = make_agent(model, gym.spaces.Box(-5.0, 5.0, (1,), np.float32),
+                       gym.spaces.Box(-np.inf, np.inf, (4,), np.float32))
+    agent.reset(seed=0)
+    action = agent.act(np.array([0.0, 5.0, 4.0, 0.0], np.float32))
+    assert action.shape == (1,) and action[0] > 0.2, agent.last_info
+
+
+def test_dpw_uses_a_pluggable_rollout_policy():
+    from cagefree.agents.mcts_dpw import dpw_search
+
+    class Chain:
+        """Reward 1 for every "right" step: a rollout policy that always goes right values states higher."""
+        actions = ["left", "right"]
+
+        def step(self, state, action, rng):
+            return state, float(action == "right")
+
+    calls = []
+
+    def right(state, rng):
+        calls.append(state)
+        return "right"
+
+    settings = DPWSettings(depth=4, n_iterations=20, exploration_constant=0.0, k_state=1.0, alpha_state=0.0)
+    index, stats = dpw_search(Chain(), 0, settings, np.random.default_rng(0), rollout_policy=right)
+    assert calls and Chain.actions[index] == "right"
+    _, with_left = dpw_search(Chain(), 0, settings, np.random.default_rng(0), rollout_policy=lambda s, rng: "left")
+    assert stats["best_q"] > with_left["best_q"] + 1  # the rollouts' returns enter the values
