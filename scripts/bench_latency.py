@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+from cagefree.jax_setup import use_single_threaded_xla  # does not import jax
+
+use_single_threaded_xla()
 
 import argparse  # noqa: E402
 import platform  # noqa: E402

@@ -51,6 +51,11 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         self._state: np.ndarray | None = None
 
     # -- Gymnasium API ---------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Seconds of simulated time per env step."""
+        return self.params.dt
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         init_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=2)

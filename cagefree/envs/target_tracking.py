@@ -29,9 +29,9 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
     config_name = "target_tracking"
     episode_metrics = {"worst_entropy_final": ("worst_entropy", "final"),  # belief ids report worst_entropy
-                       "worst_entropy_t50": ("worst_entropy", "at:250"),
-                       "worst_entropy_t100": ("worst_entropy", "at:500"),
-                       "worst_entropy_t150": ("worst_entropy", "at:750"),
+                       "worst_entropy_t50": ("worst_entropy", "at:50s"),
+                       "worst_entropy_t100": ("worst_entropy", "at:100s"),
+                       "worst_entropy_t150": ("worst_entropy", "at:150s"),
                        "worst_entropy_curve": ("worst_entropy", "curve")}
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
@@ -50,6 +50,11 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
         self._layout = p.layout(np.random.default_rng(p.layout_seed))
         self._robot: np.ndarray | None = None
         self.belief = None  # set by BeliefWrapper for rendering error ellipses
+
+    @property
+    def dt(self) -> float:
+        """Seconds of simulated time per env step."""
+        return self.params.dto
 
     def make_filter(self):
         """The scenario's belief filter (used by ``BeliefWrapper`` and the belief-space planners)."""

@@ -18,6 +18,7 @@ import jax
 import numpy as np
 
 from cagefree.envs._base import check_action
+from cagefree.jax_setup import ensure_jax_usable
 
 
 class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -31,6 +32,7 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.belief = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        ensure_jax_usable("BeliefWrapper")  # a forked child would deadlock below; raise in reset, which vector envs report
         obs, info = self.env.reset(seed=seed, options=options)
         self.belief, belief_obs, metrics = self.filter.initial(obs)
         self.env.unwrapped.belief = self.belief
