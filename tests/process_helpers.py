@@ -1,0 +1,28 @@
+"""Picklable helpers for tests that evaluate in worker processes (the spawned workers import this module)."""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+
+class SlowAgent:
+    """A random agent that sleeps ``delay`` s per ``act`` and appends "<pid> <seed>" to ``log`` at each reset."""
+
+    def __init__(self, env: gym.Env, delay: float = 0.05, log: str | None = None):
+        self.action_space = env.action_space
+        self.delay, self.log = delay, log
+        self.last_info: dict = {}
+
+    def reset(self, seed: int | None = None) -> None:
+        self.action_space.seed(seed)
+        if self.log:
+            with Path(self.log).open("a") as f:
+                f.write(f"{os.getpid()} {seed}\n")
+
+    def act(self, observation, info=None) -> np.ndarray:
+        time.sleep(self.delay)
+        return self.action_space.sample()
