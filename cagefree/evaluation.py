@@ -156,10 +156,10 @@ def reduce_metric(values: list[float], how: str, dt: float | None = None):
 
 def _run_seeds(agent: AgentSpec, env: str | gym.Env, config: dict | None, seeds: Sequence[int],
                progress: Callable[[], None] | None = None) -> list[dict[str, Any]]:
-    env_ = _make_env(env, config)
-    agent_ = _make_agent(agent, env_)
     rows: list[dict[str, Any]] = []
     try:
+        env_ = _make_env(env, config)
+        agent_ = _make_agent(agent, env_)
         for s in seeds:
             rows.append(run_episode(agent_, env_, int(s)))
             if progress is not None:

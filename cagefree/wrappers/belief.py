@@ -32,7 +32,7 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.belief = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        ensure_jax_usable("BeliefWrapper")  # a forked child would deadlock below; raise in reset, which vector envs report
+        ensure_jax_usable("BeliefWrapper")  # raise here, not in __init__: vector envs report errors in reset
         obs, info = self.env.reset(seed=seed, options=options)
         self.belief, belief_obs, metrics = self.filter.initial(obs)
         self.env.unwrapped.belief = self.belief
