@@ -177,7 +177,10 @@ PARENT_POLL_S = 0.2  # how often a worker checks that its parent is alive
 def _init_worker(parent_pid: int, agent: AgentSpec, env: str, config: dict | None) -> None:
     """Pool initializer: ignore Ctrl-C (the parent stops the workers) and exit when the parent dies."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform == "linux":  # immediate; the poll below also covers a parent that died before this line
+    # Linux: SIGKILL at once when the thread that started this worker ends; that is the thread running
+    # evaluate (ProcessPoolExecutor spawns in submit), which outlives the pool. The poll also covers other
+    # systems and a parent that died before prctl.
+    if sys.platform == "linux":
         try:
             import ctypes
 
