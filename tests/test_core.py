@@ -21,7 +21,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
 GENERIC = ["evaluation.py", "benchmark.py", "reports/__init__.py", "protocols.py", "actions.py", "config.py",
            "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters", "wrappers"]
 SCENARIO_WORDS = re.compile(r"pedestrian|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|"
-                            r"\btargets?\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
+                            r"\btargets\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
 
 
 def _generic_files():

@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
+from cagefree.jax_setup import ensure_jax_usable
 from cagefree.protocols import BeliefFilter, missing_members
 
 
@@ -49,6 +50,7 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.belief = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        ensure_jax_usable("BeliefWrapper")  # raise here, not in __init__: vector envs report errors in reset
         obs, info = self.env.reset(seed=seed, options=options)
         self.belief, belief_obs, metrics = self.filter.initial(obs)
         return belief_obs, {**info, **metrics, "belief": _numpy(self.belief)}
