@@ -98,10 +98,20 @@ def configure_jax(cache_dir: str | os.PathLike | None = None) -> None:
     logger.debug("persistent JAX compilation cache: %s", path)
 
 
-@functools.lru_cache(maxsize=64)
 def shared_jit(fn: Callable, *static) -> Callable:
     """``jax.jit(partial(fn, *static))``, made once per (fn, static) so that agents with equal (hashable)
-    models and settings share one compiled function instead of tracing and compiling their own."""
+    models and settings share one compiled function instead of tracing and compiling their own. Unhashable
+    static arguments (a user's mutable model) get a jitted function of their own."""
+    try:
+        return _shared_jit(fn, *static)
+    except TypeError:  # unhashable
+        import jax
+
+        return jax.jit(functools.partial(fn, *static))
+
+
+@functools.lru_cache(maxsize=64)
+def _shared_jit(fn: Callable, *static) -> Callable:
     import jax
 
     return jax.jit(functools.partial(fn, *static))

@@ -301,3 +301,17 @@ def test_dpw_uses_a_pluggable_rollout_policy():
     assert calls and Chain.actions[index] == "right"
     _, with_left = dpw_search(Chain(), 0, settings, np.random.default_rng(0), rollout_policy=lambda s, rng: "left")
     assert stats["best_q"] > with_left["best_q"] + 1  # the rollouts' returns enter the values
+
+
+def test_an_unhashable_user_model_is_planned_on():
+    from oracles import LinearModel
+
+    class Mutable(LinearModel):
+        __hash__ = None  # e.g. a plain (non-frozen) dataclass
+
+    base = LinearModel(A=np.eye(1), B=np.eye(1), Q=np.eye(1), R=np.eye(1), Qf=np.eye(1), Wm=0.1 * np.eye(1))
+    model = Mutable(**{k: getattr(base, k) for k in ("A", "B", "Q", "R", "Qf", "Wm")})
+    agent = agents.ILEQGAgent(model, gym.spaces.Box(-10, 10, (1,), np.float32),
+                              gym.spaces.Box(-np.inf, np.inf, (2,), np.float32), agents.ILEQGAgent.Settings(horizon=5))
+    agent.reset(seed=0)
+    assert agent.act(np.array([1.0, 0.0], np.float32))[0] < 0  # pushes x = 1 back towards 0
