@@ -5,6 +5,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -16,7 +17,7 @@ from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
 from cagefree.agents.sacbp import SACBP, Greedy
 from cagefree.agents.sb3 import SB3Agent
-from cagefree.config import load_yaml
+from cagefree.config import load_yaml, merge_config
 
 
 def _sb3(env: gym.Env, path: str, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
@@ -36,12 +37,23 @@ REGISTRY: dict[str, Callable[..., Agent]] = {
 }
 
 
-def agent_defaults(name: str, env: gym.Env) -> dict[str, Any]:
-    """The thesis settings of agent ``name`` for the env's scenario (``configs/<scenario>.yaml``)."""
-    scenario = getattr(env.unwrapped, "config_name", None)
-    if scenario is None:
-        return {}
-    return dict((load_yaml(scenario).get("agents") or {}).get(name) or {})
+def agent_defaults(name, env, agent_configs=None) -> dict:
+    """settings of agent `name` from agent_configs (a config's `agents:` section) or, when None, from configs/<env.unwrapped.config_name>.yaml"""
+    if agent_configs is None:
+        scenario = getattr(env.unwrapped, "config_name", None)
+        agent_configs = (load_yaml(scenario).get("agents") or {}) if scenario else {}
+    return dict(agent_configs.get(name) or {})
+
+
+def resolve_settings(name, env, overrides=None, agent_configs=None) -> dict:
+    """Every setting agent `name` would run with on `env`: dataclass defaults, then config, then overrides; validated."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
+    merged = {**agent_defaults(name, env, agent_configs), **(overrides or {})}
+    settings_cls = getattr(REGISTRY[name], "__self__", None) and getattr(REGISTRY[name].__self__, "Settings", None)
+    if settings_cls is None:
+        return merged
+    return dataclasses.asdict(merge_config(settings_cls(), merged, what=f"{name} setting"))
 
 
 def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
@@ -58,4 +70,4 @@ def register(name: str, factory: Callable[..., Agent]) -> None:
 
 __all__ = ["Agent", "BaseAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS", "SB3Agent",
            "SACBP", "Greedy", "MCTSDPW",
-           "REGISTRY", "make", "register", "agent_defaults"]
+           "REGISTRY", "make", "register", "agent_defaults", "resolve_settings"]

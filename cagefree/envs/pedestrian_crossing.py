@@ -50,6 +50,11 @@ class PedestrianCrossingEnv(TopDownRendering, gym.Env):
         self._offset_ratio = self.model.offset_ratio
         self._state: np.ndarray | None = None
 
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return self.params.dt
+
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

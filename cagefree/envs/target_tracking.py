@@ -51,6 +51,11 @@ class RangeOnlyTrackingEnv(TopDownRendering, gym.Env):
         self._robot: np.ndarray | None = None
         self.belief = None  # set by BeliefWrapper for rendering error ellipses
 
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return self.params.dto
+
     def make_filter(self):
         """The scenario's belief filter (used by ``BeliefWrapper`` and the belief-space planners)."""
         from cagefree.wrappers.tracking_filter import TrackingFilter
