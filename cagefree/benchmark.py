@@ -1,56 +1,89 @@
-"""Run a scenario config's experiments: every agent on the same seeds, then CSV, Markdown and PNG plots.
+"""Run a scenario config's experiments: every agent on the same seeds, then CSV, Markdown and PNG figures.
 
     python -m cagefree.benchmark --config pedestrian_crossing --episodes 30 --out results/pedestrian_crossing
 
 Writes into ``--out``: ``episodes.csv`` (one row per run and episode), ``summary.md`` (one table per
-experiment) and the scenario's PNG figures (``cagefree.reports``). Runs that several experiments share
-(same agent, settings and env config) are computed once, and finished runs are cached in ``<out>/cache``
-so that a rerun (for instance with an added ``--sb3`` model) only computes what is new.
+experiment, columns from ``summary_columns``) and a PNG per experiment that names a ``figure``. Runs that
+share agent, resolved settings, env id and resolved env params are computed once; finished runs are cached
+in ``<out>/cache`` so that a rerun (e.g. with an added ``--sb3`` model) only computes what is new. Ctrl-C
+writes what finished to ``episodes.partial.csv`` and ``summary.partial.md`` and exits with code 130.
+
+Config schema (``configs/<scenario>.yaml``)::
+
+    env_id: cagefree/PedestrianCrossing-v0   # default env id; an experiment or a run may set its own
+    reports: cagefree.reports.pedestrian_crossing   # module with FIGURES: {figure name: function}
+    env: {}                                  # env config of every run
+    agents: {rat_ilqr: {horizon: 20}}        # agent settings (agents.resolve_settings)
+    summary_columns: [{key: collision, title: collisions, format: count}]   # see cagefree.reports
+    experiments:
+      table5_1:
+        figure: table5_1                     # optional: FIGURES key of the PNG
+        record_trajectories: false           # rerun one recorded episode per run for the figure
+        trajectory_seed: 0                   # its seed (default --seed)
+        env_id: ...                          # optional
+        env: {kl: 32.02}                     # added to the top-level env
+        columns: []                          # optional: columns added to summary_columns
+        runs:
+          - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}, env: {}, env_id: ...}
+
+``--sb3 LABEL=PATH[@ENV_ID]`` adds a trained model to every selected experiment with a run on its env id,
+read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` unless ``@ENV_ID`` is given.
 """
 from __future__ import annotations
 
-import argparse
-import csv
-import hashlib
-import json
 import os
-import sys
-from functools import partial
-from pathlib import Path
-from typing import Any
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import dataclasses  # noqa: E402
+import hashlib  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Iterable  # noqa: E402
+from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
-def _run_key(run: dict[str, Any]) -> str:
-    return json.dumps({"agent": run["agent"], "settings": run.get("settings") or {}, "env": run.get("env") or {}},
-                      sort_keys=True)
+import gymnasium as gym  # noqa: E402
+import yaml  # noqa: E402
 
+import cagefree  # noqa: E402
+from cagefree import evaluation, reports  # noqa: E402
+from cagefree.config import load_yaml  # noqa: E402
 
-def collect_runs(cfg: dict[str, Any], experiments: list[str] | None, max_steps: int | None,
-                 extra_runs: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """Experiment name -> resolved runs ``{label, agent, settings, env}`` (env = experiment env + run env)."""
-    all_exps = cfg.get("experiments") or {}
-    names = experiments or list(all_exps)
-    unknown = [n for n in names if n not in all_exps]
-    if unknown:
-        raise ValueError(f"unknown experiment(s) {unknown}; the config has {sorted(all_exps)}")
-    out = {}
-    for name in names:
-        exp = all_exps[name]
-        runs = []
-        for run in list(exp["runs"]) + (extra_runs if name == names[0] else []):
-            env = {**(cfg.get("env") or {}), **(exp.get("env") or {}), **(run.get("env") or {})}
-            if max_steps is not None:
-                env["max_steps"] = max_steps
-            runs.append({"label": run["label"], "agent": run["agent"], "settings": dict(run.get("settings") or {}),
-                         "env": env})
-        out[name] = runs
-    return out
+Rows = list[dict[str, Any]]
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One run of an experiment, resolved: everything that determines its result."""
+
+    label: str
+    agent: str
+    settings: dict[str, Any]    # every setting the agent runs with
+    env_id: str
+    env: dict[str, Any]         # env config given to gym.make
+    env_params: dict[str, Any]  # the env's resolved params
+    dt: float                   # seconds per env step
+
+    @property
+    def key(self) -> str:
+        """Identity of the computation: runs with equal keys are computed once."""
+        return canonical_json({"agent": self.agent, "settings": self.settings, "env_id": self.env_id,
+                               "env_params": self.env_params})
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"))
+
+
+def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
+    parser = argparse.ArgumentParser(prog="benchmark", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="pedestrian_crossing", help="YAML path or name in configs/")
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed, seed+1, ...)")
@@ -59,92 +92,243 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes per run")
     parser.add_argument("--max-steps", type=int, default=None, help="override the episode length (quick runs)")
     parser.add_argument("--set", action="append", default=[], metavar="AGENT.KEY=VALUE",
-                        help="override an agent setting in every run of that agent, e.g. rat_ilqr.cem_iterations=2")
+                        help="override an agent setting in every run of that agent (VALUE is YAML), "
+                             "e.g. rat_ilqr.cem_iterations=2")
     parser.add_argument("--no-cache", action="store_true", help="recompute runs found in <out>/cache")
-    parser.add_argument("--sb3", action="append", default=[], metavar="LABEL=PATH",
-                        help="add a trained SB3 model to the first experiment, e.g. 'SB3 PPO=models/ppo.zip'")
-    args = parser.parse_args(argv)
+    parser.add_argument("--sb3", action="append", default=[], metavar="LABEL=PATH[@ENV_ID]",
+                        help="add a trained SB3 model to the experiments on its env id, e.g. 'SB3 PPO=models/ppo.zip'")
+    return parser, parser.parse_args(argv)
 
-    import gymnasium as gym
-    import numpy as np
+
+def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
+    """``["rat_ilqr.cem_iterations=2", ...]`` -> ``{"rat_ilqr": {"cem_iterations": 2}}`` (values are YAML scalars)."""
+    overrides: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        agent, _, setting = key.partition(".")
+        if not (sep and agent and setting):
+            raise ValueError(f"--set expects AGENT.KEY=VALUE, got {item!r}")
+        overrides.setdefault(agent, {})[setting] = yaml.safe_load(value)
+    return overrides
+
+
+def sb3_sidecar(path: str | Path) -> Path:
+    """The metadata file ``cagefree.training.train`` writes next to a model: ``<name>.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
+    """``LABEL=PATH[@ENV_ID]`` -> run specs ``{label, agent: sb3, settings: {path[, algo]}, env_id}``."""
+    specs = []
+    for item in items:
+        label, _, rest = item.rpartition("=")
+        path, at, env_id = rest.rpartition("@") if "@" in rest else (rest, "", "")
+        meta_path = sb3_sidecar(path)
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        env_id = env_id or meta.get("env_id", "")
+        if not env_id:
+            raise ValueError(f"--sb3 {item!r}: no {meta_path} (written by cagefree.training.train) to tell the "
+                             "env id the model was trained on; give it as LABEL=PATH@ENV_ID")
+        settings = {"path": path, **({"algo": meta["algo"]} if "algo" in meta else {})}
+        specs.append({"label": label or "SB3", "agent": "sb3", "settings": settings, "env_id": env_id})
+    return specs
+
+
+def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, Any]]) -> dict[str, Rows]:
+    """Experiment name -> its runs ``{label, agent, settings, env_id, env}`` (env ids and env configs merged
+    from config, experiment and run); each SB3 spec joins every experiment with a run on its env id."""
+    all_exps = cfg.get("experiments") or {}
+    names = names or list(all_exps)
+    unknown = [n for n in names if n not in all_exps]
+    if unknown:
+        raise ValueError(f"unknown experiment(s) {unknown}; the config has {sorted(all_exps)}")
+    out: dict[str, Rows] = {}
+    for name in names:
+        exp = all_exps[name]
+        env = {**(cfg.get("env") or {}), **(exp.get("env") or {})}
+        runs = [{"label": run["label"], "agent": run["agent"], "settings": dict(run.get("settings") or {}),
+                 "env_id": run.get("env_id") or exp.get("env_id") or cfg.get("env_id"),
+                 "env": {**env, **(run.get("env") or {})}} for run in exp["runs"]]
+        ids = {run["env_id"] for run in runs}
+        out[name] = runs + [{**spec, "env": dict(env)} for spec in sb3 if spec["env_id"] in ids]
+    ids = {run["env_id"] for runs in out.values() for run in runs}
+    for spec in sb3:
+        if spec["env_id"] not in ids:
+            raise ValueError(f"--sb3 {spec['label']!r} was trained on {spec['env_id']}; no selected experiment "
+                             f"runs it (they run {sorted(ids)})")
+    return out
+
+
+def resolve_runs(specs: dict[str, Rows], overrides: dict[str, dict[str, Any]], max_steps: int | None,
+                 agent_configs: dict[str, Any] | None) -> dict[str, list[Run]]:
+    """Build each run's env to resolve its settings (``agents.resolve_settings``) and env params."""
+    from cagefree import agents
+
+    used = sorted({run["agent"] for runs in specs.values() for run in runs})
+    unknown = sorted(set(overrides) - set(used))
+    if unknown:
+        raise ValueError(f"--set names agent(s) {unknown} that no selected run uses; the runs use {used}")
+    envs: dict[str, gym.Env] = {}  # one env per (id, config): building one can be slow
+    out: dict[str, list[Run]] = {}
+    for name, runs in specs.items():
+        out[name] = []
+        for spec in runs:
+            config = {**spec["env"], **({"max_steps": max_steps} if max_steps is not None else {})}
+            env_key = canonical_json([spec["env_id"], config])
+            if env_key not in envs:
+                envs[env_key] = gym.make(spec["env_id"], config=config)
+            env = envs[env_key]
+            given = {**spec["settings"], **overrides.get(spec["agent"], {})}
+            settings = agents.resolve_settings(spec["agent"], env, given, agent_configs=agent_configs)
+            out[name].append(Run(spec["label"], spec["agent"], settings, spec["env_id"], config,
+                                 dataclasses.asdict(env.unwrapped.params), float(env.unwrapped.dt)))
+    for env in envs.values():
+        env.close()
+    return out
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 of a model file (``path`` or ``path.zip``)."""
+    path = Path(path)
+    path = path if path.exists() else path.with_suffix(".zip")
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def cache_key(run: Run, seeds: list[int]) -> str:
+    """sha256 of everything that changes a run's result (files an agent loads by ``path`` by content)."""
+    files = {"path": file_sha256(run.settings["path"])} if "path" in run.settings else {}
+    payload = {"run": json.loads(run.key), "seeds": seeds, "files": files, "version": cagefree.__version__}
+    return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
+
+
+def read_cache(path: Path, seeds: list[int]) -> Rows | None:
+    """The cached rows at ``path``, or None if absent or invalid (then with a warning)."""
+    if not path.exists():
+        return None
+    try:
+        rows = json.loads(path.read_text())
+        if isinstance(rows, list) and all(isinstance(r, dict) for r in rows) and [r.get("seed") for r in rows] == seeds:
+            return rows
+        problem = "rows or seeds do not match"
+    except (OSError, ValueError) as exc:
+        problem = str(exc)
+    warnings.warn(f"ignoring invalid cache entry {path} ({problem}); recomputing", stacklevel=2)
+    return None
+
+
+def write_cache(path: Path, rows: Rows) -> None:
+    """Write atomically: a temp file in the same folder, then ``os.replace``."""
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as f:
+        json.dump(rows, f)
+    os.replace(f.name, path)
+
+
+def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, seed: int, cache_dir: Path,
+            reuse: bool = True, n_jobs: int = 1) -> None:
+    """Fill ``results`` (run key -> rows) run by run, from ``cache_dir`` where valid (and ``reuse``); every
+    finished run is cached."""
     from tqdm.auto import tqdm
 
-    from cagefree import agents, reports
-    from cagefree.config import load_yaml
-    from cagefree.evaluation import evaluate, run_episode
+    from cagefree import agents
 
-    cfg = load_yaml(args.config)
-    name = Path(args.config).stem
-    out = Path(args.out or f"results/{name}")
-    out.mkdir(parents=True, exist_ok=True)
-    extra = []
-    for item in args.sb3:
-        label, _, path = item.rpartition("=")
-        extra.append({"label": label or "SB3", "agent": "sb3", "settings": {"path": path}})
-    overrides: dict[str, dict[str, Any]] = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        agent_name, _, setting = key.partition(".")
-        if not setting:
-            parser.error(f"--set expects AGENT.KEY=VALUE, got {item!r}")
-        overrides.setdefault(agent_name, {})[setting] = json.loads(value) if value[:1] in "-0123456789tfn[{" else value
-    exps = collect_runs(cfg, args.experiments.split(",") if args.experiments else None, args.max_steps, extra)
-    for runs in exps.values():
-        for run in runs:
-            run["settings"] = {**run["settings"], **overrides.get(run["agent"], {})}
-
-    env_id = cfg["env_id"]
-    unique: dict[str, dict[str, Any]] = {}
-    for runs in exps.values():
-        for run in runs:
-            unique.setdefault(_run_key(run), run)
-    results: dict[str, list[dict[str, Any]]] = {}
-    cache_dir = out / "cache"  # finished runs, so an interrupted or extended benchmark resumes
-    cache_dir.mkdir(exist_ok=True)
+    seeds = [seed + i for i in range(episodes)]
     for key, run in tqdm(unique.items(), desc="runs", file=sys.stderr):
-        digest = hashlib.sha1(f"{key}|{args.episodes}|{args.seed}".encode()).hexdigest()[:16]
-        cached = cache_dir / f"{digest}.json"
-        if cached.exists() and not args.no_cache:
-            results[key] = json.loads(cached.read_text())
-            continue
-        factory = partial(agents.make, run["agent"], **run["settings"])
-        results[key] = evaluate(factory, env_id, args.episodes, seed=args.seed, config=run["env"],
-                                n_jobs=args.n_jobs, progress=run["label"])
-        cached.write_text(json.dumps(results[key]))
+        path = cache_dir / f"{cache_key(run, seeds)}.json"
+        rows = read_cache(path, seeds) if reuse else None
+        if rows is None:
+            factory = partial(agents.make, run.agent, **run.settings)
+            rows = evaluation.evaluate(factory, run.env_id, episodes, seed=seed, config=run.env, n_jobs=n_jobs,
+                                       progress=run.label)
+            write_cache(path, rows)
+        results[key] = rows
 
-    rows = []
-    for key, run in unique.items():
-        for r in results[key]:
-            scalars = {k: v for k, v in r.items() if not isinstance(v, list)}  # curves stay in the cache JSON
-            rows.append({"label": run["label"], "agent": run["agent"], "settings": json.dumps(run["settings"]),
-                         "env": json.dumps(run["env"]), **scalars})
+
+def write_csv(path: Path, rows: Rows) -> None:
     fields = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("label", "agent", "seed"), k))
-    with open(out / "episodes.csv", "w", newline="") as f:
+    with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
 
-    sections = [f"# Benchmark `{name}`: {args.episodes} episodes per run, seeds {args.seed}..{args.seed + args.episodes - 1}\n"]
-    for exp_name, runs in exps.items():
-        by_label = {run["label"]: results[_run_key(run)] for run in runs}
-        sections.append(reports.summary_table(exp_name, by_label, cfg.get("summary_columns", [])))
-        trajectories = None
-        if exp_name in reports.TRAJECTORY_EXPERIMENTS:
-            seed = int(cfg["experiments"][exp_name].get("trajectory_seed", args.seed))
-            trajectories = {}
-            for run in runs:
-                env = gym.make(env_id, config=run["env"])
-                agent = agents.make(run["agent"], env, **run["settings"])
-                trajectories[run["label"]] = run_episode(agent, env, seed, record=True)
-                if hasattr(env.unwrapped.model, "noise_cov"):
-                    trajectories[run["label"]]["noise_cov"] = np.asarray(env.unwrapped.model.noise_cov)
-                env.close()
-        sections.extend(reports.plot(exp_name, by_label, out, trajectories))
-    (out / "summary.md").write_text("\n".join(sections))
-    print((out / "summary.md").read_text())
+
+def csv_rows(run: Run, rows: Rows) -> Rows:
+    """Scalar episode results with the run's identity (curves stay in the cache JSON)."""
+    return [{"label": run.label, "agent": run.agent, "settings": json.dumps(run.settings), "env_id": run.env_id,
+             "env": json.dumps(run.env), **{k: v for k, v in r.items() if not isinstance(v, list)}} for r in rows]
+
+
+def record_episodes(runs: list[Run], seed: int) -> dict[str, dict[str, Any]]:
+    """Label -> one recorded episode (``run_episode(record=True)``) per run."""
+    from cagefree import agents
+
+    episodes = {}
+    for run in runs:
+        env = gym.make(run.env_id, config=run.env)
+        episodes[run.label] = evaluation.run_episode(agents.make(run.agent, env, **run.settings), env, seed, record=True)
+        env.close()
+    return episodes
+
+
+def report(cfg: dict[str, Any], exps: dict[str, list[Run]], results: dict[str, Rows], out: Path, seed: int) -> str:
+    """Summary tables and figures of every experiment; returns the Markdown sections."""
+    sections = []
+    for name, runs in exps.items():
+        exp = cfg["experiments"][name]
+        episodes = (record_episodes(runs, int(exp.get("trajectory_seed", seed)))
+                    if exp.get("record_trajectories") else {})
+        by_label = {run.label: reports.RunResult(run.label, run.agent, run.settings, run.env_id, run.env_params,
+                                                 run.dt, results[run.key], episodes.get(run.label)) for run in runs}
+        columns = list(cfg.get("summary_columns") or []) + list(exp.get("columns") or [])
+        sections.append(reports.summary_table(name, by_label, columns))
+        if exp.get("figure"):
+            if not cfg.get("reports"):
+                raise ValueError(f"experiment {name!r} names figure {exp['figure']!r} but the config has no `reports:`")
+            fn = reports.figure_function(cfg["reports"], exp["figure"])
+            sections.extend(reports.plot(name, fn, by_label, out))
+    return "\n".join(sections)
+
+
+def write_partial(out: Path, unique: dict[str, Run], results: dict[str, Rows], exc: KeyboardInterrupt) -> None:
+    """After Ctrl-C: the finished runs and the interrupted run's finished episodes (``exc.rows``, if any)."""
+    rows = [r for key, run_rows in results.items() for r in csv_rows(unique[key], run_rows)]
+    pending = [run for key, run in unique.items() if key not in results]
+    partial_rows = getattr(exc, "rows", []) if pending else []
+    if partial_rows:
+        rows += csv_rows(pending[0], partial_rows)
+    write_csv(out / "episodes.partial.csv", rows)
+    (out / "summary.partial.md").write_text(
+        f"Interrupted: {len(results)} of {len(unique)} runs finished (cached in `cache/`), plus "
+        f"{len(partial_rows)} episodes of the next; rerun the same command to resume.\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, args = parse_args(argv)
+    try:
+        cfg = load_yaml(args.config)
+        specs = run_specs(cfg, args.experiments.split(",") if args.experiments else None, parse_sb3(args.sb3))
+        exps = resolve_runs(specs, parse_overrides(args.set), args.max_steps, cfg.get("agents"))
+    except (ValueError, FileNotFoundError) as exc:
+        parser.error(str(exc))
+    name = Path(args.config).stem
+    out = Path(args.out or f"results/{name}")
+    (out / "cache").mkdir(parents=True, exist_ok=True)
+    unique: dict[str, Run] = {}
+    for run in (run for runs in exps.values() for run in runs):
+        unique.setdefault(run.key, run)  # a shared run is listed under its first label
+    results: dict[str, Rows] = {}
+    try:
+        compute(unique, results, args.episodes, args.seed, out / "cache", not args.no_cache, args.n_jobs)
+        summary = (f"# Benchmark `{name}`: {args.episodes} episodes per run, seeds {args.seed}.."
+                   f"{args.seed + args.episodes - 1}\n\n" + report(cfg, exps, results, out, args.seed))
+    except KeyboardInterrupt as exc:
+        write_partial(out, unique, results, exc)
+        print(f"interrupted: wrote {out}/episodes.partial.csv; finished runs stay cached", file=sys.stderr)
+        return 130
+    write_csv(out / "episodes.csv", [r for key, run in unique.items() for r in csv_rows(run, results[key])])
+    (out / "summary.md").write_text(summary)
+    print(summary)
     print(f"wrote {out}/episodes.csv, summary.md and PNG figures", file=sys.stderr)
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,0 +1,133 @@
+"""Benchmark reports: Markdown summary tables declared in the config, shared drawing helpers, figure dispatch.
+
+Config keys read here (see ``cagefree.benchmark``):
+
+- ``summary_columns``: a list of ``{key, title, format, digits}`` (``digits`` optional); an experiment's own
+  ``columns`` are appended. ``format`` is ``mean_std`` (mean ± std over episodes, 3 digits), ``count`` (sum
+  over episodes, an integer) or ``median`` (median over episodes, 4 digits). Titles may use the placeholders
+  ``{steps}`` (episode length run), ``{dt}`` (s per step) and ``{final_time}`` (= steps × dt, s). A column no
+  run reports is left out; a run that does not report it gets an empty cell.
+- ``reports``: the scenario's report module; its ``FIGURES`` maps an experiment's ``figure`` to a function
+  ``figure(runs: dict[label, RunResult]) -> matplotlib Figure``.
+"""
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Rows = list[dict[str, Any]]
+FORMATS = {"mean_std": 3, "count": 0, "median": 4}  # format -> default digits
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One run of an experiment, as tables and figure functions see it."""
+
+    label: str
+    agent: str
+    settings: dict[str, Any]    # every setting the agent ran with (agents.resolve_settings)
+    env_id: str
+    env_params: dict[str, Any]  # the env's resolved params (dataclasses.asdict)
+    dt: float                   # seconds per env step
+    rows: Rows                  # one dict per episode (cagefree.evaluation.run_episode)
+    episode: dict[str, Any] | None = None  # the recorded episode, for experiments with record_trajectories
+
+
+FigureFunction = Callable[[dict[str, RunResult]], Any]
+
+
+def values(rows: Rows, key: str) -> np.ndarray:
+    """The float column ``key`` of ``rows`` (NaN where missing)."""
+    return np.array([r.get(key, np.nan) for r in rows], dtype=float)
+
+
+def mean_std(rows: Rows, key: str, digits: int = 3) -> str:
+    """``mean ± std`` of the finite values of ``key`` over episodes, ``n/a`` if there are none."""
+    v = values(rows, key)
+    v = v[np.isfinite(v)]
+    return "n/a" if v.size == 0 else f"{v.mean():.{digits}f} ± {v.std():.{digits}f}"
+
+
+def episode_steps(runs: Mapping[str, RunResult]) -> tuple[int, float]:
+    """The longest episode run (steps) and the first run's seconds per step."""
+    steps = max((int(r.get("length", 0)) for run in runs.values() for r in run.rows), default=0)
+    return steps, next(iter(runs.values())).dt if runs else 0.0
+
+
+def describe(runs: Mapping[str, RunResult]) -> str:
+    """What was run, e.g. ``2 episodes of 4 steps (0.4 s)``."""
+    episodes = max((len(run.rows) for run in runs.values()), default=0)
+    steps, dt = episode_steps(runs)
+    return f"{episodes} episodes of {steps} steps ({steps * dt:g} s)"
+
+
+def _cell(rows: Rows, column: Mapping[str, Any]) -> str:
+    key, fmt = column["key"], column.get("format", "mean_std")
+    digits = int(column.get("digits", FORMATS[fmt]))
+    if not any(key in r for r in rows):
+        return ""
+    if fmt == "count":
+        return str(int(np.nansum(values(rows, key))))
+    if fmt == "median":
+        v = values(rows, key)
+        return f"{np.median(v[np.isfinite(v)]):.{digits}f}" if np.isfinite(v).any() else "n/a"
+    return mean_std(rows, key, digits)
+
+
+def summary_table(name: str, runs: Mapping[str, RunResult], columns: list[Mapping[str, Any]]) -> str:
+    """One Markdown table: a row per run with the declared ``columns`` (see the module docstring)."""
+    for column in columns:
+        if column.get("format", "mean_std") not in FORMATS:
+            raise ValueError(f"column {column.get('key')!r}: format must be one of {sorted(FORMATS)}, "
+                             f"got {column.get('format')!r}")
+    steps, dt = episode_steps(runs)
+    context = {"steps": steps, "dt": dt, "final_time": steps * dt}
+    shown = [c for c in columns if any(c["key"] in r for run in runs.values() for r in run.rows)]
+    head = ["run", "episodes"] + [str(c.get("title", c["key"])).format(**context) for c in shown]
+    lines = [f"## {name}\n", f"{describe(runs)} per run.\n", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, run in runs.items():
+        cells = [label, str(len(run.rows))] + [_cell(run.rows, c) for c in shown]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def covariance_ellipse(mean: np.ndarray, cov: np.ndarray, chi2: float, n_points: int = 50) -> np.ndarray:
+    """Points (n_points, 2) on the ellipse {x: (x − mean)ᵀ cov⁻¹ (x − mean) = chi2} (chi2 = 9.21: 99%)."""
+    ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
+    angles = np.linspace(0, 2 * np.pi, n_points)
+    circle = np.stack([np.cos(angles), np.sin(angles)])
+    return (np.asarray(mean, dtype=float)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)).T
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (imported on first use)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure_function(module: str, figure: str) -> FigureFunction:
+    """``FIGURES[figure]`` of the report module ``module`` (e.g. the config's ``reports:``)."""
+    figures: dict[str, FigureFunction] = importlib.import_module(module).FIGURES
+    if figure not in figures:
+        raise ValueError(f"{module} has no figure {figure!r}; it has {sorted(figures)}")
+    return figures[figure]
+
+
+def plot(name: str, fn: FigureFunction, runs: dict[str, RunResult], out: Path) -> list[str]:
+    """Draw experiment ``name`` with ``fn`` into ``<out>/<name>.png``; returns the Markdown lines showing it."""
+    plt = pyplot()
+    fig = fn(runs)
+    fig.suptitle(f"{name}: {describe(runs)}", fontsize=9, y=1.02)
+    path = out / f"{name}.png"
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return [f"![{name}]({path.name})\n"]
