@@ -1,6 +1,6 @@
 """Run a scenario config's experiments: every agent on the same seeds, then CSV, Markdown and PNG figures.
 
-    python -m cagefree.benchmark --config pedestrian_crossing --episodes 30 --out results/pedestrian_crossing
+    python -m cagefree.benchmark --config <scenario> --episodes 30 --out results/<scenario>
 
 Writes into ``--out``: ``episodes.csv`` (one row per run and episode), ``summary.md`` (one table per
 experiment, columns from ``summary_columns``) and a PNG per experiment that names a ``figure``. Runs that
@@ -8,23 +8,24 @@ share agent, resolved settings, env id and resolved env params are computed once
 in ``<out>/cache`` so that a rerun (e.g. with an added ``--sb3`` model) only computes what is new. Ctrl-C
 writes what finished to ``episodes.partial.csv`` and ``summary.partial.md`` and exits with code 130.
 
-Config schema (``configs/<scenario>.yaml``)::
+Config schema (``configs/<scenario>.yaml``; the scenario's own keys are examples)::
 
-    env_id: cagefree/PedestrianCrossing-v0   # default env id; an experiment or a run may set its own
-    reports: cagefree.reports.pedestrian_crossing   # module with FIGURES: {figure name: function}
+    env_id: <gymnasium id>                   # default env id; an experiment or a run may set its own
+    reports: cagefree.reports.<scenario>     # module with FIGURES: {figure name: function(runs)}
     env: {}                                  # env config of every run
-    agents: {rat_ilqr: {horizon: 20}}        # agent settings (agents.resolve_settings)
-    summary_columns: [{key: collision, title: collisions, format: count}]   # see cagefree.reports
+    agents: {planner: {horizon: 20}}         # agent settings (agents.resolve_settings)
+    summary_columns:                         # see cagefree.reports
+      - {key: return, title: "return ({final_time:g} s)", format: mean_std, digits: 1}
     experiments:
-      table5_1:
-        figure: table5_1                     # optional: FIGURES key of the PNG
-        record_trajectories: false           # rerun one recorded episode per run for the figure
+      main:
+        figure: main                         # optional: the FIGURES key that draws <out>/main.png
+        record_trajectories: true            # rerun one recorded episode per run for the figure
         trajectory_seed: 0                   # its seed (default --seed)
-        env_id: ...                          # optional
-        env: {kl: 32.02}                     # added to the top-level env
+        env_id: <gymnasium id>               # optional
+        env: {noise: 0.1}                    # added to the top-level env
         columns: []                          # optional: columns added to summary_columns
         runs:
-          - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}, env: {}, env_id: ...}
+          - {label: "Planner", agent: planner, settings: {horizon: 10}, env: {}, env_id: <id>}
 
 ``--sb3 LABEL=PATH[@ENV_ID]`` adds a trained model to every selected experiment with a run on its env id,
 read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` unless ``@ENV_ID`` is given.
@@ -84,7 +85,7 @@ def canonical_json(obj: Any) -> str:
 def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default="pedestrian_crossing", help="YAML path or name in configs/")
+    parser.add_argument("--config", required=True, help="YAML path or name in configs/ (a scenario)")
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed, seed+1, ...)")
     parser.add_argument("--out", default=None, help="output folder (default results/<config name>)")

@@ -1,5 +1,4 @@
-"""The evaluation loop and the benchmark script."""
-import numpy as np
+"""The evaluation loop (the benchmark script: test_benchmark.py)."""
 import pytest
 
 from cagefree.evaluation import evaluate
@@ -43,29 +42,3 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="instances"):
         evaluate("random", gym.make(PC), episodes=1, n_jobs=2)
 
-
-def test_benchmark_script_two_episodes(tmp_path):
-    from cagefree.benchmark import main
-
-    main(["--episodes", "2", "--max-steps", "4", "--out", str(tmp_path),
-          "--set", "rat_ilqr.cem_iterations=1", "--set", "rat_ilqr.num_samples=6", "--set", "rat_ilqr.num_elite=2",
-          "--set", "pets.num_particles=4", "--set", "pets.iterations=2"])
-    for name in ("episodes.csv", "summary.md", "table5_1.png", "fig5_4.png", "fig5_5.png", "fig5_2.png"):
-        assert (tmp_path / name).exists(), name
-    summary = (tmp_path / "summary.md").read_text()
-    assert "RAT iLQR d=32.02" in summary and "iLEQG theta_max" in summary
-    import csv
-
-    rows = list(csv.DictReader(open(tmp_path / "episodes.csv")))
-    assert len(rows) == 2 * 9  # nine distinct runs, shared between experiments
-    assert np.isfinite(float(rows[0]["min_separation"]))
-
-
-def test_benchmark_tracking_config(tmp_path):
-    from cagefree.benchmark import main
-
-    main(["--config", "target_tracking", "--episodes", "2", "--max-steps", "5", "--out", str(tmp_path),
-          "--set", "mcts_dpw.n_iterations=3", "--set", "mcts_dpw.depth=2", "--set", "sacbp.num_samples=2"])
-    for name in ("episodes.csv", "summary.md", "fig3_1.png", "fig3_2.png"):
-        assert (tmp_path / name).exists(), name
-    assert "MCTS-DPW" in (tmp_path / "summary.md").read_text()
