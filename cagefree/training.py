@@ -1,10 +1,15 @@
-"""Train Stable-Baselines3 baselines on cagefree envs with RL-Zoo-style YAML hyper-parameters.
+"""Train Stable-Baselines3 baselines on cagefree envs with RL Zoo hyper-parameter files.
 
-``configs/sb3/<algo>.yml`` maps env ids to the algorithm's keyword arguments plus ``policy`` and
-``n_envs`` (DummyVecEnv: on two cores subprocesses do not pay). torch and SB3 are imported lazily.
+``configs/sb3/<algo>.yml`` is an RL Zoo ``--conf-file``: env id -> ``n_timesteps``, ``policy``, ``n_envs``
+(DummyVecEnv here: on two cores subprocesses do not pay), ``policy_kwargs`` (RL Zoo's string
+``"dict(net_arch=[64, 64])"``, parsed here as literals only) and the algorithm's keyword arguments.
+``train`` saves ``<name>.zip`` and a sidecar ``<name>.json`` (env_id, env_config, algo, timesteps, seed) that
+``cagefree.benchmark --sb3`` reads. torch and SB3 are imported lazily.
 """
 from __future__ import annotations
 
+import ast
+import json
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +31,24 @@ def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> d
     return dict(table[env_id])
 
 
-def train(env_id: str, algo: str, timesteps: int, seed: int = 0, out: str | Path = "models",
+def parse_kwargs(text: str | dict) -> dict[str, Any]:
+    """RL Zoo's ``"dict(key=literal, ...)"`` (or a dict) -> dict; anything but literals raises ValueError."""
+    if isinstance(text, dict):
+        return dict(text)
+    call = ast.parse(text, mode="eval").body
+    if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id == "dict"
+            and not call.args and all(kw.arg for kw in call.keywords)):
+        raise ValueError(f"expected dict(key=value, ...), got {text!r}")
+    try:
+        return {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+    except ValueError as exc:
+        raise ValueError(f"only literal values are supported in {text!r}") from exc
+
+
+def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, out: str | Path = "models",
           env_config: dict | None = None, hyperparams_path: str | Path | None = None, progress: bool = True):
-    """Train ``algo`` on ``env_id`` for ``timesteps`` steps; saves ``<out>/<env name>_<algo>_seed<seed>.zip``.
+    """Train ``algo`` on ``env_id`` for ``timesteps`` steps (default: the file's ``n_timesteps``); saves
+    ``<out>/<env name>_<algo>_seed<seed>.zip`` and its sidecar ``.json``.
 
     Returns (model, path).
     """
@@ -39,8 +59,14 @@ def train(env_id: str, algo: str, timesteps: int, seed: int = 0, out: str | Path
     import cagefree  # noqa: F401
 
     hp = hyperparameters(env_id, algo, hyperparams_path)
+    n_timesteps = hp.pop("n_timesteps", None)
+    timesteps = int(timesteps if timesteps is not None else n_timesteps or 0)
+    if timesteps < 1:
+        raise ValueError(f"give timesteps or n_timesteps in the hyper-parameters of {env_id!r}")
     policy = hp.pop("policy", "MlpPolicy")
     n_envs = int(hp.pop("n_envs", 1))
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = parse_kwargs(hp["policy_kwargs"])
     env_kwargs = {"config": env_config} if env_config else None
     venv = make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
 
@@ -63,5 +89,7 @@ def train(env_id: str, algo: str, timesteps: int, seed: int = 0, out: str | Path
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{env_id.split('/')[-1]}_{algo}_seed{seed}.zip"
     model.save(path)
+    meta = {"env_id": env_id, "env_config": env_config or {}, "algo": algo, "timesteps": timesteps, "seed": seed}
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     venv.close()
     return model, path

@@ -1,5 +1,8 @@
-# RL-Zoo-style PPO hyper-parameters keyed by env id (scripts/train_sb3.py --algo ppo).
+# PPO hyper-parameters keyed by env id, in RL Zoo's format: usable as
+# `python -m rl_zoo3.train --algo ppo --env cagefree/PedestrianCrossing-v0 --gym-packages cagefree --conf-file
+# cagefree/configs/sb3/ppo.yml`, and read by scripts/train_sb3.py --algo ppo (cagefree.training).
 cagefree/PedestrianCrossing-v0:
+  n_timesteps: !!float 3e5
   policy: MlpPolicy
   n_envs: 4
   n_steps: 512
@@ -7,7 +10,7 @@ cagefree/PedestrianCrossing-v0:
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: 3.0e-4
+  learning_rate: !!float 3e-4
   clip_range: 0.2
   ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64]}
+  policy_kwargs: "dict(net_arch=[64, 64])"
