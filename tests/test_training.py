@@ -1,0 +1,61 @@
+"""SB3 training: RL Zoo conf files, the model's sidecar metadata and its use by the benchmark."""
+import csv
+import inspect
+import json
+
+import pytest
+import yaml
+
+from cagefree.config import CONFIG_DIR
+from cagefree.training import ALGOS, hyperparameters, parse_kwargs
+
+# keys RL Zoo's ExperimentManager consumes itself; every other key is passed to the algorithm
+ZOO_KEYS = {"n_timesteps", "policy", "n_envs", "policy_kwargs", "env_kwargs", "normalize", "frame_stack",
+            "env_wrapper", "vec_env_wrapper", "callback", "monitor_kwargs", "noise_type", "noise_std"}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_sb3_yml_is_an_rl_zoo_conf_file(algo):
+    sb3 = pytest.importorskip("stable_baselines3")
+    table = yaml.safe_load((CONFIG_DIR / "sb3" / f"{algo}.yml").read_text())
+    accepted = set(inspect.signature(getattr(sb3, algo.upper())).parameters)
+    for env_id, hp in table.items():
+        assert isinstance(hp["n_timesteps"], float | int) and hp["n_timesteps"] > 0, env_id
+        assert isinstance(hp["policy"], str), env_id
+        assert isinstance(hp["policy_kwargs"], str) and isinstance(eval(hp["policy_kwargs"]), dict)  # as RL Zoo does
+        assert parse_kwargs(hp["policy_kwargs"]) == eval(hp["policy_kwargs"])
+        assert set(hp) - ZOO_KEYS <= accepted, set(hp) - ZOO_KEYS - accepted
+        assert all(not isinstance(v, str) for k, v in hp.items() if k not in ZOO_KEYS)  # "3e-4" would be a string
+        assert hyperparameters(env_id, algo) == hp
+
+
+def test_parse_kwargs_accepts_literals_only():
+    assert parse_kwargs("dict(net_arch=[64, 64], log_std_init=-1.0)") == {"net_arch": [64, 64], "log_std_init": -1.0}
+    assert parse_kwargs({"net_arch": [8]}) == {"net_arch": [8]}
+    for text in ("dict(activation_fn=nn.ReLU)", "__import__('os').getcwd()", "dict(**x)", "[1]"):
+        with pytest.raises(ValueError):
+            parse_kwargs(text)
+
+
+def test_train_writes_sidecar_that_the_benchmark_reads(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from cagefree.benchmark import main
+    from cagefree.training import train
+
+    env_id = "cagefree/RangeOnlyTracking-v0"
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(yaml.safe_dump({env_id: {"n_timesteps": 16, "policy": "MlpPolicy", "n_envs": 1, "n_steps": 16,
+                                           "batch_size": 16, "n_epochs": 1, "policy_kwargs": "dict(net_arch=[8])"}}))
+    _, path = train(env_id, "ppo", seed=3, out=tmp_path, env_config={"num_targets": 2}, hyperparams_path=hp,
+                    progress=False)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta == {"env_id": env_id, "env_config": {"num_targets": 2}, "algo": "ppo", "timesteps": 16, "seed": 3}
+
+    config = tmp_path / "cfg.yaml"
+    config.write_text(yaml.safe_dump({"env_id": env_id, "env": {"num_targets": 2}, "summary_columns": [],
+                                      "experiments": {"a": {"runs": [{"label": "Random", "agent": "random"}]}}}))
+    assert main(["--config", str(config), "--episodes", "1", "--max-steps", "3", "--out", str(tmp_path / "out"),
+                 "--sb3", f"PPO={path}"]) == 0
+    with open(tmp_path / "out" / "episodes.csv") as f:
+        rows = {r["label"]: r for r in csv.DictReader(f)}
+    assert rows["PPO"]["length"] == "3" and json.loads(rows["PPO"]["settings"])["algo"] == "ppo"
