@@ -109,7 +109,10 @@ def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
         agent, _, setting = key.partition(".")
         if not (sep and agent and setting):
             raise ValueError(f"--set expects AGENT.KEY=VALUE, got {item!r}")
-        overrides.setdefault(agent, {})[setting] = yaml.safe_load(value)
+        try:
+            overrides.setdefault(agent, {})[setting] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--set {item!r}: the value is not YAML ({exc})") from exc
     return overrides
 
 
@@ -123,7 +126,7 @@ def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
     specs = []
     for item in items:
         label, _, rest = item.rpartition("=")
-        path, at, env_id = rest.rpartition("@") if "@" in rest else (rest, "", "")
+        path, _, env_id = rest.rpartition("@") if "@" in rest else (rest, "", "")
         meta_path = sb3_sidecar(path)
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         env_id = env_id or meta.get("env_id", "")
