@@ -5,6 +5,8 @@ import os
 
 import numpy as np
 
+from cagefree.reports import covariance_ellipse
+
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
@@ -57,11 +59,8 @@ class TopDownRenderer:
 
     def ellipse(self, centre, cov, chi2: float, colour, width: int = 1) -> None:
         """The ellipse {x: (x−c)ᵀ cov⁻¹ (x−c) = chi2} of a 2-D covariance (chi2 = 9.21: 99%)."""
-        ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
-        angles = np.linspace(0, 2 * np.pi, 40)
-        circle = np.stack([np.cos(angles), np.sin(angles)])
-        pts = np.asarray(centre)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)
-        self._pg.draw.lines(self.canvas, colour, True, [self._px(q) for q in pts.T], width)
+        points = covariance_ellipse(centre, cov, chi2, 40)
+        self._pg.draw.lines(self.canvas, colour, True, [self._px(q) for q in points], width)
 
     def show(self) -> np.ndarray | None:
         """Return the frame (H, W, 3) uint8, or draw it to the window in human mode."""

@@ -139,12 +139,18 @@ def _log_cosh(z):
     return z + np.log1p(np.exp(-2.0 * z)) - math.log(2.0)
 
 
+@functools.lru_cache(maxsize=1)
+def _hermite_nodes() -> tuple[np.ndarray, np.ndarray]:
+    """200-point Gauss-Hermite (probabilists') nodes and weights, computed once."""
+    return np.polynomial.hermite_e.hermegauss(200)
+
+
 def mixture_kl_per_step(offset_ratio: float) -> float:
     """KL(½N(+a,1) + ½N(−a,1) || N(0,1)) for a = c/σ, by Gauss-Hermite quadrature (nats).
 
     Equals ``−a²/2 + E_{u~N(a,1)}[log cosh(a·u)]``; the other noise components add nothing.
     """
-    nodes, weights = np.polynomial.hermite_e.hermegauss(200)
+    nodes, weights = _hermite_nodes()
     a = float(offset_ratio)
     return float(-0.5 * a * a + np.sum(weights * _log_cosh(a * (nodes + a))) / math.sqrt(2 * math.pi))
 
