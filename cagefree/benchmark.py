@@ -32,13 +32,12 @@ read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` un
 """
 from __future__ import annotations
 
-import os
-
 import argparse
 import csv
 import dataclasses
 import hashlib
 import json
+import os
 import sys
 import tempfile
 import warnings
@@ -81,16 +80,23 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
 def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", required=True, help="YAML path or name in configs/ (a scenario)")
-    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--episodes", type=_positive_int, default=30)
     parser.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed, seed+1, ...)")
     parser.add_argument("--out", default=None, help="output folder (default results/<config name>)")
     parser.add_argument("--experiments", default=None, help="comma-separated subset of the config's experiments")
-    parser.add_argument("--n-jobs", type=int, default=1, help="parallel processes per run")
-    parser.add_argument("--max-steps", type=int, default=None, help="override the episode length (quick runs)")
+    parser.add_argument("--n-jobs", type=_positive_int, default=1, help="parallel processes per run")
+    parser.add_argument("--max-steps", type=_positive_int, default=None, help="override the episode length (quick runs)")
     parser.add_argument("--set", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="override an agent setting in every run of that agent (VALUE is YAML), "
                              "e.g. rat_ilqr.cem_iterations=2")
@@ -333,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     print(summary)
     print(f"wrote {out}/episodes.csv, summary.md and PNG figures", file=sys.stderr)
     return 0
+
 
 if __name__ == "__main__":
     raise SystemExit(main())
