@@ -315,3 +315,25 @@ def test_an_unhashable_user_model_is_planned_on():
                               gym.spaces.Box(-np.inf, np.inf, (2,), np.float32), agents.ILEQGAgent.Settings(horizon=5))
     agent.reset(seed=0)
     assert agent.act(np.array([1.0, 0.0], np.float32))[0] < 0  # pushes x = 1 back towards 0
+
+
+def test_belief_wrapper_defaults_to_the_env_filter():
+    from cagefree.wrappers import BeliefWrapper
+
+    env = BeliefWrapper(gym.make(RAW, config={"max_steps": 3}))
+    obs, info = env.reset(seed=0)
+    assert obs.shape == gym.make(BELIEF).observation_space.shape and "worst_entropy" in info
+    with pytest.raises(ValueError, match="filter_factory"):
+        BeliefWrapper(gym.make(PC))
+
+
+def test_importing_the_package_sets_no_xla_flags():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os; os.environ.pop('XLA_FLAGS', None); import cagefree, cagefree.benchmark, cagefree.agents, "
+            "cagefree.evaluation; print('XLA_FLAGS' in os.environ)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"})
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr

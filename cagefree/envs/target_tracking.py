@@ -35,6 +35,7 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
                        "worst_entropy_t150": ("worst_entropy", "at:150s"),
                        "worst_entropy_curve": ("worst_entropy", "curve")}
     world = (-5.0, 35.0, -5.0, 35.0)
+    filter_factory = "cagefree.models.target_tracking:make_filter"  # BeliefWrapper's default filter
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         p = self._setup(tt.TargetTrackingParams(), config, render_mode)

@@ -39,11 +39,16 @@ def load_filter(spec: Any, env: gym.Env) -> BeliefFilter:
 
 
 class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """``filter``: a ``BeliefFilter``, a factory ``factory(model) -> BeliefFilter`` or its entry point string."""
+    """``filter``: a ``BeliefFilter``, a factory ``factory(model) -> BeliefFilter`` or its entry point string;
+    None takes the env's ``filter_factory`` (what its ``…Belief-v0`` registration names too)."""
 
-    def __init__(self, env: gym.Env, filter: Any):
+    def __init__(self, env: gym.Env, filter: Any = None):
         gym.utils.RecordConstructorArgs.__init__(self, filter=filter)
         gym.Wrapper.__init__(self, env)
+        if filter is None:
+            filter = getattr(env.unwrapped, "filter_factory", None)
+            if filter is None:
+                raise ValueError(f"{type(env.unwrapped).__name__} declares no filter_factory; pass filter=")
         self.filter = load_filter(filter, env)
         self.observation_space = spaces.Box(self.filter.observation_low, self.filter.observation_high,
                                             dtype=np.float32)
