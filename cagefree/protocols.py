@@ -52,28 +52,28 @@ class SampledNoiseModel(TrajectoryModel, Protocol):
 
 @runtime_checkable
 class BeliefModel(Protocol):
-    """What SACBP, greedy and MCTS-DPW plan on: a robot with known deterministic motion and a belief over
-    what it cannot see, updated every ``dto`` seconds from an observation.
+    """What SACBP, greedy and MCTS-DPW plan on: a belief (over what the robot cannot see, and over its own
+    state where that is uncertain) that flows with the control and is updated every ``dto`` seconds from
+    an observation, plus ``r``, the robot state the planner knows exactly (shape (0,) if there is none).
 
-    Robot state r (d,), control u (m,) held constant over cells of ``dtc`` seconds; a running cost
-    ½uᵀ diag(control_cost_diag) u per second; the information cost ``information_cost(belief)`` at the end.
+    Control u (m,) is held over cells of ``dtc`` seconds. The running cost (per second) must be
+    ``ℓ_b(r, b) + ½uᵀ diag(control_cost_diag) u`` (SAC's mode insertion gradient relies on that form).
+    Optional: ``nominal_policy(r, belief) -> u``, SACBP's nominal over the coming interval and MCTS-DPW's
+    rollout policy (``rollout="model"``); without it the nominal is zero.
     """
 
     dto: float                      # s, observation / env step interval (a multiple of dtc)
     dtc: float                      # s, control discretisation of the planners
     action_low: np.ndarray          # (m,)
     action_high: np.ndarray         # (m,)
-    control_cost_diag: Array        # (m,) diagonal of the running control cost
+    control_cost_diag: Array        # (m,) diagonal of the running cost's control term
     observation_noise_shape: tuple[int, ...]  # shape of the N(0, I) draws ``sample_observation`` takes
 
     def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
         """Belief-env observation -> (robot r, belief, time t in s); raises ValueError on a bad shape."""
 
-    def robot_motion(self, r: Array, u: Array, dt: float) -> Array:
-        """The robot after holding u for dt seconds."""
-
-    def belief_predict(self, belief: Belief) -> Belief:
-        """Prediction over one observation interval dto."""
+    def belief_flow(self, r: Array, belief: Belief, u: Array) -> tuple[Array, Belief]:
+        """One control cell of dtc seconds: the robot's motion and the belief's prediction under u."""
 
     def belief_update(self, belief: Belief, r: Array, y: Array) -> Belief:
         """Measurement update with observation y taken at robot state r."""
@@ -82,12 +82,15 @@ class BeliefModel(Protocol):
         """An observation the robot at r may receive under the predicted belief; z ~ N(0, I) of
         ``observation_noise_shape``."""
 
-    def information_cost(self, belief: Belief) -> Array:
-        """Information cost of a belief -> () (lower is better)."""
+    def running_cost(self, r: Array, belief: Belief, u: Array) -> Array:
+        """Running cost per second -> ()."""
+
+    def terminal_cost(self, belief: Belief) -> Array:
+        """Cost of the belief at the end of the horizon -> ()."""
 
     def belief_transition(self, r: Array, belief: Belief, u: Array, z: Array) -> tuple[Array, Belief, Array]:
-        """The belief MDP's generative step: hold u for dto, one predict + update with an observation sampled
-        from z; returns (r', belief', reward). The belief env's reward is the same function."""
+        """The belief MDP's generative step: hold u for dto, one update with an observation sampled from z;
+        returns (r', belief', reward). For a belief env this is its reward."""
 
 
 @runtime_checkable

@@ -237,11 +237,8 @@ class LineSearch:
             raise ValueError(f"belief observation must have shape (4,), got {obs.shape}")
         return obs[:1], GaussianBelief(jnp.asarray(obs[1:2]), jnp.asarray(obs[2:3]).reshape(1, 1)), float(obs[3])
 
-    def robot_motion(self, r, u, dt):
-        return r + u * dt
-
-    def belief_predict(self, belief):
-        return belief
+    def belief_flow(self, r, belief, u):
+        return r + u * self.dtc, belief  # a static landmark: no prediction noise
 
     def _noise(self, belief, r):
         return 0.01 + 0.1 * (belief.mean[0] - r[0]) ** 2
@@ -255,14 +252,17 @@ class LineSearch:
     def sample_observation(self, predicted, r, z):
         return predicted.mean - r + jnp.sqrt(predicted.cov[0, 0] + self._noise(predicted, r)) * z
 
-    def information_cost(self, belief):
+    def running_cost(self, r, belief, u):
+        return 0.5 * jnp.sum(self.control_cost_diag * u**2)
+
+    def terminal_cost(self, belief):
         return belief.cov[0, 0]
 
     def belief_transition(self, r, belief, u, z):
-        r_next = self.robot_motion(r, u, self.dto)
+        r_next = r + u * self.dto
         b_next = self.belief_update(belief, r_next, self.sample_observation(belief, r_next, z))
-        cost = 0.5 * jnp.sum(self.control_cost_diag * u**2) * self.dto
-        return r_next, b_next, -(cost + self.information_cost(b_next) - self.information_cost(belief))
+        return r_next, b_next, -(self.running_cost(r, belief, u) * self.dto + self.terminal_cost(b_next)
+                                 - self.terminal_cost(belief))
 
 
 @pytest.mark.parametrize("make_agent", [

@@ -1,5 +1,6 @@
 """The greedy information-gathering baseline (thesis §3.4.1): a fixed-speed step down the gradient of the
-information cost after one filter update, on any ``cagefree.protocols.BeliefModel``."""
+belief's terminal cost (the information cost) after one filter update, on any
+``cagefree.protocols.BeliefModel``."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,20 +21,20 @@ class GreedySettings(Validated):
 
 
 def greedy_gradient(model, robot, belief):
-    """∂/∂u of the information cost after holding u for dto from u = 0 and one predict + update with the
-    observation expected under the prediction (z = 0), (m,)."""
-    predicted = model.belief_predict(belief)
+    """∂/∂u of the terminal cost after holding u for dto from u = 0 and one update with the observation
+    expected under the prediction (z = 0), (m,)."""
     z0 = jnp.zeros(model.observation_noise_shape)
+    cells = int(round(model.dto / model.dtc))
 
     def cost_after(u):
-        r = model.robot_motion(robot, u, model.dto)
-        return model.information_cost(model.belief_update(predicted, r, model.sample_observation(predicted, r, z0)))
+        r, b = jax.lax.fori_loop(0, cells, lambda _, rb: model.belief_flow(*rb, u), (robot, belief))
+        return model.terminal_cost(model.belief_update(b, r, model.sample_observation(b, r, z0)))
 
     return jax.grad(cost_after)(jnp.zeros(jnp.shape(model.action_low)))
 
 
 class Greedy(BeliefAgent):
-    """The greedy baseline: the action of norm ``speed`` down the gradient of the information cost."""
+    """The greedy baseline: the action of norm ``speed`` down the gradient of the terminal cost."""
 
     Settings = GreedySettings
     _compiled_attributes = ("_gradient",)

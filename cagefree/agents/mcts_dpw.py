@@ -36,7 +36,7 @@ class DPWSettings(Validated):
     alpha_state: float = param(0.1, ge=0, le=1)
     discount: float = param(1.0, gt=0, le=1)
     grid_points: int = param(5, ge=2)       # actions per axis when the action space is a continuous box
-    rollout: str = param("random", choices=("random", "model"))  # "model": the model's rollout_policy
+    rollout: str = param("random", choices=("random", "model"))  # "model": the model's nominal_policy
 
 
 class GenerativeModel(Protocol):
@@ -151,8 +151,8 @@ class MCTSDPW(BeliefAgent):
 
     def __init__(self, model, action_space, observation_space, settings: DPWSettings | None = None):
         self.settings = settings or DPWSettings()
-        if self.settings.rollout == "model" and not hasattr(model, "rollout_policy"):
-            raise ValueError(f"MCTS-DPW rollout='model' needs a model with rollout_policy(robot, belief) -> "
+        if self.settings.rollout == "model" and not hasattr(model, "nominal_policy"):
+            raise ValueError(f"MCTS-DPW rollout='model' needs a model with nominal_policy(robot, belief) -> "
                              f"action; {type(model).__name__} has none")
         super().__init__(model, action_space, observation_space)
 
@@ -160,7 +160,7 @@ class MCTSDPW(BeliefAgent):
         self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points))
         self._rollout_policy = None
         if self.settings.rollout == "model":
-            policy = shared_jit(type(self.model).rollout_policy, self.model)
+            policy = shared_jit(type(self.model).nominal_policy, self.model)
             self._rollout_policy = lambda state, rng: np.asarray(policy(*state))
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:

@@ -1,15 +1,18 @@
-"""SACBP (thesis Algorithm 3.1): sequential action control in belief space.
+"""SACBP (thesis Algorithms 3.1 and 3.2): sequential action control in belief space.
 
-SACBP keeps a control schedule over the horizon (``horizon`` s on a ``dtc`` grid, zero nominal), and at
-each call: samples ``num_samples`` observation sequences from the belief along the nominal (forward pass),
+SACBP keeps a control schedule over the horizon (``horizon`` s on a ``dtc`` grid). At each call the first
+observation interval of the schedule is the model's nominal policy (``nominal_policy(r, b)`` held over the
+interval, the closed-loop nominal of thesis §3.2.3 as in the authors' code; zero if the model has none), then
+SACBP samples ``num_samples`` observation sequences from the belief along the schedule (forward pass),
 differentiates each sample's cost with its sampled observations held fixed (the adjoint, by reverse-mode
-autodiff of the robot motion and the filter updates), and inserts the SAC perturbation
-(``cagefree.agents.sac``) whose time τ is searched in ``(t0 + tcalc + ε, t0 + tcalc + dto]``. The env executes
-one constant action per step: the mean of the schedule over the step, then the schedule shifts by one step
-with zeros appended.
+autodiff of the belief flow and the filter updates: this gives H(b)ᵀρ of the general belief dynamics
+directly), and inserts the SAC perturbation (``cagefree.agents.sac``) whose time τ is searched in
+``(t0 + tcalc + ε, t0 + tcalc + dto]``. The env executes one constant action per step: the mean of the
+schedule over the step, then the schedule shifts by one step with zeros appended.
 
-The model is any ``cagefree.protocols.BeliefModel``: the robot's motion, the observation noise shape and the
-costs come from it. The cost of a schedule U (T, m) is Σ ½uᵀCu·dtc + information_cost(b_T).
+The model is any ``cagefree.protocols.BeliefModel``. The cost of a schedule U (T, m) is
+Σ_cells running_cost·dtc + terminal_cost(b_T). Unlike the authors' code, τ is scored with the full mode
+insertion gradient (nominal-control terms included).
 """
 from __future__ import annotations
 
@@ -44,46 +47,45 @@ def steps(seconds: float, dtc: float) -> int:
     return int(round(seconds / dtc))
 
 
-def update_states(model, r0, U):
-    """Robot states at the observation times along U (T, m): (T // per, d), per = dto / dtc cells."""
-    dtc = model.dtc
+def rollout_cost(model, r0, belief0, U, noise, sample: bool):
+    """Cost of schedule U (T, m) and the observations along it. ``sample``: noise (n_updates, ...) are the
+    N(0, I) draws the observations are sampled from; else noise holds the observations themselves (held fixed,
+    as the adjoint needs). Returns (cost, observations)."""
+    dtc, per = model.dtc, steps(model.dto, model.dtc)
 
-    def cell(r, u):
-        r = model.robot_motion(r, u, dtc)
-        return r, r
+    def cell(carry, u):
+        r, b, cost = carry
+        cost = cost + model.running_cost(r, b, u) * dtc
+        r, b = model.belief_flow(r, b, u)
+        return (r, b, cost), None
 
-    _, rs = jax.lax.scan(cell, r0, U)
-    per = steps(model.dto, dtc)
-    return rs[per - 1::per]
+    def interval(carry, inp):
+        U_k, noise_k = inp
+        (r, b, cost), _ = jax.lax.scan(cell, carry, U_k)
+        y = model.sample_observation(b, r, noise_k) if sample else noise_k
+        return (r, model.belief_update(b, r, y), cost), y
+
+    blocks = U.reshape(U.shape[0] // per, per, *U.shape[1:])
+    (_, b, cost), ys = jax.lax.scan(interval, (r0, belief0, jnp.zeros((), U.dtype)), (blocks, noise))
+    return cost + model.terminal_cost(b), ys
 
 
 def belief_cost(model, r0, belief0, U, ys):
     """Cost of schedule U (T, m) with the observations ys (n_updates, ...) held fixed."""
-
-    def update(b, inp):
-        r, y = inp
-        return model.belief_update(model.belief_predict(b), r, y), None
-
-    b, _ = jax.lax.scan(update, belief0, (update_states(model, r0, U), ys))
-    return jnp.sum(0.5 * model.control_cost_diag * U**2) * model.dtc + model.information_cost(b)
+    return rollout_cost(model, r0, belief0, U, ys, sample=False)[0]
 
 
 def sample_observations(model, r0, belief0, U, z):
     """One sampled observation sequence along U: z (n_updates, *observation_noise_shape) ~ N(0, I)."""
-
-    def step(b, inp):
-        r, zk = inp
-        pred = model.belief_predict(b)
-        y = model.sample_observation(pred, r, zk)
-        return model.belief_update(pred, r, y), y
-
-    _, ys = jax.lax.scan(step, belief0, (update_states(model, r0, U), z))
-    return ys
+    return rollout_cost(model, r0, belief0, U, z, sample=True)[1]
 
 
 def sacbp_step(model, settings: SACBPSettings, r0, belief0, U, z):
     """One SACBP update: U (T, m), z (N, n_updates, ...) -> (new U, Perturbation, expected cost)."""
     dtc = model.dtc
+    if hasattr(model, "nominal_policy"):  # closed-loop nominal over the coming interval
+        per = steps(model.dto, dtc)
+        U = U.at[:per].set(jnp.clip(model.nominal_policy(r0, belief0), model.action_low, model.action_high))
     ys = jax.vmap(lambda zj: sample_observations(model, r0, belief0, U, zj))(z)
     costs, grads = jax.vmap(jax.value_and_grad(lambda U_, y: belief_cost(model, r0, belief0, U_, y)),
                             in_axes=(None, 0))(U, ys)

@@ -172,11 +172,10 @@ class TargetTrackingModel:
         belief = unflatten(obs[2:-1].reshape(self.num_targets, PER_TARGET), 2)
         return obs[:2], belief, float(obs[-1])
 
-    def robot_motion(self, p, u, dt):
-        return robot_motion(p, u, dt)
-
-    def belief_predict(self, belief: GaussianBelief) -> GaussianBelief:
-        return belief_predict(belief, self.params)
+    def belief_flow(self, p, belief: GaussianBelief, u):
+        """One dtc cell: the robot moves with velocity u, the targets' covariances grow by Q·dtc."""
+        q = self.params.target_diffusion * self.dtc * jnp.eye(2)
+        return robot_motion(p, u, self.dtc), GaussianBelief(belief.mean, belief.cov + q)
 
     def belief_update(self, belief: GaussianBelief, p, y) -> GaussianBelief:
         return belief_update(belief, p, y, self.params)
@@ -187,13 +186,18 @@ class TargetTrackingModel:
         w = jnp.einsum("kij,kj->ki", jnp.linalg.cholesky(S), z)
         return measure(p, predicted.mean, w)
 
-    def information_cost(self, belief: GaussianBelief):
+    def running_cost(self, p, belief: GaussianBelief, u):
+        """½uᵀCu u per second (the information part is terminal)."""
+        return control_cost(u, self.params)
+
+    def terminal_cost(self, belief: GaussianBelief):
+        """The information cost h(b)."""
         return information_cost(belief)
 
     def belief_transition(self, p, belief: GaussianBelief, u, z):
         """Generative belief-MDP step: hold u for dto, one UKF update with the range sampled from z (K, 2)."""
         p_next = robot_motion(p, u, self.dto)
-        predicted = self.belief_predict(belief)
+        predicted = belief_predict(belief, self.params)
         b_next = self.belief_update(predicted, p_next, self.sample_observation(predicted, p_next, z))
         return p_next, b_next, belief_reward(belief, b_next, u, self.params)
 
