@@ -16,6 +16,7 @@ import gymnasium as gym
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
 from cagefree.agents.greedy import Greedy
 from cagefree.agents.mcts_dpw import MCTSDPW
+from cagefree.agents.nominal import NominalPolicyAgent
 from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
 from cagefree.agents.sacbp import SACBP
@@ -85,11 +86,12 @@ for _name, _factory in {
     "sacbp": SACBP,              # belief envs (…Belief-v0)
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
+    "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "random": RandomAgent,
     "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
 }.items():
     register(_name, _factory)
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "REGISTRY", "make", "register", "agent_defaults",
+           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "NominalPolicyAgent", "REGISTRY", "make", "register", "agent_defaults",
            "resolve_settings"]
