@@ -98,7 +98,8 @@ class BeliefFilter(Protocol):
     """What ``BeliefWrapper`` needs to turn a POMDP env into its belief MDP.
 
     ``observation_low``/``high`` bound the flat float32 belief observation; ``initial`` and ``step`` return
-    it together with the belief pytree and per-step metrics (e.g. an entropy).
+    it together with the belief pytree and per-step metrics (e.g. an entropy). Optional:
+    ``evaluate(belief, info) -> dict`` of estimation errors against the env's true ``info["state"]``.
     """
 
     observation_low: np.ndarray

@@ -58,7 +58,7 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ensure_jax_usable("BeliefWrapper")  # raise here, not in __init__: vector envs report errors in reset
         obs, info = self.env.reset(seed=seed, options=options)
         self.belief, belief_obs, metrics = self.filter.initial(obs)
-        return belief_obs, {**info, **metrics, "belief": _numpy(self.belief)}
+        return belief_obs, self._info(info, metrics)
 
     def step(self, action):
         if self.belief is None:
@@ -66,7 +66,14 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         u = check_action(action, self.action_space)  # the env clips the same way
         obs, _, terminated, truncated, info = self.env.step(u)
         self.belief, belief_obs, reward, metrics = self.filter.step(self.belief, u, obs)
-        return belief_obs, float(reward), terminated, truncated, {**info, **metrics, "belief": _numpy(self.belief)}
+        return belief_obs, float(reward), terminated, truncated, self._info(info, metrics)
+
+    def _info(self, info: dict, metrics: dict) -> dict:
+        """The env's info plus the filter's metrics, its optional ``evaluate(belief, info)`` (estimation
+        errors against the true state, for evaluation only) and the belief with NumPy leaves."""
+        evaluate = getattr(self.filter, "evaluate", None)
+        errors = evaluate(self.belief, info) if evaluate is not None else {}
+        return {**info, **metrics, **errors, "belief": _numpy(self.belief)}
 
     def render(self):
         """The env's frame with the current belief drawn over it (``env.unwrapped.render_belief``)."""
