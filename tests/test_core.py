@@ -258,6 +258,9 @@ class LineSearch:
     def terminal_cost(self, belief):
         return belief.cov[0, 0]
 
+    def nominal_policy(self, r, belief):
+        return jnp.clip(belief.mean - r, -5.0, 5.0)  # head for the landmark's estimate
+
     def belief_transition(self, r, belief, u, z):
         r_next = r + u * self.dto
         b_next = self.belief_update(belief, r_next, self.sample_observation(belief, r_next, z))
@@ -337,3 +340,31 @@ def test_importing_the_package_sets_no_xla_flags():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"})
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
+
+
+def test_nominal_rollout_scan_equals_stepping_the_policy():
+    from cagefree.agents.mcts_dpw import nominal_rollout_return
+
+    model = LineSearch()
+    r, b = jnp.zeros(1), GaussianBelief(jnp.array([5.0]), jnp.array([[4.0]]))
+    z = jnp.asarray(np.random.default_rng(0).standard_normal((6, 1)), jnp.float32)
+    total, r_, b_ = 0.0, r, b
+    for k in range(4):  # depth 4 of the 6 draws
+        r_, b_, reward = model.belief_transition(r_, b_, model.nominal_policy(r_, b_), z[k])
+        total += 0.9**k * float(reward)
+    assert float(nominal_rollout_return(model, 0.9, r, b, z, 4)) == pytest.approx(total, rel=1e-5)
+
+
+def test_position_controller_and_model_rollouts_on_a_user_model():
+    from cagefree.agents import NominalPolicyAgent
+
+    model = LineSearch()
+    spaces_ = (gym.spaces.Box(-5.0, 5.0, (1,), np.float32), gym.spaces.Box(-np.inf, np.inf, (4,), np.float32))
+    obs = np.array([0.0, 2.0, 4.0, 0.0], np.float32)
+    nominal = NominalPolicyAgent(model, *spaces_)
+    assert nominal.act(obs)[0] == pytest.approx(2.0)
+    mcts = MCTSDPW(model, *spaces_, DPWSettings(depth=3, n_iterations=30, grid_points=3, rollout="model"))
+    mcts.reset(seed=0)
+    assert mcts.act(obs)[0] > 0
+    with pytest.raises(ValueError, match="nominal_policy"):
+        agents.make("position_controller", gym.make(BELIEF))

@@ -1,13 +1,16 @@
 """MCTS with double progressive widening (Couëtoux et al. 2011), following MCTS.jl's ``DPWSolver``.
 
-``dpw_search(mdp, state, settings, rng, rollout_policy)`` works on any generative model: ``mdp.actions`` (a
-finite list, see ``action_set``) and ``mdp.step(state, action, rng) -> (next_state, reward)``. Parameter
-names are MCTS.jl's: ``depth``, ``n_iterations``, ``exploration_constant``, ``k_action``, ``alpha_action``,
-``k_state``, ``alpha_state``, ``discount``. New state nodes are valued by a rollout of ``rollout_policy``
-(default: uniformly random actions, MCTS.jl's default estimator). The chosen action maximises the root's Q.
+``dpw_search(mdp, state, settings, rng, rollout_policy, rollout_value)`` works on any generative model:
+``mdp.actions`` (a finite list, see ``action_set``) and ``mdp.step(state, action, rng) -> (next_state,
+reward)``. Parameter names are MCTS.jl's: ``depth``, ``n_iterations``, ``exploration_constant``, ``k_action``,
+``alpha_action``, ``k_state``, ``alpha_state``, ``discount``. New state nodes are valued by a rollout of
+``rollout_policy`` (default: uniformly random actions, MCTS.jl's default estimator), or by
+``rollout_value(state, depth, rng)`` where a model computes the same return faster. The chosen action
+maximises the root's Q.
 
 ``MCTSDPW`` plans on a ``cagefree.protocols.BeliefModel`` through ``BeliefMDP``: the scenario's own
-``belief_transition`` with observation noise drawn from the agent's seeded generator.
+``belief_transition`` with observation noise drawn from the agent's seeded generator; ``rollout="model"``
+rolls out the model's ``nominal_policy`` in one compiled scan.
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -46,6 +50,7 @@ class GenerativeModel(Protocol):
 
 
 RolloutPolicy = Callable[[Any, np.random.Generator], Any]  # (state, rng) -> action
+RolloutValue = Callable[[Any, int, np.random.Generator], float]  # (state, depth, rng) -> discounted return
 
 
 @dataclass
@@ -68,16 +73,21 @@ def random_rollout_policy(mdp: GenerativeModel) -> RolloutPolicy:
     return lambda state, rng: mdp.actions[rng.integers(len(mdp.actions))]
 
 
-def _rollout(mdp: GenerativeModel, policy: RolloutPolicy, state, depth: int, discount: float, rng) -> float:
-    total, scale = 0.0, 1.0
-    for _ in range(depth):
-        state, r = mdp.step(state, policy(state, rng), rng)
-        total += scale * r
-        scale *= discount
-    return total
+def policy_rollout(mdp: GenerativeModel, policy: RolloutPolicy, discount: float) -> RolloutValue:
+    """The discounted return of ``depth`` steps of ``policy`` from a state."""
+
+    def value(state, depth: int, rng) -> float:
+        total, scale = 0.0, 1.0
+        for _ in range(depth):
+            state, r = mdp.step(state, policy(state, rng), rng)
+            total += scale * r
+            scale *= discount
+        return total
+
+    return value
 
 
-def _simulate(mdp, policy, node: _StateNode, depth: int, s: DPWSettings, rng) -> float:
+def _simulate(mdp, rollout: RolloutValue, node: _StateNode, depth: int, s: DPWSettings, rng) -> float:
     if depth == 0:
         return 0.0
     if node.untried and len(node.children) <= s.k_action * node.n ** s.alpha_action:  # action widening
@@ -89,10 +99,10 @@ def _simulate(mdp, policy, node: _StateNode, depth: int, s: DPWSettings, rng) ->
         next_state, r = mdp.step(node.state, mdp.actions[child.action_index], rng)
         nxt = _StateNode(next_state, untried=list(range(len(mdp.actions))))
         child.transitions.append((nxt, r))
-        q = r + s.discount * _rollout(mdp, policy, next_state, depth - 1, s.discount, rng)
+        q = r + s.discount * rollout(next_state, depth - 1, rng)
     else:
         nxt, r = child.transitions[rng.integers(len(child.transitions))]
-        q = r + s.discount * _simulate(mdp, policy, nxt, depth - 1, s, rng)
+        q = r + s.discount * _simulate(mdp, rollout, nxt, depth - 1, s, rng)
     node.n += 1
     child.n += 1
     child.q += (q - child.q) / child.n
@@ -100,12 +110,12 @@ def _simulate(mdp, policy, node: _StateNode, depth: int, s: DPWSettings, rng) ->
 
 
 def dpw_search(mdp: GenerativeModel, state, settings: DPWSettings, rng: np.random.Generator,
-               rollout_policy: RolloutPolicy | None = None):
+               rollout_policy: RolloutPolicy | None = None, rollout_value: RolloutValue | None = None):
     """Run ``n_iterations`` simulations from ``state``; returns (best action index, root statistics)."""
-    policy = rollout_policy or random_rollout_policy(mdp)
+    rollout = rollout_value or policy_rollout(mdp, rollout_policy or random_rollout_policy(mdp), settings.discount)
     root = _StateNode(state, untried=list(range(len(mdp.actions))))
     for _ in range(settings.n_iterations):
-        _simulate(mdp, policy, root, settings.depth, settings, rng)
+        _simulate(mdp, rollout, root, settings.depth, settings, rng)
     best = max(root.children, key=lambda a: a.q)
     stats = {"tree_size": _count(root), "root_visits": root.n, "best_q": best.q,
              "q": {a.action_index: a.q for a in root.children}, "n": {a.action_index: a.n for a in root.children}}
@@ -128,13 +138,35 @@ def action_set(space: gym.Space, grid_points: int) -> list:
     raise ValueError(f"MCTS-DPW needs a Discrete or a bounded Box action space, got {space}")
 
 
+def nominal_rollout_return(model, discount: float, robot, belief, z, depth):
+    """Discounted return of ``depth`` (<= len(z)) steps of ``model.nominal_policy`` in the belief MDP, with
+    observation noise z (max_depth, ...); one scan over the maximal depth, masked beyond ``depth``."""
+
+    def step(carry, inp):
+        r, b, total, scale = carry
+        k, zk = inp
+        u = jnp.clip(model.nominal_policy(r, b), model.action_low, model.action_high)
+        r2, b2, reward = model.belief_transition(r, b, u, zk)
+        live = k < depth
+        keep = lambda new, old: jnp.where(live, new, old)
+        r, b = jax.tree_util.tree_map(keep, r2, r), jax.tree_util.tree_map(keep, b2, b)
+        return (r, b, total + jnp.where(live, scale * reward, 0.0), scale * discount), None
+
+    init = (robot, belief, jnp.zeros(()), jnp.ones(()))
+    (_, _, total, _), _ = jax.lax.scan(step, init, (jnp.arange(z.shape[0]), z))
+    return total
+
+
 class BeliefMDP:
     """The generative belief MDP of a ``BeliefModel``; states are (robot, belief) pairs."""
 
-    def __init__(self, model, actions: Sequence[Any]):
+    def __init__(self, model, actions: Sequence[Any], settings: DPWSettings):
         self.model = model
         self.actions = list(actions)
+        self.max_depth = settings.depth
         self._step = shared_jit(type(model).belief_transition, model)
+        self._nominal = shared_jit(nominal_rollout_return, model, settings.discount) \
+            if hasattr(model, "nominal_policy") else None
 
     def step(self, state, action, rng):
         robot, belief = state
@@ -142,12 +174,19 @@ class BeliefMDP:
         robot, belief, reward = self._step(robot, belief, jnp.asarray(action), z)
         return (robot, belief), float(reward)
 
+    def nominal_rollout(self, state, depth: int, rng) -> float:
+        """The return of ``depth`` steps of the model's nominal policy (``rollout_value`` of dpw_search)."""
+        if depth <= 0:
+            return 0.0
+        z = rng.standard_normal((self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
+        return float(self._nominal(*state, z, depth))
+
 
 class MCTSDPW(BeliefAgent):
     """MCTS-DPW in the belief space of a belief env; Box actions become a ``grid_points``-per-axis grid."""
 
     Settings = DPWSettings
-    _compiled_attributes = ("mdp", "_rollout_policy")
+    _compiled_attributes = ("mdp",)
 
     def __init__(self, model, action_space, observation_space, settings: DPWSettings | None = None):
         self.settings = settings or DPWSettings()
@@ -157,13 +196,10 @@ class MCTSDPW(BeliefAgent):
         super().__init__(model, action_space, observation_space)
 
     def _build(self) -> None:
-        self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points))
-        self._rollout_policy = None
-        if self.settings.rollout == "model":
-            policy = shared_jit(type(self.model).nominal_policy, self.model)
-            self._rollout_policy = lambda state, rng: np.asarray(policy(*state))
+        self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points), self.settings)
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
+        rollout_value = self.mdp.nominal_rollout if self.settings.rollout == "model" else None
         index, stats = dpw_search(self.mdp, (jnp.asarray(robot), belief), self.settings, self._rng,
-                                  self._rollout_policy)
+                                  rollout_value=rollout_value)
         return self.mdp.actions[index], {"tree_size": stats["tree_size"], "best_q": stats["best_q"]}
