@@ -68,10 +68,15 @@ def _make_agent(agent: AgentSpec, env: gym.Env):
     raise TypeError(f"agent must be an Agent, a registry name or a factory(env) -> Agent, got {type(agent)}")
 
 
-def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[str, Any]:
-    """One seeded episode; ``record=True`` adds ``states`` (T+1, n), each step's ``last_info`` and the last
-    step's env ``info`` (``final_info``). An agent with ``check_compatible(env)`` is checked first (it raises
-    ``ValueError`` if it was built for another env configuration)."""
+MAX_EPISODE_STEPS = 10_000_000  # run_episode's bound for envs that never end by themselves
+
+
+def run_episode(agent, env: gym.Env, seed: int, record: bool = False,
+                max_steps: int = MAX_EPISODE_STEPS) -> dict[str, Any]:
+    """One seeded episode of at most ``max_steps`` steps; ``record=True`` adds ``states`` (T+1, n), each
+    step's ``last_info`` (``agent_infos``) and env ``info`` (``env_infos``), and the last one (``final_info``).
+    An agent with ``check_compatible(env)`` is checked first (it raises ``ValueError`` if it was built for
+    another env configuration)."""
     if hasattr(agent, "check_compatible"):
         agent.check_compatible(env)
     metrics: dict[str, tuple[str, str]] = dict(getattr(env.unwrapped, "episode_metrics", {}))
@@ -85,8 +90,8 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
     step_times: list[float] = []
     first_step_time = np.nan
     total, length, done = 0.0, 0, False
-    states, infos = [info.get("state")], []
-    while not done:
+    states, infos, env_infos = [info.get("state")], [], []
+    while not done and length < max_steps:
         start = time.perf_counter()
         action = agent.act(obs, info)
         elapsed = time.perf_counter() - start
@@ -109,6 +114,7 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
         if record:
             states.append(info.get("state"))
             infos.append(dict(last))
+            env_infos.append(info)
     row: dict[str, Any] = {"seed": seed, "return": total, "length": length}
     if "is_success" in info:
         row["is_success"] = float(info["is_success"])
@@ -122,6 +128,7 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False) -> dict[st
     if record:
         row["states"] = np.asarray(states)
         row["agent_infos"] = infos
+        row["env_infos"] = env_infos
         row["final_info"] = info
     return row
 
