@@ -1,0 +1,209 @@
+"""Object manipulation with unknown mass properties (thesis §3.4.2; values of the authors' SACBP.jl code).
+
+A robot rigidly attached to a rectangular plate (top-down, no gravity) pushes it to a goal pose while the
+plate's mass properties are unknown. State x (11,) = (px, py, θ, vx, vy, ω, m, J, rx, ry, µ):
+centre-of-mass position (m), heading (rad), velocity (m/s), angular rate (rad/s), mass (kg), moment of
+inertia (kg·m²), attachment point in the body frame (m), linear viscous friction (N·s/m). Control
+u (3,) = (fx, fy, τ): world-frame force (N) at the attachment point and a torque (N·m), each in [−3, 3].
+
+Model (``dynamics``, the planners' ODE; the parameters are constant):
+    ṗ = v, θ̇ = ω, v̇ = (f − µ v)/m, ω̇ = (−(rx sinθ + ry cosθ) fx + (rx cosθ − ry sinθ) fy + τ)/J.
+Sensor (``sensor``, 9-D, at the attachment point r_w = R(θ) r): (p + r_w, θ, v + ω × r_w, ω,
+a_com + α × r_w − ω² r_w, α) with a_com = (f − µ v)/m and α = ω̇ from the last control; additive noise
+N(0, R), R = diag(``sensor_noise``). Cost (``belief_cost``): c(b, u) = ½(µ − x*)ᵀCx(µ − x*) + ½tr(Cx Σ)
++ ½uᵀCu u per second (``terminal_belief_cost`` without u). Metric ``residual_norm`` = ‖x[0:6] − x*‖ with θ
+in [0, 2π) (as the authors' evaluation script).
+
+Functions take an array namespace ``xp`` (``jax.numpy`` by default; the env passes ``numpy``) and work on
+batches (..., 11) / (..., 3). The truth is simulated in pymunk by ``cagefree.envs.manipulation``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from cagefree.config import Validated, param
+from cagefree.filters import GaussianBelief
+
+STATE_DIM = 11   # (px, py, θ, vx, vy, ω, m, J, rx, ry, µ)
+POSE_DIM = 6     # (px, py, θ, vx, vy, ω): the part the cost and the residual norm see
+SENSOR_DIM = 9   # (pxr, pyr, θ, vxr, vyr, ω, axr, ayr, α)
+ACTION_DIM = 3   # (fx, fy, τ)
+THETA = 2        # index of θ in the state and in the sensor reading
+TWO_PI = 2.0 * math.pi
+DEG = math.pi / 180.0
+_NOT_THETA = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])  # the pose entries other than θ
+
+
+@dataclass(frozen=True)
+class ManipulationParams(Validated):
+    """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §2)."""
+
+    plate_width: float = param(1.0, gt=0)            # m, along the body x axis (the authors' b)
+    plate_height: float = param(0.5, gt=0)           # m, along the body y axis (the authors' a)
+    mass: float = param(2.0, gt=0)                   # kg, true m
+    moment: float = param(2.5 / 3.0, gt=0)           # kg·m², true J = (1/3)·m·(a² + b²) as the authors
+    attachment: tuple[float, float] = (0.25, 0.25)   # m, true r in the body frame (within the plate)
+    friction: float = param(4.0, ge=0)               # N·s/m, true µ (linear, at the centre of mass)
+    u_max: float = param(3.0, gt=0)                  # N and N·m, box [−u_max, u_max]³
+    dto: float = param(0.2, gt=0, le=10)             # s, observation / control interval (one env step)
+    dtc: float = param(0.01, gt=0, le=10)            # s, pymunk sub-step and the planners' discretisation
+    max_steps: int = param(100, ge=1, le=10**7)      # 20 s, then truncated
+    start: tuple[float, float, float, float, float, float] = (1.5, 1.0, 11 * math.pi / 6, 0.0, 0.0, 0.0)
+    goal: tuple[float, float, float, float, float, float] = (0.0, 0.0, math.pi, 0.0, 0.0, 0.0)  # x*, θ in [0, 2π)
+    # R: variances of the 9 sensor entries (m², rad², (m/s)², (rad/s)², (m/s²)², (rad/s²)²); 0 = noise-free
+    sensor_noise: tuple[float, ...] = param((0.1, 0.1, 5 * DEG, 0.1, 0.1, 5 * DEG, 0.2, 0.2, 10 * DEG),
+                                            ge=0, length=SENSOR_DIM)
+    # Q: the filter's continuous process noise (per second) on the 11 states; the truth has none
+    process_noise: tuple[float, ...] = param((0.05, 0.05, DEG, 0.05, 0.05, DEG, 0.0, 0.0, 0.0, 0.0, 0.0),
+                                             ge=0, length=STATE_DIM)
+    prior_mean: tuple[float, ...] = param((4.0, 4.0, math.pi / 4, 0.1, -0.1, math.pi / 10, 6.0, 2.0, 0.3, 0.1, 7.0),
+                                          length=STATE_DIM)
+    prior_variance: tuple[float, ...] = param((10.0, 10.0, (math.pi / 2) ** 2, 2.0, 2.0, (math.pi / 4) ** 2,
+                                               1.0, 1.0, 1.0, 1.0, 5.0), gt=0, length=STATE_DIM)
+    state_cost: tuple[float, ...] = param((20.0, 20.0, 20.0, 15.0, 15.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                                          ge=0, length=STATE_DIM)   # diagonal of Cx
+    control_cost: float = param(0.1, gt=0)           # Cu = control_cost·I₃
+    # True (m, J, rx, ry, µ) drawn per episode from the prior's marginals, truncated to m ≥ random_min_mass,
+    # J ≥ random_min_moment, µ ≥ 0 and r inside the plate (redrawn until valid), with the reset seed.
+    randomize_parameters: bool = False
+    random_min_mass: float = param(0.2, gt=0)        # kg
+    random_min_moment: float = param(0.05, gt=0)     # kg·m²
+    success_residual: float = param(0.5, gt=0)       # is_success: final residual_norm below this (our choice)
+
+    def check(self) -> None:
+        ratio = self.dto / self.dtc
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 2:
+            raise ValueError(f"dto ({self.dto}) must be a multiple of dtc ({self.dtc}), at least 2·dtc "
+                             "(the env's acceleration estimate uses the last two sub-steps)")
+        rx, ry = self.attachment
+        if abs(rx) > self.plate_width / 2 or abs(ry) > self.plate_height / 2:
+            raise ValueError(f"attachment {self.attachment} must lie on the plate: |rx| <= plate_width/2 = "
+                             f"{self.plate_width / 2}, |ry| <= plate_height/2 = {self.plate_height / 2}")
+        if not 0.0 <= self.goal[THETA] < TWO_PI:
+            raise ValueError(f"goal heading {self.goal[THETA]} must be in [0, 2π)")
+        if self.prior_mean[6] <= 0 or self.prior_mean[7] <= 0:
+            raise ValueError(f"prior_mean mass and moment (entries 6, 7) must be positive, got "
+                             f"{self.prior_mean[6]}, {self.prior_mean[7]}")
+
+    @property
+    def substeps(self) -> int:
+        """dtc sub-steps per env step (20)."""
+        return int(round(self.dto / self.dtc))
+
+    @property
+    def true_parameters(self) -> np.ndarray:
+        """(m, J, rx, ry, µ) of the default (non-randomized) plate, (5,)."""
+        return np.array([self.mass, self.moment, *self.attachment, self.friction])
+
+    def draw_parameters(self, rng: np.random.Generator) -> np.ndarray:
+        """Random true (m, J, rx, ry, µ) (5,): the prior marginals truncated to physical values (rejection,
+        64 candidates per entry at a time; clipped if none of 640 is valid)."""
+        mean, sd = np.asarray(self.prior_mean[6:]), np.sqrt(np.asarray(self.prior_variance[6:]))
+        low = np.array([self.random_min_mass, self.random_min_moment, -self.plate_width / 2,
+                        -self.plate_height / 2, 0.0])
+        high = np.array([np.inf, np.inf, self.plate_width / 2, self.plate_height / 2, np.inf])
+        out = np.empty(5)
+        for i in range(5):
+            for _ in range(10):
+                c = mean[i] + sd[i] * rng.standard_normal(64)
+                ok = np.flatnonzero((c >= low[i]) & (c <= high[i]))
+                if ok.size:
+                    out[i] = c[ok[0]]
+                    break
+            else:
+                out[i] = np.clip(mean[i], low[i], high[i])
+        return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Model functions: pure, any array namespace ``xp`` (jax.numpy for the planners, numpy in the env).
+# ----------------------------------------------------------------------------------------------
+
+def _unstack(x, xp):
+    """Split the last axis into a tuple of arrays."""
+    return tuple(xp.moveaxis(x, -1, 0))
+
+
+def _angular_acceleration(th, rx, ry, J, fx, fy, tau, xp):
+    return (-(rx * xp.sin(th) + ry * xp.cos(th)) * fx + (rx * xp.cos(th) - ry * xp.sin(th)) * fy + tau) / J
+
+
+def dynamics(x, u, params: ManipulationParams | None = None, xp: Any = jnp):
+    """ẋ = f(x, u) of the 11-D state (see the module docstring): x (..., 11), u (..., 3) -> (..., 11).
+    ``params`` is unused (the plate's parameters are part of x); it is taken for a uniform signature."""
+    px, py, th, vx, vy, w, m, J, rx, ry, mu = _unstack(x, xp)
+    fx, fy, tau = _unstack(u, xp)
+    zero = 0.0 * m
+    return xp.stack([vx, vy, w, (fx - mu * vx) / m, (fy - mu * vy) / m,
+                     _angular_acceleration(th, rx, ry, J, fx, fy, tau, xp),
+                     zero, zero, zero, zero, zero], axis=-1)
+
+
+def sensor(x, u, params: ManipulationParams | None = None, xp: Any = jnp):
+    """Noise-free 9-D reading h(x, u) at the attachment point (authors' code): (pxr, pyr, θ, vxr, vyr, ω,
+    axr, ayr, α) in m, rad, m/s, rad/s, m/s², rad/s²; the accelerations use the last control u.
+    x (..., 11), u (..., 3) -> (..., 9). ``params`` is unused."""
+    px, py, th, vx, vy, w, m, J, rx, ry, mu = _unstack(x, xp)
+    fx, fy, tau = _unstack(u, xp)
+    c, s = xp.cos(th), xp.sin(th)
+    rwx, rwy = rx * c - ry * s, rx * s + ry * c        # R(θ) r
+    alpha = _angular_acceleration(th, rx, ry, J, fx, fy, tau, xp)
+    ax, ay = (fx - mu * vx) / m, (fy - mu * vy) / m
+    return xp.stack([px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w,
+                     ax - alpha * rwy - w**2 * rwx, ay + alpha * rwx - w**2 * rwy, alpha], axis=-1)
+
+
+def angle_error(theta, target, xp: Any = jnp):
+    """θ − target wrapped to [−π, π)."""
+    return xp.mod(theta - target + math.pi, TWO_PI) - math.pi
+
+
+def residual_norm(x, params: ManipulationParams, xp: Any = jnp):
+    """‖x[0:6] − x*‖ with θ taken in [0, 2π) (the authors' metric): x (..., ≥6) -> (...)."""
+    e = x[..., :POSE_DIM] - xp.asarray(params.goal)
+    e_th = xp.mod(x[..., THETA], TWO_PI) - params.goal[THETA]
+    return xp.sqrt(xp.sum(_NOT_THETA * e**2, axis=-1) + e_th**2)
+
+
+def _state_cost(mean, cov, params: ManipulationParams, xp):
+    """½(µ − x*)ᵀCx(µ − x*) + ½tr(Cx Σ), with the θ error wrapped to [−π, π).
+
+    The authors do not wrap, but their mean is kept in [0, 2π) and x*_θ = π, so their error mod2pi(θ) − π
+    is the wrapped one: the same number for every mean they see, and also for means of the planners' JAX
+    rollouts that leave [0, 2π)."""
+    cx = np.asarray(params.state_cost)
+    e = mean[..., :POSE_DIM] - xp.asarray(params.goal)
+    e_th = angle_error(mean[..., THETA], params.goal[THETA], xp)
+    quad = xp.sum(xp.asarray(cx[:POSE_DIM] * _NOT_THETA) * e**2, axis=-1) + cx[THETA] * e_th**2
+    trace = xp.sum(xp.asarray(cx) * xp.diagonal(cov, axis1=-2, axis2=-1), axis=-1)
+    return 0.5 * (quad + trace)
+
+
+def belief_cost(mean, cov, u, params: ManipulationParams, xp: Any = jnp):
+    """Running cost per second c(b, u) = ½(µ − x*)ᵀCx(µ − x*) + ½tr(Cx Σ) + ½uᵀCu u:
+    mean (..., 11), cov (..., 11, 11), u (..., 3) -> (...). A true state is a belief with Σ = 0."""
+    return _state_cost(mean, cov, params, xp) + 0.5 * params.control_cost * xp.sum(u**2, axis=-1)
+
+
+def terminal_belief_cost(mean, cov, params: ManipulationParams, xp: Any = jnp):
+    """Terminal cost h(b) = ½(µ − x*)ᵀCx(µ − x*) + ½tr(Cx Σ): mean (..., 11), cov (..., 11, 11) -> (...)."""
+    return _state_cost(mean, cov, params, xp)
+
+
+def prior(params: ManipulationParams) -> GaussianBelief:
+    """The prior belief over the 11-D state: mean (11,), covariance diag(prior_variance) (11, 11)."""
+    return GaussianBelief(jnp.asarray(params.prior_mean), jnp.diag(jnp.asarray(params.prior_variance)))
+
+
+def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -> np.ndarray:
+    """The true initial state (11,): ``start`` (θ wrapped to [0, 2π)) and the plate's (m, J, rx, ry, µ)
+    (default: the params' true values)."""
+    plate = params.true_parameters if plate is None else np.asarray(plate, np.float64)
+    x = np.concatenate([np.asarray(params.start, np.float64), plate])
+    x[THETA] %= TWO_PI
+    return x
