@@ -13,6 +13,7 @@ __all__ = ["ENV_IDS", "BELIEF_IDS", "__version__"]
 ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",
     "cagefree/RangeOnlyTracking-v0": "cagefree.envs.target_tracking:RangeOnlyTrackingEnv",
+    "cagefree/ObjectManipulation-v0": "cagefree.envs.manipulation:ObjectManipulationEnv",
 }
 BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
     "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",

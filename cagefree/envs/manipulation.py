@@ -1,0 +1,216 @@
+"""``cagefree/ObjectManipulation-v0``: a robot attached to a plate of unknown mass pushes it to a goal pose.
+
+The truth is a pymunk 7 rigid body (top-down, no gravity, no collisions): one dynamic body with the plate's
+mass m and moment J set explicitly and a ``plate_width`` × ``plate_height`` box shape (1.0 × 0.5 m). Each env
+step holds u = (fx, fy, τ) for dto/dtc = 20 sub-steps of dtc = 0.01 s; before every sub-step the body gets the
+world-frame force f at the attachment point R(θ) r (torque (R(θ) r) × f), the torque τ and the viscous
+friction −µ v at the centre of mass (pymunk resets forces after each ``space.step``). pymunk integrates
+semi-implicit Euler (velocity first, then position). The truth has no process noise; the space is rebuilt on
+every reset. With ``randomize_parameters`` the plate's (m, J, rx, ry, µ) are drawn from the prior, truncated
+to physical values (``ManipulationParams.draw_parameters``), with the reset seed.
+
+Observation (10,) float32: the 9-D sensor reading at the attachment point (pxr, pyr, θ, vxr, vyr, ω, axr, ayr,
+α) in m, rad, m/s, rad/s, m/s², rad/s², plus ``t`` (s); additive noise N(0, R) from its own seeded stream;
+θ is the true heading in [0, 2π) plus noise (not re-wrapped). Positions and velocities are pymunk's; the
+accelerations are estimated from pymunk's velocities, not from the model: the attachment-point velocity
+v + ω × R(θ) r and ω after the last three sub-steps k = n−2, n−1, n give two finite differences, linearly
+extrapolated to the step's end, a = (2 v_n − 3 v_{n−1} + v_{n−2})/dtc (second order; the one-sided difference
+would lag by half a sub-step). The reset observation is the reading of the start state with u = 0, so α and
+the acceleration are the friction-only values (a filter following the authors starts from the prior and makes
+its first update at t = dto).
+
+Action (3,) float32: (fx, fy, τ) in [−3, 3] N, N, N·m; actions outside the box are clipped, non-finite or
+wrongly shaped ones raise ``ValueError``. Reward: −c(x, u)·dto with c = ``belief_cost`` of the true state
+before the step (covariance zero) and the applied u, so that RL on this id has a signal (the belief id's reward
+uses the belief cost instead). No terminal cost. Episodes are truncated after ``max_steps`` (100 = 20 s);
+stepping after that raises until ``reset``.
+
+``info``: ``state`` (the true 11-D state (px, py, θ ∈ [0, 2π), vx, vy, ω, m, J, rx, ry, µ), for evaluation
+only), ``residual_norm`` (‖x[0:6] − x*‖, θ in [0, 2π)), ``cost`` (always 0.0); ``is_success`` at the end
+(final residual norm below ``success_residual``).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pymunk
+from gymnasium import spaces
+
+from cagefree.actions import check_action
+from cagefree.envs._base import CagefreeEnv
+from cagefree.models import manipulation as mp
+
+_ZERO_COV = np.zeros((mp.STATE_DIM, mp.STATE_DIM))
+_ANGLE, _VELOCITY, _ANGULAR_VELOCITY = pymunk.Body.angle, pymunk.Body.velocity, pymunk.Body.angular_velocity
+_FORCE, _TORQUE = pymunk.Body.force, pymunk.Body.torque
+
+
+class ObjectManipulationEnv(CagefreeEnv):
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 5}
+    config_name = "manipulation"
+    episode_metrics = {"residual_norm_final": ("residual_norm", "final"),
+                       "residual_norm_t5": ("residual_norm", "at:5s"),
+                       "residual_norm_t10": ("residual_norm", "at:10s"),
+                       "residual_norm_t15": ("residual_norm", "at:15s"),
+                       "residual_norm_curve": ("residual_norm", "curve")}
+    world = (-3.0, 5.0, -3.0, 5.0)
+
+    def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
+        p = self._setup(mp.ManipulationParams(), config, render_mode)
+        self.action_space = spaces.Box(-p.u_max, p.u_max, (mp.ACTION_DIM,), np.float32)
+        high = np.full(mp.SENSOR_DIM + 1, np.inf, np.float32)
+        low = -high
+        low[-1], high[-1] = 0.0, p.max_steps * p.dto
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._sensor_sd = np.sqrt(np.asarray(p.sensor_noise))
+
+    @property
+    def dt(self) -> float:
+        """Seconds per env step."""
+        return self.params.dto
+
+    # -- Gymnasium API ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        plate_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
+        p = self.params
+        self._sensor_rng = np.random.default_rng(sensor_seed)
+        plate = p.draw_parameters(np.random.default_rng(plate_seed)) if p.randomize_parameters else None
+        x0 = mp.initial_state(p, plate)
+        self._plate = x0[6:].copy()                 # true (m, J, rx, ry, µ)
+        self._build_space(x0)
+        self._step = 0
+        self._u = np.zeros(mp.ACTION_DIM)
+        self._state = x0
+        self._accel = np.array([-x0[10] * x0[3] / x0[6], -x0[10] * x0[4] / x0[6], 0.0])  # u = 0: friction only
+        self._path = [x0[:3].copy()]
+        self._begin_episode()
+        return self._obs(), self._info()
+
+    def _build_space(self, x0: np.ndarray) -> None:
+        p = self.params
+        space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        body = pymunk.Body(float(x0[6]), float(x0[7]))  # mass and moment explicit; the shape has no density
+        shape = pymunk.Poly.create_box(body, (p.plate_width, p.plate_height))
+        body.position = (float(x0[0]), float(x0[1]))
+        body.angle = float(x0[2])
+        body.velocity = (float(x0[3]), float(x0[4]))
+        body.angular_velocity = float(x0[5])
+        space.add(body, shape)
+        self._space, self._body = space, body
+
+    def step(self, action):
+        self._check_step()
+        u = check_action(action, self.action_space)
+        p = self.params
+        reward = -float(mp.belief_cost(self._state, _ZERO_COV, u, p, np)) * p.dto
+        self._simulate(float(u[0]), float(u[1]), float(u[2]))
+        self._u = u
+        self._step += 1
+        self._path.append(self._state[:3].copy())
+        truncated = self._step >= p.max_steps
+        info = self._info()
+        if truncated:
+            info["is_success"] = bool(info["residual_norm"] < p.success_residual)
+            self._end_episode()
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), reward, False, truncated, info
+
+    def _simulate(self, fx: float, fy: float, tau: float) -> None:
+        """Hold (fx, fy, τ) for one env step of pymunk sub-steps; update the true state and the
+        acceleration estimate (see the module docstring)."""
+        p = self.params
+        body, space_step, dtc, n = self._body, self._space.step, p.dtc, p.substeps
+        _, _, rx, ry, mu = self._plate.tolist()
+        cos, sin = math.cos, math.sin
+        # the public properties' accessors, called directly: Body.__setattr__ costs more than the physics
+        get_angle, get_velocity, get_w = _ANGLE.fget, _VELOCITY.fget, _ANGULAR_VELOCITY.fget
+        set_force, set_torque = _FORCE.fset, _TORQUE.fset
+        hist = []  # (vx, vy, ω) after sub-steps n−2, n−1, n
+        for k in range(n + 1):
+            th = get_angle(body)
+            vx, vy = get_velocity(body)
+            if k >= n - 2:
+                w = get_w(body)
+                hist.append((vx, vy, w))
+                if k == n:
+                    break
+            c, s = cos(th), sin(th)
+            set_force(body, (fx - mu * vx, fy - mu * vy))
+            set_torque(body, (rx * c - ry * s) * fy - (rx * s + ry * c) * fx + tau)
+            space_step(dtc)
+        px, py = body.position
+        h = np.asarray(hist)
+        self._accel = (2.0 * h[2] - 3.0 * h[1] + h[0]) / dtc  # (ax, ay, α) of the centre of mass at the end
+        self._state = np.array([px, py, th % mp.TWO_PI, vx, vy, w, *self._plate])
+
+    def _reading(self) -> np.ndarray:
+        """The noise-free 9-D reading of the simulated body (accelerations from pymunk's velocities)."""
+        px, py, th, vx, vy, w, _, _, rx, ry, _ = self._state.tolist()
+        c, s = math.cos(th), math.sin(th)
+        rwx, rwy = rx * c - ry * s, rx * s + ry * c
+        ax, ay, alpha = self._accel.tolist()
+        return np.array([px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w,  # rigid-body kinematics
+                         ax - alpha * rwy - w * w * rwx, ay + alpha * rwx - w * w * rwy, alpha])
+
+    def _obs(self) -> np.ndarray:
+        obs = np.empty(mp.SENSOR_DIM + 1, np.float32)
+        obs[:-1] = self._reading() + self._sensor_sd * self._sensor_rng.standard_normal(mp.SENSOR_DIM)
+        obs[-1] = self._step * self.params.dto
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        return {"state": self._state.copy(), "residual_norm": float(mp.residual_norm(self._state, self.params, np)),
+                "cost": 0.0}
+
+    # -- pickling: pymunk objects are rebuilt from the state -------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state.pop("_space", None)
+        state.pop("_body", None)
+        if "_body" in self.__dict__:
+            b = self._body
+            state["_pymunk_state"] = (tuple(b.position), b.angle, tuple(b.velocity), b.angular_velocity)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        pm = state.pop("_pymunk_state", None)
+        self.__dict__.update(state)
+        if pm is not None:
+            self._build_space(self._state)
+            (px, py), angle, (vx, vy), w = pm
+            self._body.position, self._body.angle = (px, py), angle  # exact, θ unwrapped as pymunk had it
+            self._body.velocity, self._body.angular_velocity = (vx, vy), w
+
+    # -- rendering -------------------------------------------------------------------------------
+    def _corners(self, px, py, th) -> np.ndarray:
+        w, h = self.params.plate_width / 2, self.params.plate_height / 2
+        local = np.array([[w, h], [-w, h], [-w, -h], [w, -h], [w, h]])
+        c, s = math.cos(th), math.sin(th)
+        return local @ np.array([[c, s], [-s, c]]) + np.array([px, py])
+
+    def _draw(self, r, belief) -> None:
+        """Goal pose (grey), plate path and outline (blue), force arrow at the attachment point (red, 0.3 m
+        per N) and, given a belief over the 11-D state, its plate pose (green) and 95% position ellipse."""
+        p = self.params
+        gx, gy, gth = p.goal[:3]
+        r.polyline(self._corners(gx, gy, gth), (160, 160, 160), 2)
+        r.heading((gx, gy), gth, p.plate_width / 2, (160, 160, 160))
+        path = np.asarray(self._path)
+        r.polyline(path[:, :2], (40, 90, 200), 2)
+        px, py, th = self._state[:3]
+        r.polyline(self._corners(px, py, th), (40, 90, 200), 3)
+        r.heading((px, py), th, p.plate_width / 2, (10, 30, 90))
+        rx, ry = self._state[8:10]
+        c, s = math.cos(th), math.sin(th)
+        attach = np.array([px + rx * c - ry * s, py + rx * s + ry * c])
+        r.disc(attach, 0.06, (200, 70, 40))
+        r.line(attach, attach + 0.3 * self._u[:2], (200, 70, 40), 3)
+        if belief is not None:
+            mean, cov = np.asarray(belief.mean, np.float64), np.asarray(belief.cov, np.float64)
+            r.polyline(self._corners(mean[0], mean[1], mean[2]), (30, 150, 60), 2)
+            r.ellipse(mean[:2], cov[:2, :2], 5.991, (30, 150, 60))
