@@ -4,20 +4,22 @@ The truth is a pymunk 7 rigid body (top-down, no gravity, no collisions): one dy
 mass m and moment J set explicitly and a ``plate_width`` × ``plate_height`` box shape (1.0 × 0.5 m). Each env
 step holds u = (fx, fy, τ) for dto/dtc = 20 sub-steps of dtc = 0.01 s; before every sub-step the body gets the
 world-frame force f at the attachment point R(θ) r (torque (R(θ) r) × f), the torque τ and the viscous
-friction −µ v at the centre of mass (pymunk resets forces after each ``space.step``). pymunk integrates
-semi-implicit Euler (velocity first, then position). The truth has no process noise; the space is rebuilt on
+friction −µ v at the centre of mass (pymunk resets forces after each ``space.step``). Chipmunk moves the
+position with the old velocity before it integrates the velocity, so with the forces computed from the state at
+the start of each sub-step the body follows exactly the explicit Euler of ``manipulation.dynamics`` at dtc (the
+authors' discretisation; ``tests/test_manipulation.py``). The truth has no process noise; the space is rebuilt on
 every reset. With ``randomize_parameters`` the plate's (m, J, rx, ry, µ) are drawn from the prior, truncated
 to physical values (``ManipulationParams.draw_parameters``), with the reset seed.
 
 Observation (10,) float32: the 9-D sensor reading at the attachment point (pxr, pyr, θ, vxr, vyr, ω, axr, ayr,
 α) in m, rad, m/s, rad/s, m/s², rad/s², plus ``t`` (s); additive noise N(0, R) from its own seeded stream;
 θ is the true heading in [0, 2π) plus noise (not re-wrapped). Positions and velocities are pymunk's; the
-accelerations are estimated from pymunk's velocities, not from the model: the attachment-point velocity
-v + ω × R(θ) r and ω after the last three sub-steps k = n−2, n−1, n give two finite differences, linearly
-extrapolated to the step's end, a = (2 v_n − 3 v_{n−1} + v_{n−2})/dtc (second order; the one-sided difference
-would lag by half a sub-step). The reset observation is the reading of the start state with u = 0, so α and
-the acceleration are the friction-only values (a filter following the authors starts from the prior and makes
-its first update at t = dto).
+accelerations are estimated from pymunk's velocities, not from the model: the centre-of-mass velocity and ω
+after the last three sub-steps k = n−2, n−1, n give two finite differences, linearly extrapolated to the step's
+end, a = (2 v_n − 3 v_{n−1} + v_{n−2})/dtc and the same for α (second order: the plain one-sided difference lags
+by a sub-step), then carried to the attachment point by rigid-body kinematics a_r = a + α × r_w − ω² r_w.
+The reset observation is the reading of the start state with u = 0 (friction-only accelerations); a filter
+following the authors starts from the prior and makes its first update at t = dto.
 
 Action (3,) float32: (fx, fy, τ) in [−3, 3] N, N, N·m; actions outside the box are clipped, non-finite or
 wrongly shaped ones raise ``ValueError``. Reward: −c(x, u)·dto with c = ``belief_cost`` of the true state
