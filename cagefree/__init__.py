@@ -18,6 +18,8 @@ ENV_IDS: dict[str, str] = {
 BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
     "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",
                                             "cagefree.models.target_tracking:make_filter"),
+    "cagefree/ObjectManipulationBelief-v0": ("cagefree/ObjectManipulation-v0",
+                                             "cagefree.models.manipulation:make_filter"),
 }
 
 

@@ -58,9 +58,11 @@ class ObjectManipulationEnv(CagefreeEnv):
                        "residual_norm_t15": ("residual_norm", "at:15s"),
                        "residual_norm_curve": ("residual_norm", "curve")}
     world = (-3.0, 5.0, -3.0, 5.0)
+    filter_factory = "cagefree.models.manipulation:make_filter"  # BeliefWrapper's default filter
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         p = self._setup(mp.ManipulationParams(), config, render_mode)
+        self.model = mp.ManipulationModel(p)
         self.action_space = spaces.Box(-p.u_max, p.u_max, (mp.ACTION_DIM,), np.float32)
         high = np.full(mp.SENSOR_DIM + 1, np.inf, np.float32)
         low = -high

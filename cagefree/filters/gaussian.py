@@ -24,15 +24,18 @@ def flatten(belief: GaussianBelief) -> jnp.ndarray:
     return jnp.concatenate([belief.mean, belief.cov[..., iu[0], iu[1]]], axis=-1)
 
 
-def unflatten(vector: jnp.ndarray, n: int) -> GaussianBelief:
-    """Inverse of ``flatten`` for an n-dimensional belief."""
-    vector = jnp.asarray(vector)
+def unflatten(vector, n: int) -> GaussianBelief:
+    """Inverse of ``flatten`` for an n-dimensional belief; a NumPy input gives NumPy leaves (no JAX dispatch:
+    what an agent's ``act`` wants), anything else JAX arrays."""
+    xp = np if isinstance(vector, np.ndarray) else jnp
+    vector = xp.asarray(vector)
     if vector.shape[-1] != flat_size(n):
         raise ValueError(f"a flattened {n}-dimensional belief has length {flat_size(n)}, got {vector.shape[-1]}")
     iu = np.triu_indices(n)
-    tri = vector[..., n:]
-    cov = jnp.zeros((*vector.shape[:-1], n, n), vector.dtype).at[..., iu[0], iu[1]].set(tri)
-    cov = cov + jnp.swapaxes(cov, -1, -2) - cov * jnp.eye(n, dtype=vector.dtype)
+    upper = np.zeros((n, n), np.int64)
+    upper[iu] = np.arange(iu[0].size)
+    index = np.where(np.arange(n)[:, None] <= np.arange(n)[None, :], upper, upper.T)  # (i, j) -> triangle entry
+    cov = vector[..., n:][..., index]
     return GaussianBelief(vector[..., :n], cov)
 
 

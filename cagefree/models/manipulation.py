@@ -20,14 +20,16 @@ batches (..., 11) / (..., 3). The truth is simulated in pymunk by ``cagefree.env
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cagefree.config import Validated, param
-from cagefree.filters import GaussianBelief
+from cagefree.filters import GaussianBelief, cd_ekf_predict, cd_ekf_update, flat_size, flatten, unflatten
+from cagefree.jax_setup import shared_jit
 
 STATE_DIM = 11   # (px, py, θ, vx, vy, ω, m, J, rx, ry, µ)
 POSE_DIM = 6     # (px, py, θ, vx, vy, ω): the part the cost and the residual norm see
@@ -207,3 +209,154 @@ def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -
     x = np.concatenate([np.asarray(params.start, np.float64), plate])
     x[THETA] %= TWO_PI
     return x
+
+
+# ----------------------------------------------------------------------------------------------
+# The planners' belief model and the env's filter: a continuous-discrete EKF over the 11-D state.
+# ----------------------------------------------------------------------------------------------
+
+MIN_MASS = 1e-2  # kg and kg·m²: the ODE the filter and planners use floors m and J here, so an estimate
+                 # that goes non-physical (≤ 0) cannot divide by zero (the estimate itself is kept as it is)
+FLAT_DIM = flat_size(STATE_DIM)  # 77: mean and the covariance's upper triangle
+
+
+def planner_dynamics(x, u):
+    """``dynamics`` with m and J floored at MIN_MASS (jit-able): x (11,), u (3,) -> (11,)."""
+    safe = x.at[6].set(jnp.maximum(x[6], MIN_MASS)).at[7].set(jnp.maximum(x[7], MIN_MASS))
+    return dynamics(safe, u)
+
+
+def planner_sensor(x, u):
+    """``sensor`` with m and J floored at MIN_MASS: x (11,), u (3,) -> (9,)."""
+    safe = x.at[6].set(jnp.maximum(x[6], MIN_MASS)).at[7].set(jnp.maximum(x[7], MIN_MASS))
+    return sensor(safe, u)
+
+
+def position_controller(mean, params: ManipulationParams):
+    """The authors' position controller on the belief mean: f = −1.0·µ[px, py], τ = −0.5·(µθ − π) (θ error
+    wrapped), clipped to ±u_max (3,)."""
+    goal = jnp.asarray(params.goal)
+    f = -1.0 * (mean[:2] - goal[:2])
+    tau = -0.5 * angle_error(mean[THETA], params.goal[THETA])
+    return jnp.clip(jnp.concatenate([f, tau[None]]), -params.u_max, params.u_max)
+
+
+@dataclass(frozen=True)
+class ManipulationModel:
+    """What planners know (a ``cagefree.protocols.BeliefModel``): the ODE, the sensor, the CD-EKF and the
+    belief cost. The planners' exactly known "robot" state r (3,) is the control of the last cell (the
+    sensor's accelerations depend on it); a rollout sets it with its first control, so the belief
+    observation does not carry it."""
+
+    params: ManipulationParams = field(default_factory=ManipulationParams)
+
+    dto = property(lambda self: self.params.dto)
+    dtc = property(lambda self: self.params.dtc)
+    action_low = property(lambda self: np.full(ACTION_DIM, -self.params.u_max, np.float32))
+    action_high = property(lambda self: np.full(ACTION_DIM, self.params.u_max, np.float32))
+    control_cost_diag = property(lambda self: jnp.full(ACTION_DIM, self.params.control_cost))
+    observation_noise_shape = (SENSOR_DIM,)
+
+    @property
+    def process_noise(self):
+        return jnp.diag(jnp.asarray(self.params.process_noise))
+
+    @property
+    def sensor_noise(self):
+        return jnp.diag(jnp.asarray(self.params.sensor_noise))
+
+    def split_belief_observation(self, observation) -> tuple[np.ndarray, GaussianBelief, float]:
+        """Belief-env observation (78,) = ``flatten`` of the 11-D belief and t -> (r = 0 (3,), belief, t)."""
+        obs = np.asarray(observation, np.float32)
+        if obs.shape != (FLAT_DIM + 1,):
+            raise ValueError(f"belief observation must have shape {(FLAT_DIM + 1,)}, got {obs.shape}")
+        return np.zeros(ACTION_DIM, np.float32), unflatten(obs[:-1], STATE_DIM), float(obs[-1])
+
+    def belief_flow(self, r, belief: GaussianBelief, u):
+        """One dtc cell of the CD-EKF prediction under u; r becomes u."""
+        return u, cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dtc)
+
+    def belief_update(self, belief: GaussianBelief, r, y) -> GaussianBelief:
+        """EKF update with the 9-D reading y taken after the control r; θ innovation wrapped, θ in [0, 2π)."""
+        return cd_ekf_update(belief, y, lambda x: planner_sensor(x, r), self.sensor_noise,
+                             wrap_innovation=(THETA,), wrap_state=(THETA,))
+
+    def sample_observation(self, predicted: GaussianBelief, r, z):
+        """y ~ N(h(µ), HΣHᵀ + R) from z (9,) ~ N(0, I) (the authors' planner version)."""
+        h = lambda x: planner_sensor(x, r)
+        H = jax.jacfwd(h)(predicted.mean)
+        S = H @ predicted.cov @ H.T + self.sensor_noise
+        return h(predicted.mean) + jnp.linalg.cholesky(0.5 * (S + S.T)) @ z
+
+    def running_cost(self, r, belief: GaussianBelief, u):
+        return belief_cost(belief.mean, belief.cov, u, self.params)
+
+    def terminal_cost(self, belief: GaussianBelief):
+        return terminal_belief_cost(belief.mean, belief.cov, self.params)
+
+    def nominal_policy(self, r, belief: GaussianBelief):
+        return position_controller(belief.mean, self.params)
+
+    def belief_transition(self, r, belief: GaussianBelief, u, z):
+        """The belief MDP's generative step (MCTS-DPW; the authors' coarse version): one Euler step of the
+        CD-EKF prediction over dto, an update with a sampled reading; reward −c(b, u)·dto at the belief
+        before the step."""
+        predicted = cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dto)
+        nxt = self.belief_update(predicted, u, self.sample_observation(predicted, u, z))
+        return u, nxt, -self.running_cost(r, belief, u) * self.dto
+
+
+def _filter_step(model: ManipulationModel, belief, u, y, t):
+    """One env step: dto/dtc prediction cells under u, the update with the reading y, the belief reward;
+    a non-finite result keeps the previous belief (``filter_failed``)."""
+    p = model.params
+    predicted = cd_ekf_predict(belief, u, planner_dynamics, model.process_noise, p.dtc, p.substeps)
+    post = model.belief_update(predicted, u, y)
+    ok = jnp.all(jnp.isfinite(post.mean)) & jnp.all(jnp.isfinite(post.cov))
+    post = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), post, belief)
+    reward = -belief_cost(belief.mean, belief.cov, u, p) * p.dto
+    return post, jnp.concatenate([flatten(post), jnp.asarray(t, jnp.float32)[None]]), reward, ~ok
+
+
+@dataclass(frozen=True)
+class ManipulationFilter:
+    """The ``cagefree.protocols.BeliefFilter`` of ``ObjectManipulation-v0``: the CD-EKF from the prior (the
+    first update at t = dto, the reset reading is not used, as the authors); reward −c(b, u)·dto at the belief
+    before the step; metrics: estimation errors of (m, J, r, µ) against the true plate (``evaluate``)."""
+
+    model: ManipulationModel
+
+    @property
+    def observation_low(self) -> np.ndarray:
+        low = np.full(FLAT_DIM + 1, -np.inf, np.float32)
+        low[-1] = 0.0
+        return low
+
+    @property
+    def observation_high(self) -> np.ndarray:
+        high = np.full(FLAT_DIM + 1, np.inf, np.float32)
+        high[-1] = self.model.params.max_steps * self.model.dto
+        return high
+
+    def initial(self, observation):
+        belief = prior(self.model.params)
+        flat = np.concatenate([np.asarray(flatten(belief)), [np.float32(observation[-1])]]).astype(np.float32)
+        return belief, flat, {"filter_failed": False}
+
+    def step(self, belief, action, observation):
+        obs = np.asarray(observation, np.float32)
+        post, flat, reward, failed = shared_jit(_filter_step, self.model)(
+            belief, np.asarray(action, np.float32), obs[:-1], obs[-1])
+        return post, np.asarray(flat), float(reward), {"filter_failed": bool(failed)}
+
+    def evaluate(self, belief, info) -> dict[str, float]:
+        """Estimate minus truth of m, J, µ and the attachment error ‖r̂ − r‖ (evaluation only)."""
+        truth, mean = np.asarray(info["state"], np.float64), np.asarray(belief.mean, np.float64)
+        err = mean[6:] - truth[6:]
+        return {"mass_error": float(err[0]), "moment_error": float(err[1]),
+                "attachment_error": float(np.hypot(err[2], err[3])), "friction_error": float(err[4])}
+
+
+def make_filter(model: ManipulationModel) -> ManipulationFilter:
+    """The filter ``BeliefWrapper`` uses for this scenario (named in the belief id's registration)."""
+    return ManipulationFilter(model)
