@@ -7,8 +7,9 @@ Euler on the Lyapunov equation, Σ ← Σ + (AΣ + ΣAᵀ + Q)·dt, is indefinit
 at λ·dt = 0.3 (min eigenvalue −2.5: the off-diagonal step outgrows the anisotropic diagonal), and after an
 eigenvalue floor its 1 s covariance is 159 % off; the square-root step is a Gram matrix M Mᵀ, positive
 definite by construction (measured up to λ·dt = 1.5; at 2.5 every explicit Euler scheme diverges), 1 % off
-at λ·dt = 0.3 (first order in dt). Caveat: its O(dt²) term ¼ Q Σ⁻¹ Q dt² over-estimates a variance far
-below Q·dt (conservative, never indefinite).
+at λ·dt = 0.3 (first order in dt). Caveat: its O(dt²) term ¼ Q Σ⁻¹ Q dt² over-estimates a variance σ² far
+below q·dt, by a factor q·dt/(4σ²) of q·dt per sub-step (conservative, never indefinite). The input
+covariance must be positive definite (it is Cholesky-factored once per call).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ def wrap_to_pi(angle):
 def wrap_to_2pi(angle):
     """Wrap angles to [0, 2π) (a float32 round-up to 2π is mapped to 0)."""
     r = jnp.mod(angle, TWO_PI)
-    return r
+    return jnp.where(r >= TWO_PI, r - TWO_PI, r)
 
 
 def cd_ekf_predict(belief: GaussianBelief, u, f: Callable, Q, dt: float, steps: int = 1) -> GaussianBelief:
