@@ -1,15 +1,16 @@
 """Continuous-discrete extended Kalman filter: Euler prediction of ẋ = f(x, u) + w, discrete EKF updates.
 
-The covariance is propagated in square-root form, Σ = L Lᵀ, L ← L + (A L + ½ Q L⁻ᵀ)·dt (the correct L⁻ᵀ, by
-a triangular solve), re-triangularised each sub-step by QR (Mᵀ = QR, L ← Rᵀ). Why, measured on the stiff
-2-D example ẋ = [[−1, 1], [0, −λ]] x + w, Q = diag(0.1, 1), Σ₀ = diag(1e-6, 1e4), dt = 0.01 s, 1 s:
-Euler on the Lyapunov equation, Σ ← Σ + (AΣ + ΣAᵀ + Q)·dt, is indefinite after the first sub-step already
-at λ·dt = 0.3 (min eigenvalue −2.5: the off-diagonal step outgrows the anisotropic diagonal), and after an
-eigenvalue floor its 1 s covariance is 159 % off; the square-root step is a Gram matrix M Mᵀ, positive
-definite by construction (measured up to λ·dt = 1.5; at 2.5 every explicit Euler scheme diverges), 1 % off
-at λ·dt = 0.3 (first order in dt). Caveat: its O(dt²) term ¼ Q Σ⁻¹ Q dt² over-estimates a variance σ² far
-below q·dt, by a factor q·dt/(4σ²) of q·dt per sub-step (conservative, never indefinite). The input
-covariance must be positive definite (it is Cholesky-factored once per call).
+The covariance takes Euler steps of its linearised flow in product form, Σ ← (I + A dt) Σ (I + A dt)ᵀ + Q dt
+(A = ∂f/∂x at the current mean): positive definite by construction whenever Σ is (a Gram matrix plus a PSD
+term), first order in dt like the flow Σ̇ = AΣ + ΣAᵀ + Q, and two matrix products per sub-step, so that
+planners can differentiate through thousands of sub-steps. Measured on the stiff 2-D example
+ẋ = [[−1, 1], [0, −λ]] x + w, Q = diag(0.1, 1), Σ₀ = diag(1e-6, 1e4), dt = 0.01 s, 1 s: Euler on the
+Lyapunov equation, Σ ← Σ + (AΣ + ΣAᵀ + Q)·dt, is indefinite after the first sub-step already at λ·dt = 0.3
+(min eigenvalue −2.5: the off-diagonal step outgrows the anisotropic diagonal); the product form stays
+positive definite (at 2.5 every explicit Euler scheme diverges). A square-root form (Σ = L Lᵀ,
+L ← L + (A L + ½ Q L⁻ᵀ)·dt, re-triangularised by QR) is also PD but over-estimates variances far below q·dt
+by a factor q·dt/(4σ²) and costs a QR and a triangular solve per sub-step (it made SACBP's compiled
+gradient several times slower).
 """
 from __future__ import annotations
 
@@ -40,21 +41,19 @@ def cd_ekf_predict(belief: GaussianBelief, u, f: Callable, Q, dt: float, steps: 
 
     belief: mean (n,), cov (n, n) SPD; u (k,) held over the interval; f(x (n,), u (k,)) -> (n,);
     Q (n, n) continuous-time spectral density, PSD, may be singular; dt (s) the Euler sub-step;
-    steps (static int) the number of sub-steps of the mean and of the square-root covariance, with
+    steps (static int) the number of Euler sub-steps of the mean and of the covariance, with
     A = ∂f/∂x (jax.jacfwd) at the current mean and u.
     """
     Q = jnp.asarray(Q, belief.cov.dtype)
+    eye = jnp.eye(belief.mean.shape[-1], dtype=belief.cov.dtype)
 
     def step(_, carry):
-        x, L = carry
-        A = jax.jacfwd(f)(x, u)
-        QLiT = jax.scipy.linalg.solve_triangular(L, Q, lower=True).T      # Q L⁻ᵀ = (L⁻¹ Q)ᵀ, Q symmetric
-        M = L + (A @ L + 0.5 * QLiT) * dt
-        return x + f(x, u) * dt, jnp.linalg.qr(M.T, mode="r").T             # M Mᵀ = Rᵀ R, Rᵀ lower
+        x, P = carry
+        F = eye + jax.jacfwd(f)(x, u) * dt
+        return x + f(x, u) * dt, symmetrize(F @ P @ F.T + Q * dt)
 
-    L0 = jnp.linalg.cholesky(symmetrize(belief.cov))
-    x, L = jax.lax.fori_loop(0, steps, step, (belief.mean, L0))
-    return GaussianBelief(x, symmetrize(L @ L.T))
+    x, P = jax.lax.fori_loop(0, steps, step, (belief.mean, symmetrize(belief.cov)))
+    return GaussianBelief(x, P)
 
 
 def cd_ekf_update(belief: GaussianBelief, y, h: Callable, R, wrap_innovation: tuple[int, ...] = (),
