@@ -273,8 +273,11 @@ class ManipulationModel:
         return np.zeros(ACTION_DIM, np.float32), unflatten(obs[:-1], STATE_DIM), float(obs[-1])
 
     def belief_flow(self, r, belief: GaussianBelief, u):
-        """One dtc cell of the CD-EKF prediction under u; r becomes u."""
-        return u, cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dtc)
+        """One dtc cell of the CD-EKF prediction under u; r becomes u, without a gradient: the adjoint jumps at
+        an update by ∂b⁺/∂b only, as in the authors' SACBP (with the sampled reading held fixed, the reading's
+        predicted accelerations would otherwise make u of the last cell before an update look hugely
+        influential)."""
+        return jax.lax.stop_gradient(u), cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dtc)
 
     def belief_update(self, belief: GaussianBelief, r, y) -> GaussianBelief:
         """EKF update with the 9-D reading y taken after the control r; θ innovation wrapped, θ in [0, 2π)."""
