@@ -8,3 +8,27 @@ agents:
   mcts_dpw: {depth: 10, n_iterations: 240, exploration_constant: 100.0, k_action: 8.0, alpha_action: 0.2,
              k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model}
   position_controller: {}
+reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
+summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
+  - {key: residual_norm_t5, title: "residual norm t=5 s", format: mean_std}
+  - {key: residual_norm_t10, title: "t=10 s", format: mean_std}
+  - {key: residual_norm_t15, title: "t=15 s", format: mean_std}
+  - {key: residual_norm_final, title: "t={final_time:g} s (final)", format: mean_std}
+  - {key: is_success, title: "successes", format: count}
+  - {key: return, title: return, format: mean_std, digits: 1}
+  - {key: step_time_median, title: "step time median (s)", format: median}
+  - {key: step_time_p95, title: "step time p95 (s)", format: median}
+experiments:
+  fig3_3:     # residual norm vs time (mean ± std) and planner time per update vs tcalc = 0.15 s
+    figure: fig3_3
+    runs:
+      - {label: "SACBP", agent: sacbp}
+      - {label: "MCTS-DPW", agent: mcts_dpw}
+      - {label: "Position controller", agent: position_controller}
+  single_runs:  # one run per planner: the plate's path and the parameter estimates with ±2σ bands
+    figure: single_runs
+    record_trajectories: true
+    trajectory_seed: 0
+    runs:
+      - {label: "SACBP", agent: sacbp}
+      - {label: "MCTS-DPW", agent: mcts_dpw}

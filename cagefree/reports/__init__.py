@@ -114,6 +114,40 @@ def pyplot():
     return plt
 
 
+def curves_and_step_times(runs: Mapping[str, RunResult], curve_key: str, ylabel: str):
+    """Two panels: the per-step metric ``curve_key`` (a row's list) against time, mean ± std over episodes,
+    and the planner time per update (median bars, p95 marks) against ``tcalc`` where a run's settings have
+    one."""
+    plt = pyplot()
+    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
+    for label, run in runs.items():
+        curves = [r[curve_key] for r in run.rows if r.get(curve_key)]
+        if not curves:
+            continue
+        n = min(len(c) for c in curves)
+        C = np.array([c[:n] for c in curves])
+        t = run.dt * np.arange(1, n + 1)
+        m, sd = C.mean(0), C.std(0, ddof=1) if len(C) > 1 else np.zeros(n)
+        ax.plot(t, m, label=label)
+        ax.fill_between(t, m - sd, m + sd, alpha=0.2)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{ylabel} (mean ± std)")
+    ax.legend()
+    labels = list(runs)
+    ax_t.bar(range(len(labels)), [np.nanmedian(values(runs[k].rows, "step_time_median")) for k in labels],
+             color="tab:blue", label="median")
+    ax_t.scatter(range(len(labels)), [np.nanmedian(values(runs[k].rows, "step_time_p95")) for k in labels],
+                 color="k", marker="_", s=400, label="p95")
+    tcalc = next((run.settings["tcalc"] for run in runs.values() if "tcalc" in run.settings), None)
+    if tcalc is not None:
+        ax_t.axhline(tcalc, color="r", ls="--", label=f"tcalc = {tcalc:g} s")
+    ax_t.set_xticks(range(len(labels)), labels, rotation=20)
+    ax_t.set_ylabel("planner time per update (s)")
+    ax_t.set_yscale("log")
+    ax_t.legend()
+    return fig
+
+
 def figure_function(module: str, figure: str) -> FigureFunction:
     """``FIGURES[figure]`` of the report module ``module`` (e.g. the config's ``reports:``)."""
     figures: dict[str, FigureFunction] = importlib.import_module(module).FIGURES

@@ -3,41 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagefree.reports import FigureFunction, RunResult, covariance_ellipse, pyplot, values
+from cagefree.reports import FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, pyplot
 
 CHI2_99 = -2.0 * np.log(1.0 - 0.99)  # 99% quantile of the chi-square distribution with 2 degrees of freedom
 
 
 def entropy_and_time(runs: dict[str, RunResult]):
     """Fig 3.1 middle and right: worst entropy vs time (mean ± std) and planner time per update vs tcalc."""
-    plt = pyplot()
-    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(11, 4))
-    for label, run in runs.items():
-        curves = [r["worst_entropy_curve"] for r in run.rows if r.get("worst_entropy_curve")]
-        if not curves:
-            continue
-        n = min(len(c) for c in curves)
-        C = np.array([c[:n] for c in curves])
-        t = run.env_params["dto"] * np.arange(1, n + 1)
-        m, sd = C.mean(0), C.std(0, ddof=1) if len(C) > 1 else np.zeros(n)
-        ax.plot(t, m, label=label)
-        ax.fill_between(t, m - sd, m + sd, alpha=0.2)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("worst entropy")
-    ax.legend()
-    labels = list(runs)
-    ax_t.bar(range(len(labels)), [np.nanmedian(values(runs[k].rows, "step_time_median")) for k in labels],
-             color="tab:blue", label="median")
-    ax_t.scatter(range(len(labels)), [np.nanmedian(values(runs[k].rows, "step_time_p95")) for k in labels],
-                 color="k", marker="_", s=400, label="p95")
-    tcalc = next((run.settings["tcalc"] for run in runs.values() if "tcalc" in run.settings), None)
-    if tcalc is not None:
-        ax_t.axhline(tcalc, color="r", ls="--", label=f"tcalc = {tcalc:g} s")
-    ax_t.set_xticks(range(len(labels)), labels, rotation=20)
-    ax_t.set_ylabel("planner time per update (s)")
-    ax_t.set_yscale("log")
-    ax_t.legend()
-    return fig
+    return curves_and_step_times(runs, "worst_entropy_curve", "worst entropy")
 
 
 def paths(runs: dict[str, RunResult]):
