@@ -32,9 +32,15 @@ def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> d
 
 
 def parse_kwargs(text: str | dict) -> dict[str, Any]:
-    """RL Zoo's ``"dict(key=literal, ...)"`` (or a dict) -> dict; anything but literals raises ValueError."""
+    """RL Zoo's ``"dict(key=literal, ...)"`` or ``"{'key': literal}"`` (or a dict) -> dict; anything but
+    literals raises ValueError."""
     if isinstance(text, dict):
         return dict(text)
+    if text.lstrip().startswith("{"):
+        value = ast.literal_eval(text)
+        if not isinstance(value, dict):
+            raise ValueError(f"expected a dict literal, got {text!r}")
+        return value
     call = ast.parse(text, mode="eval").body
     if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id == "dict"
             and not call.args and all(kw.arg for kw in call.keywords)):
@@ -69,6 +75,15 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
         hp["policy_kwargs"] = parse_kwargs(hp["policy_kwargs"])
     env_kwargs = {"config": env_config} if env_config else None
     venv = make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+    normalize = hp.pop("normalize", False)
+    if normalize:  # RL Zoo's VecNormalize; reward scaling only, so the saved policy needs no statistics
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        kwargs = {} if normalize is True else parse_kwargs(normalize)
+        if kwargs.get("norm_obs", True):
+            raise ValueError(f"{env_id!r}: normalize must set norm_obs=False (the benchmark runs the saved policy "
+                             "on raw observations), e.g. \"{'norm_obs': False, 'norm_reward': True}\"")
+        venv = VecNormalize(venv, **kwargs)
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:

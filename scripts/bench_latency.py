@@ -30,9 +30,12 @@ PLANNERS = {
     "cagefree/PedestrianCrossing-v0": [("ilqg", {}, 0.005), ("rat_ilqr", {}, 0.05),
                                        ("rat_ilqr", {"use_theta_max": True}, 0.05), ("pets", {}, 0.05)],
     "cagefree/RangeOnlyTrackingBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.05), ("greedy", {}, 0.005)],
+    "cagefree/ObjectManipulationBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.15),
+                                             ("position_controller", {}, 0.005)],
 }
 ENV_TARGETS = {"cagefree/PedestrianCrossing-v0": 20_000, "cagefree/RangeOnlyTracking-v0": 10_000,
-               "cagefree/RangeOnlyTrackingBelief-v0": 2_000}
+               "cagefree/RangeOnlyTrackingBelief-v0": 2_000, "cagefree/ObjectManipulation-v0": 5_000,
+               "cagefree/ObjectManipulationBelief-v0": None}  # None: reported, no target
 SACBP_TARGET_COUNTS = (5, 10, 20, 40, 80)
 
 
@@ -99,7 +102,7 @@ def main() -> None:
         print(lines[-1], flush=True)
     lines += ["", "| env | steps/s | target |", "|---|---|---|"]
     for env_id, target in ENV_TARGETS.items():
-        lines.append(f"| {env_id} | {env_throughput(env_id):,.0f} | ≥ {target:,} |")
+        lines.append(f"| {env_id} | {env_throughput(env_id):,.0f} | {'—' if target is None else f'≥ {target:,}'} |")
     text = "\n".join(lines)
     print(text)
     if args.out:

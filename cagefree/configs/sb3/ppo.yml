@@ -14,3 +14,17 @@ cagefree/PedestrianCrossing-v0:
   clip_range: 0.2
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[64, 64])"
+cagefree/ObjectManipulationBelief-v0:   # about 10 minutes on 2 CPU cores; rewards scaled (VecNormalize)
+  n_timesteps: !!float 2.5e5
+  policy: MlpPolicy
+  normalize: "{'norm_obs': False, 'norm_reward': True}"
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: "dict(net_arch=[128, 128])"
