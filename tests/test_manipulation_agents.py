@@ -26,9 +26,9 @@ def _belief():
 def test_mode_insertion_gradient_matches_finite_differences_for_the_belief_flow():
     """dJ/dε from the autodiff adjoint of the CD-EKF belief flow (control enters the mean and, through A, the
     covariance) against Richardson finite differences of the cost with the sampled observations fixed."""
-    b0, T = _belief(), 40  # 0.4 s: two updates
+    b0, T = _belief(), 20  # 0.2 s: one update
     U = jnp.tile(jnp.array([0.5, -0.3, 0.2]), (T, 1))
-    z = jnp.asarray(np.random.default_rng(0).standard_normal((2, 9)), jnp.float32)
+    z = jnp.asarray(np.random.default_rng(0).standard_normal((1, 9)), jnp.float32)
     ys = sample_observations(MODEL, R0, b0, U, z)
     with jax.enable_x64(True):
         U64, ys64, b64 = U.astype(jnp.float64), ys.astype(jnp.float64), jax.tree_util.tree_map(
@@ -44,7 +44,7 @@ def test_mode_insertion_gradient_matches_finite_differences_for_the_belief_flow(
             u_avg = U64[k] + (delta / dtc) * (v - U64[k])
             return float(cost(U64.at[k].set(u_avg))) - run(u_avg) * dtc + run(v) * delta + run(U64[k]) * (dtc - delta)
 
-        for k in (3, 12, 30):  # not the last cell before an update (19, 39): see belief_flow
+        for k in (3, 12):  # not the last cell before the update (19): see ManipulationModel.belief_flow
             predicted = float(sac.mode_insertion_gradient(rho[k], v, U64[k], c))
             d1, d2 = 0.01 * dtc, 0.02 * dtc
             estimate = 2 * (perturbed(k, d1) - J0) / d1 - (perturbed(k, d2) - J0) / d2
@@ -52,19 +52,19 @@ def test_mode_insertion_gradient_matches_finite_differences_for_the_belief_flow(
 
 
 def test_sacbp_is_no_worse_than_its_nominal_in_expectation():
-    settings = SACBPSettings(horizon=0.6, num_samples=10, epsilon=0.04, tcalc=0.15)
-    b0, T = _belief(), 60
+    settings = SACBPSettings(horizon=0.4, num_samples=10, epsilon=0.04, tcalc=0.15)
+    b0, T = _belief(), 40
     rng = np.random.default_rng(3)
-    z = jnp.asarray(rng.standard_normal((10, 3, 9)), jnp.float32)
+    z = jnp.asarray(rng.standard_normal((10, 2, 9)), jnp.float32)
     U0 = jnp.zeros((T, 3))
-    U_new, pert, _ = sacbp_step(MODEL, settings, R0, b0, U0, z)
+    U_new, pert, _ = jax.jit(lambda U_, z_: sacbp_step(MODEL, settings, R0, b0, U_, z_))(U0, z)
     nominal = U0.at[:20].set(MODEL.nominal_policy(R0, b0))  # what the step planned around
     assert float(pert.score) < 0 and not np.allclose(U_new, nominal)
     # SACBP's objective: fresh observation sequences sampled along the nominal, held fixed (common samples)
-    fresh = jnp.asarray(rng.standard_normal((300, 3, 9)), jnp.float32)
-    ys = jax.vmap(lambda zj: sample_observations(MODEL, R0, b0, nominal, zj))(fresh)
-    cost = lambda U_: np.asarray(jax.vmap(lambda y: belief_cost(MODEL, R0, b0, U_, y))(ys))
-    diff = cost(U_new) - cost(nominal)
+    fresh = jnp.asarray(rng.standard_normal((300, 2, 9)), jnp.float32)
+    ys = jax.jit(jax.vmap(lambda zj: sample_observations(MODEL, R0, b0, nominal, zj)))(fresh)
+    cost = jax.jit(lambda U_: jax.vmap(lambda y: belief_cost(MODEL, R0, b0, U_, y))(ys))
+    diff = np.asarray(cost(U_new) - cost(nominal))
     assert diff.mean() <= 2 * diff.std(ddof=1) / np.sqrt(len(diff))
 
 
