@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cagefree import agents
-from conftest import PC
+from conftest import PC, smoke_episode
 
 SMALL = {
     "ilqg": {},
@@ -26,15 +26,8 @@ KEYS = {
 def test_smoke_episode(name, pc_env):
     agent = agents.make(name, pc_env, **SMALL[name])
     assert isinstance(agent, agents.Agent)
-    obs, info = pc_env.reset(seed=0)
-    agent.reset(seed=0)
-    done = False
-    while not done:
-        action = agent.act(obs, info)
-        assert pc_env.action_space.contains(action)
-        assert KEYS[name] <= set(agent.last_info)
-        obs, _, term, trunc, info = pc_env.step(action)
-        done = term or trunc
+    _, last_info = smoke_episode(agent, pc_env)
+    assert KEYS[name] <= set(last_info)
 
 
 def test_registry_errors(pc_env):

@@ -10,6 +10,7 @@ from cagefree import agents
 from cagefree.agents import sac
 from cagefree.agents.sacbp import SACBPSettings, belief_cost, sacbp_step, sample_observations
 from cagefree.models import manipulation as mp
+from conftest import smoke_episode
 
 BELIEF = "cagefree/ObjectManipulationBelief-v0"
 MODEL = mp.ManipulationModel()
@@ -83,12 +84,7 @@ def test_belief_agent_smoke_and_evaluate_policy(name, settings):
 
     env = gym.make(BELIEF, config={"max_steps": 4})
     agent = agents.make(name, env, **settings)
-    obs, info = env.reset(seed=0)
-    agent.reset(seed=0)
-    for _ in range(4):
-        action = agent.act(obs, info)
-        assert env.action_space.contains(action)
-        obs, _, _, _, info = env.step(action)
+    info, _ = smoke_episode(agent, env)
     for key in ("residual_norm", "mass_error", "moment_error", "attachment_error", "friction_error"):
         assert np.isfinite(info[key])
     mean, _ = evaluate_policy(agent, env, n_eval_episodes=1, warn=False)

@@ -11,6 +11,7 @@ from cagefree.agents import sac
 from cagefree.agents.mcts_dpw import DPWSettings, dpw_search
 from cagefree.agents.sacbp import SACBPSettings, belief_cost, sample_observations, sacbp_step
 from cagefree.models import target_tracking as tt
+from conftest import smoke_episode
 
 BELIEF = "cagefree/RangeOnlyTrackingBelief-v0"
 
@@ -151,12 +152,8 @@ def test_belief_agent_smoke_and_evaluate_policy(name, settings):
 
     env = gym.make(BELIEF, config={"max_steps": 6})
     agent = agents.make(name, env, **settings)
-    obs, info = env.reset(seed=0)
-    agent.reset(seed=0)
-    for _ in range(6):
-        action = agent.act(obs, info)
-        assert env.action_space.contains(action)
-        obs, *_, info = env.step(action)
+    smoke_episode(agent, env)
+    action = agent.act(env.reset(seed=1)[0])
     if name == "greedy":
         assert np.linalg.norm(action) == pytest.approx(1.0, rel=1e-4)
     mean, _ = evaluate_policy(agent, env, n_eval_episodes=1, warn=False)
