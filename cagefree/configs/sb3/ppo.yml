@@ -15,7 +15,7 @@ cagefree/PedestrianCrossing-v0:
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[64, 64])"
 cagefree/ObjectManipulationBelief-v0:   # about 10 minutes on 2 CPU cores; rewards scaled (VecNormalize)
-  n_timesteps: !!float 2.5e5
+  n_timesteps: !!float 5e5
   policy: MlpPolicy
   normalize: "{'norm_obs': False, 'norm_reward': True}"
   n_envs: 8
