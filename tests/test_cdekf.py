@@ -210,3 +210,16 @@ def test_module_is_generic_and_small():
     assert not re.search(r"manipulat|plate|pendulum|pedestrian|crossing|tracking|unicycle|RangeOnly|\btargets\b|"
                          r"friction|inertia|\bmass\b", text, re.I)
     assert len(text.splitlines()) < 90
+
+
+def test_sample_update_equals_the_update_with_the_sampled_reading():
+    belief = F.GaussianBelief(jnp.array([1.0, 2.0, 0.5]), jnp.array([[0.5, 0.1, 0.0], [0.1, 0.4, 0.05], [0.0, 0.05, 0.3]]))
+    h = lambda x: jnp.array([jnp.hypot(x[0], x[1]), x[2] + 0.1 * x[0] ** 2])
+    R = jnp.diag(jnp.array([0.05, 0.02]))
+    z = jnp.array([0.7, -1.3])
+    sampled, y = F.cd_ekf_sample_update(belief, z, h, R, wrap_state=(2,))
+    direct = F.cd_ekf_update(belief, y, h, R, wrap_state=(2,))
+    np.testing.assert_allclose(sampled.mean, direct.mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sampled.cov, direct.cov, rtol=1e-5, atol=1e-6)
+    H = jax.jacfwd(h)(belief.mean)  # the reading's distribution: N(h(µ), HΣHᵀ + R)
+    np.testing.assert_allclose(y - h(belief.mean), jnp.linalg.cholesky(H @ belief.cov @ H.T + R) @ z, rtol=1e-5)

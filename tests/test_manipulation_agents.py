@@ -99,4 +99,6 @@ def test_non_physical_estimates_never_crash_the_episode():
     obs, _ = env.reset(seed=0)
     for _ in range(10):
         obs, reward, _, _, info = env.step(env.action_space.high)
-        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward) and not info["filter_failed"]
+        params = info["belief"].mean[6:]  # projected onto physical plates
+        assert params[0] >= 0.2 - 1e-6 and params[1] >= 0.05 - 1e-6 and 0 <= params[4] <= mp.MAX_FRICTION

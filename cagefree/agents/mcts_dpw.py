@@ -10,7 +10,7 @@ maximises the root's Q.
 
 ``MCTSDPW`` plans on a ``cagefree.protocols.BeliefModel`` through ``BeliefMDP``: the scenario's own
 ``belief_transition`` with observation noise drawn from the agent's seeded generator; ``rollout="model"``
-rolls out the model's ``nominal_policy`` in one compiled scan.
+expands a node and rolls out the model's ``nominal_policy`` from it in one compiled call.
 """
 from __future__ import annotations
 
@@ -51,6 +51,8 @@ class GenerativeModel(Protocol):
 
 RolloutPolicy = Callable[[Any, np.random.Generator], Any]  # (state, rng) -> action
 RolloutValue = Callable[[Any, int, np.random.Generator], float]  # (state, depth, rng) -> discounted return
+Expander = Callable[[Any, Any, int, np.random.Generator], tuple[Any, float, float]]
+# (state, action, depth, rng) -> (next state, reward, rollout value of the next state over depth steps)
 
 
 @dataclass
@@ -87,7 +89,7 @@ def policy_rollout(mdp: GenerativeModel, policy: RolloutPolicy, discount: float)
     return value
 
 
-def _simulate(mdp, rollout: RolloutValue, node: _StateNode, depth: int, s: DPWSettings, rng) -> float:
+def _simulate(mdp, expand: Expander, node: _StateNode, depth: int, s: DPWSettings, rng) -> float:
     if depth == 0:
         return 0.0
     if node.untried and len(node.children) <= s.k_action * node.n ** s.alpha_action:  # action widening
@@ -96,13 +98,13 @@ def _simulate(mdp, rollout: RolloutValue, node: _StateNode, depth: int, s: DPWSe
     ucb = [math.inf if a.n == 0 else a.q + s.exploration_constant * math.sqrt(log_n / a.n) for a in node.children]
     child = node.children[int(np.argmax(ucb))]
     if len(child.transitions) <= s.k_state * child.n ** s.alpha_state:  # state widening
-        next_state, r = mdp.step(node.state, mdp.actions[child.action_index], rng)
+        next_state, r, value = expand(node.state, mdp.actions[child.action_index], depth - 1, rng)
         nxt = _StateNode(next_state, untried=list(range(len(mdp.actions))))
         child.transitions.append((nxt, r))
-        q = r + s.discount * rollout(next_state, depth - 1, rng)
+        q = r + s.discount * value
     else:
         nxt, r = child.transitions[rng.integers(len(child.transitions))]
-        q = r + s.discount * _simulate(mdp, rollout, nxt, depth - 1, s, rng)
+        q = r + s.discount * _simulate(mdp, expand, nxt, depth - 1, s, rng)
     node.n += 1
     child.n += 1
     child.q += (q - child.q) / child.n
@@ -110,12 +112,19 @@ def _simulate(mdp, rollout: RolloutValue, node: _StateNode, depth: int, s: DPWSe
 
 
 def dpw_search(mdp: GenerativeModel, state, settings: DPWSettings, rng: np.random.Generator,
-               rollout_policy: RolloutPolicy | None = None, rollout_value: RolloutValue | None = None):
-    """Run ``n_iterations`` simulations from ``state``; returns (best action index, root statistics)."""
+               rollout_policy: RolloutPolicy | None = None, rollout_value: RolloutValue | None = None,
+               expand: Expander | None = None):
+    """Run ``n_iterations`` simulations from ``state``; returns (best action index, root statistics).
+    ``expand`` may replace a new node's ``mdp.step`` plus rollout by one call that does both."""
     rollout = rollout_value or policy_rollout(mdp, rollout_policy or random_rollout_policy(mdp), settings.discount)
+
+    def step_then_rollout(state, action, depth, rng):
+        next_state, reward = mdp.step(state, action, rng)
+        return next_state, reward, rollout(next_state, depth, rng)
+
     root = _StateNode(state, untried=list(range(len(mdp.actions))))
     for _ in range(settings.n_iterations):
-        _simulate(mdp, rollout, root, settings.depth, settings, rng)
+        _simulate(mdp, expand or step_then_rollout, root, settings.depth, settings, rng)
     best = max(root.children, key=lambda a: a.q)
     stats = {"tree_size": _count(root), "root_visits": root.n, "best_q": best.q,
              "q": {a.action_index: a.q for a in root.children}, "n": {a.action_index: a.n for a in root.children}}
@@ -157,6 +166,13 @@ def nominal_rollout_return(model, discount: float, robot, belief, z, depth):
     return total
 
 
+def step_and_nominal_rollout(model, discount: float, robot, belief, u, z, depth):
+    """``belief_transition`` with z[0], then ``nominal_rollout_return`` over ``depth`` steps with z[1:]:
+    (robot', belief', reward, rollout value) in one compiled call."""
+    robot, belief, reward = model.belief_transition(robot, belief, u, z[0])
+    return robot, belief, reward, nominal_rollout_return(model, discount, robot, belief, z[1:], depth)
+
+
 class BeliefMDP:
     """The generative belief MDP of a ``BeliefModel``; states are (robot, belief) pairs."""
 
@@ -165,8 +181,8 @@ class BeliefMDP:
         self.actions = list(actions)
         self.max_depth = settings.depth
         self._step = shared_jit(type(model).belief_transition, model)
-        self._nominal = shared_jit(nominal_rollout_return, model, settings.discount) \
-            if hasattr(model, "nominal_policy") else None
+        self._expand = (shared_jit(step_and_nominal_rollout, model, settings.discount)
+                        if hasattr(model, "nominal_policy") else None)
 
     def step(self, state, action, rng):
         robot, belief = state
@@ -174,12 +190,13 @@ class BeliefMDP:
         robot, belief, reward = self._step(robot, belief, jnp.asarray(action), z)
         return (robot, belief), float(reward)
 
-    def nominal_rollout(self, state, depth: int, rng) -> float:
-        """The return of ``depth`` steps of the model's nominal policy (``rollout_value`` of dpw_search)."""
-        if depth <= 0:
-            return 0.0
-        z = rng.standard_normal((self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
-        return float(self._nominal(*state, z, depth))
+    def expand_with_nominal_rollout(self, state, action, depth: int, rng):
+        """``step``, then the return of ``depth`` steps of the model's nominal policy from the next state, in one
+        compiled call (``expand`` of dpw_search)."""
+        z = rng.standard_normal((1 + self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
+        robot, belief, reward, value = self._expand(*state, jnp.asarray(action), z, max(depth, 0))
+        reward, value = jax.device_get((reward, value))
+        return (robot, belief), float(reward), float(value)
 
 
 class MCTSDPW(BeliefAgent):
@@ -199,7 +216,6 @@ class MCTSDPW(BeliefAgent):
         self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points), self.settings)
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
-        rollout_value = self.mdp.nominal_rollout if self.settings.rollout == "model" else None
-        index, stats = dpw_search(self.mdp, (jnp.asarray(robot), belief), self.settings, self._rng,
-                                  rollout_value=rollout_value)
+        expand = self.mdp.expand_with_nominal_rollout if self.settings.rollout == "model" else None
+        index, stats = dpw_search(self.mdp, (jnp.asarray(robot), belief), self.settings, self._rng, expand=expand)
         return self.mdp.actions[index], {"tree_size": stats["tree_size"], "best_q": stats["best_q"]}

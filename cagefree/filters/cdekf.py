@@ -75,3 +75,21 @@ def cd_ekf_update(belief: GaussianBelief, y, h: Callable, R, wrap_innovation: tu
         idx = jnp.asarray(wrap_state)
         out = out._replace(mean=out.mean.at[idx].set(wrap_to_2pi(out.mean[idx])))
     return out
+
+
+def cd_ekf_sample_update(belief: GaussianBelief, z, h: Callable, R, wrap_state: tuple[int, ...] = ()):
+    """The update with a reading drawn from the predictive N(h(µ), HΣHᵀ + R) by z ~ N(0, I) (m,), as a planner's
+    generative model needs it: H and S are formed once, the innovation is chol(S)·z. Returns (belief, y).
+    Equal to ``cd_ekf_update`` with that y (and no innovation wrapping: the draw is already the innovation)."""
+    P = belief.cov
+    H = jax.jacfwd(h)(belief.mean)
+    R_ = R(belief.mean) if callable(R) else R
+    chol = jnp.linalg.cholesky(symmetrize(H @ P @ H.T + R_))
+    innovation = chol @ z
+    K = jax.scipy.linalg.cho_solve((chol, True), H @ P).T          # P Hᵀ S⁻¹
+    I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
+    out = GaussianBelief(belief.mean + K @ innovation, symmetrize(I_KH @ P @ I_KH.T + K @ R_ @ K.T))
+    if wrap_state:
+        idx = jnp.asarray(wrap_state)
+        out = out._replace(mean=out.mean.at[idx].set(wrap_to_2pi(out.mean[idx])))
+    return out, h(belief.mean) + innovation

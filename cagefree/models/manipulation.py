@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.config import Validated, param
-from cagefree.filters import GaussianBelief, cd_ekf_predict, cd_ekf_update, flat_size, flatten, unflatten
+from cagefree.filters import (GaussianBelief, cd_ekf_predict, cd_ekf_sample_update, cd_ekf_update, flat_size,
+                              flatten, unflatten)
 from cagefree.jax_setup import shared_jit
 
 STATE_DIM = 11   # (px, py, θ, vx, vy, ω, m, J, rx, ry, µ)
@@ -215,8 +216,8 @@ def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -
 # The planners' belief model and the env's filter: a continuous-discrete EKF over the 11-D state.
 # ----------------------------------------------------------------------------------------------
 
-MIN_MASS = 1e-2  # kg and kg·m²: the ODE the filter and planners use floors m and J here, so an estimate
-                 # that goes non-physical (≤ 0) cannot divide by zero (the estimate itself is kept as it is)
+MIN_MASS = 1e-2  # kg and kg·m²: the ODE the filter and planners use floors m and J here (never divide by 0)
+MAX_FRICTION = 20.0  # N·s/m: with m ≥ random_min_mass, µ·dtc/m stays below 1 (explicit Euler stays stable)
 FLAT_DIM = flat_size(STATE_DIM)  # 77: mean and the covariance's upper triangle
 
 
@@ -257,6 +258,16 @@ class ManipulationModel:
     control_cost_diag = property(lambda self: jnp.full(ACTION_DIM, self.params.control_cost))
     observation_noise_shape = (SENSOR_DIM,)
 
+    def project(self, belief: GaussianBelief) -> GaussianBelief:
+        """The estimate projected onto physical plates (Simon's estimate projection, a choice beyond the
+        authors' code, whose filter crashed on some seeds): m ≥ random_min_mass, J ≥ random_min_moment, the
+        attachment on the plate, 0 ≤ µ ≤ MAX_FRICTION; the covariance is kept. Without it an early linearisation
+        error (m̂ < 0, µ̂ ≈ 100 after 0.6 s was seen) makes every later prediction diverge."""
+        p = self.params
+        low = jnp.array([p.random_min_mass, p.random_min_moment, -p.plate_width / 2, -p.plate_height / 2, 0.0])
+        high = jnp.array([jnp.inf, jnp.inf, p.plate_width / 2, p.plate_height / 2, MAX_FRICTION])
+        return belief._replace(mean=belief.mean.at[6:].set(jnp.clip(belief.mean[6:], low, high)))
+
     @property
     def process_noise(self):
         return jnp.diag(jnp.asarray(self.params.process_noise))
@@ -280,9 +291,10 @@ class ManipulationModel:
         return jax.lax.stop_gradient(u), cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dtc)
 
     def belief_update(self, belief: GaussianBelief, r, y) -> GaussianBelief:
-        """EKF update with the 9-D reading y taken after the control r; θ innovation wrapped, θ in [0, 2π)."""
-        return cd_ekf_update(belief, y, lambda x: planner_sensor(x, r), self.sensor_noise,
-                             wrap_innovation=(THETA,), wrap_state=(THETA,))
+        """EKF update with the 9-D reading y taken after the control r; θ innovation wrapped, θ in [0, 2π),
+        the estimate projected onto physical plates (``project``)."""
+        return self.project(cd_ekf_update(belief, y, lambda x: planner_sensor(x, r), self.sensor_noise,
+                                          wrap_innovation=(THETA,), wrap_state=(THETA,)))
 
     def sample_observation(self, predicted: GaussianBelief, r, z):
         """y ~ N(h(µ), HΣHᵀ + R) from z (9,) ~ N(0, I) (the authors' planner version)."""
@@ -305,8 +317,9 @@ class ManipulationModel:
         CD-EKF prediction over dto, an update with a sampled reading; reward −c(b, u)·dto at the belief
         before the step."""
         predicted = cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dto)
-        nxt = self.belief_update(predicted, u, self.sample_observation(predicted, u, z))
-        return u, nxt, -self.running_cost(r, belief, u) * self.dto
+        nxt, _ = cd_ekf_sample_update(predicted, z, lambda x: planner_sensor(x, u), self.sensor_noise,
+                                      wrap_state=(THETA,))
+        return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dto
 
 
 def _filter_step(model: ManipulationModel, belief, u, y, t):
