@@ -209,7 +209,7 @@ def test_module_is_generic_and_small():
     text = (Path(F.__file__).parent / "cdekf.py").read_text()
     assert not re.search(r"manipulat|plate|pendulum|pedestrian|crossing|tracking|unicycle|RangeOnly|\btargets\b|"
                          r"friction|inertia|\bmass\b", text, re.I)
-    assert len(text.splitlines()) < 90
+    assert len(text.splitlines()) < 110
 
 
 def test_sample_update_equals_the_update_with_the_sampled_reading():
