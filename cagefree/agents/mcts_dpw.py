@@ -187,14 +187,14 @@ class BeliefMDP:
     def step(self, state, action, rng):
         robot, belief = state
         z = rng.standard_normal(self.model.observation_noise_shape).astype(np.float32)
-        robot, belief, reward = self._step(robot, belief, jnp.asarray(action), z)
+        robot, belief, reward = self._step(robot, belief, np.asarray(action), z)
         return (robot, belief), float(reward)
 
     def expand_with_nominal_rollout(self, state, action, depth: int, rng):
         """``step``, then the return of ``depth`` steps of the model's nominal policy from the next state, in one
         compiled call (``expand`` of dpw_search)."""
         z = rng.standard_normal((1 + self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
-        robot, belief, reward, value = self._expand(*state, jnp.asarray(action), z, max(depth, 0))
+        robot, belief, reward, value = self._expand(*state, np.asarray(action), z, max(depth, 0))
         reward, value = jax.device_get((reward, value))
         return (robot, belief), float(reward), float(value)
 
@@ -217,5 +217,5 @@ class MCTSDPW(BeliefAgent):
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
         expand = self.mdp.expand_with_nominal_rollout if self.settings.rollout == "model" else None
-        index, stats = dpw_search(self.mdp, (jnp.asarray(robot), belief), self.settings, self._rng, expand=expand)
+        index, stats = dpw_search(self.mdp, jax.device_put((robot, belief)), self.settings, self._rng, expand=expand)
         return self.mdp.actions[index], {"tree_size": stats["tree_size"], "best_q": stats["best_q"]}
