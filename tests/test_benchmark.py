@@ -105,6 +105,16 @@ def test_benchmark_tracking_config(tmp_path):
     assert "MCTS-DPW" in summary and "t=1 s (final)" in summary and "t=200" not in summary
 
 
+def test_benchmark_manipulation_config(tmp_path):
+    assert main(["--config", "manipulation", "--episodes", "1", "--max-steps", "3", "--out", str(tmp_path),
+                 "--set", "mcts_dpw.n_iterations=4", "--set", "mcts_dpw.depth=2", "--set", "sacbp.num_samples=2",
+                 "--set", "sacbp.horizon=0.4"]) == 0
+    for name in ("episodes.csv", "summary.md", "fig3_3.png", "single_runs.png"):
+        assert (tmp_path / name).exists(), name
+    summary = (tmp_path / "summary.md").read_text()
+    assert "Position controller" in summary and "t=0.6 s (final)" in summary
+
+
 def test_columns_env_ids_and_config_agents(tmp_path, calls):
     assert bench(write_config(tmp_path), tmp_path) == 0
     summary = (tmp_path / "summary.md").read_text()

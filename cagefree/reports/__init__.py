@@ -104,6 +104,15 @@ def covariance_ellipse(mean: np.ndarray, cov: np.ndarray, chi2: float, n_points:
     return (np.asarray(mean, dtype=float)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)).T
 
 
+def map_axes(ax, title: str, fontsize: int = 8) -> None:
+    """Title, equal aspect, x/y labels in metres and the legend of a top-down picture."""
+    ax.set_title(title)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper left", fontsize=fontsize)
+
+
 def pyplot():
     """``matplotlib.pyplot`` on the Agg backend (imported on first use)."""
     import matplotlib

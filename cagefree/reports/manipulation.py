@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from cagefree.models.manipulation import ManipulationParams
-from cagefree.reports import FigureFunction, RunResult, curves_and_step_times, pyplot
+from cagefree.reports import FigureFunction, RunResult, curves_and_step_times, map_axes, pyplot
 
 PARAMETERS = ("m (kg)", "J (kg m²)", "rx (m)", "ry (m)", "µ (N s/m)")  # state entries 6..10
 
@@ -41,11 +41,7 @@ def single_runs(runs: dict[str, RunResult]):
         goal = _plate_outline(params, *params.goal[:3])
         ax.plot(goal[:, 0], goal[:, 1], color="gray", lw=2, ls="--", label="goal pose")
         ax.plot(X[:, 0], X[:, 1], color="tab:blue", lw=1.5, label="centre of mass")
-        ax.set_aspect("equal")
-        ax.set_title(f"{label}: final residual {run.episode.get('residual_norm_final', np.nan):.2f}")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.legend(fontsize=7, loc="upper left")
+        map_axes(ax, f"{label}: final residual {run.episode.get('residual_norm_final', np.nan):.2f}", fontsize=7)
         beliefs = [info["belief"] for info in run.episode["env_infos"]]
         t = run.dt * np.arange(1, len(beliefs) + 1)
         mean = np.array([np.asarray(b.mean)[6:] for b in beliefs])

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from cagefree.models import pedestrian_crossing as pc
-from cagefree.reports import FigureFunction, RunResult, pyplot, values
+from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, values
 
 ROBOT, PEDESTRIAN = slice(0, 2), slice(4, 6)  # position entries of the joint state (rx, ry, v, heading, px, py)
 
@@ -81,11 +81,7 @@ def trajectories(runs: dict[str, RunResult], every: int = 5, n_walks: int = 10):
         ax.plot(*X[:, ROBOT].T, "b-", lw=2, label="robot")
         ax.plot(*X[:, PEDESTRIAN].T, "r-", lw=2, label="pedestrian")
         ax.axhline(0.0, color="gray", ls=":", label="reference")
-        ax.set_title(f"{label}: min separation {ep['min_separation']:.2f} m")
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.legend(loc="upper left", fontsize=8)
+        map_axes(ax, f"{label}: min separation {ep['min_separation']:.2f} m")
     return fig
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagefree.reports import FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, pyplot
+from cagefree.reports import FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, map_axes, pyplot
 
 CHI2_99 = -2.0 * np.log(1.0 - 0.99)  # 99% quantile of the chi-square distribution with 2 degrees of freedom
 
@@ -31,11 +31,7 @@ def paths(runs: dict[str, RunResult]):
             for i, (mean, cov) in enumerate(zip(np.asarray(belief.mean), np.asarray(belief.cov))):
                 pts = covariance_ellipse(mean, cov, CHI2_99)
                 ax.plot(pts[:, 0], pts[:, 1], color="tab:green", lw=0.8, label="99% ellipses" if i == 0 else None)
-        ax.set_title(f"{label}: final worst entropy {ep.get('worst_entropy_final', np.nan):.2f}")
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.legend(loc="upper left", fontsize=8)
+        map_axes(ax, f"{label}: final worst entropy {ep.get('worst_entropy_final', np.nan):.2f}")
     return fig
 
 
