@@ -216,21 +216,8 @@ def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -
 # The planners' belief model and the env's filter: a continuous-discrete EKF over the 11-D state.
 # ----------------------------------------------------------------------------------------------
 
-MIN_MASS = 1e-2  # kg and kg·m²: the ODE the filter and planners use floors m and J here (never divide by 0)
 MAX_FRICTION = 20.0  # N·s/m: with m ≥ random_min_mass, µ·dtc/m stays below 1 (explicit Euler stays stable)
 FLAT_DIM = flat_size(STATE_DIM)  # 77: mean and the covariance's upper triangle
-
-
-def planner_dynamics(x, u):
-    """``dynamics`` with m and J floored at MIN_MASS (jit-able): x (11,), u (3,) -> (11,)."""
-    safe = x.at[6].set(jnp.maximum(x[6], MIN_MASS)).at[7].set(jnp.maximum(x[7], MIN_MASS))
-    return dynamics(safe, u)
-
-
-def planner_sensor(x, u):
-    """``sensor`` with m and J floored at MIN_MASS: x (11,), u (3,) -> (9,)."""
-    safe = x.at[6].set(jnp.maximum(x[6], MIN_MASS)).at[7].set(jnp.maximum(x[7], MIN_MASS))
-    return sensor(safe, u)
 
 
 def position_controller(mean, params: ManipulationParams):
@@ -288,20 +275,17 @@ class ManipulationModel:
         an update by ∂b⁺/∂b only, as in the authors' SACBP (with the sampled reading held fixed, the reading's
         predicted accelerations would otherwise make u of the last cell before an update look hugely
         influential)."""
-        return jax.lax.stop_gradient(u), cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dtc)
+        return jax.lax.stop_gradient(u), cd_ekf_predict(belief, u, dynamics, self.process_noise, self.dtc)
 
     def belief_update(self, belief: GaussianBelief, r, y) -> GaussianBelief:
         """EKF update with the 9-D reading y taken after the control r; θ innovation wrapped, θ in [0, 2π),
-        the estimate projected onto physical plates (``project``)."""
-        return self.project(cd_ekf_update(belief, y, lambda x: planner_sensor(x, r), self.sensor_noise,
+        the estimate projected onto physical plates (``project``: no m or J ≤ 0 ever reaches the ODE)."""
+        return self.project(cd_ekf_update(belief, y, lambda x: sensor(x, r), self.sensor_noise,
                                           wrap_innovation=(THETA,), wrap_state=(THETA,)))
 
     def sample_observation(self, predicted: GaussianBelief, r, z):
         """y ~ N(h(µ), HΣHᵀ + R) from z (9,) ~ N(0, I) (the authors' planner version)."""
-        h = lambda x: planner_sensor(x, r)
-        H = jax.jacfwd(h)(predicted.mean)
-        S = H @ predicted.cov @ H.T + self.sensor_noise
-        return h(predicted.mean) + jnp.linalg.cholesky(0.5 * (S + S.T)) @ z
+        return cd_ekf_sample_update(predicted, z, lambda x: sensor(x, r), self.sensor_noise)[1]
 
     def running_cost(self, r, belief: GaussianBelief, u):
         return belief_cost(belief.mean, belief.cov, u, self.params)
@@ -316,8 +300,8 @@ class ManipulationModel:
         """The belief MDP's generative step (MCTS-DPW; the authors' coarse version): one Euler step of the
         CD-EKF prediction over dto, an update with a sampled reading; reward −c(b, u)·dto at the belief
         before the step."""
-        predicted = cd_ekf_predict(belief, u, planner_dynamics, self.process_noise, self.dto)
-        nxt, _ = cd_ekf_sample_update(predicted, z, lambda x: planner_sensor(x, u), self.sensor_noise,
+        predicted = cd_ekf_predict(belief, u, dynamics, self.process_noise, self.dto)
+        nxt, _ = cd_ekf_sample_update(predicted, z, lambda x: sensor(x, u), self.sensor_noise,
                                       wrap_state=(THETA,))
         return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dto
 
@@ -326,7 +310,7 @@ def _filter_step(model: ManipulationModel, belief, u, y, t):
     """One env step: dto/dtc prediction cells under u, the update with the reading y, the belief reward;
     a non-finite result keeps the previous belief (``filter_failed``)."""
     p = model.params
-    predicted = cd_ekf_predict(belief, u, planner_dynamics, model.process_noise, p.dtc, p.substeps)
+    predicted = cd_ekf_predict(belief, u, dynamics, model.process_noise, p.dtc, p.substeps)
     post = model.belief_update(predicted, u, y)
     ok = jnp.all(jnp.isfinite(post.mean)) & jnp.all(jnp.isfinite(post.cov))
     post = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), post, belief)
@@ -355,7 +339,7 @@ class ManipulationFilter:
         return high
 
     def initial(self, observation):
-        belief = prior(self.model.params)
+        belief = self.model.project(prior(self.model.params))
         flat = np.concatenate([np.asarray(flatten(belief)), [np.float32(observation[-1])]]).astype(np.float32)
         return belief, flat, {"filter_failed": False}
 
