@@ -191,23 +191,17 @@ class ObjectManipulationEnv(CagefreeEnv):
             self._body.velocity, self._body.angular_velocity = (vx, vy), w
 
     # -- rendering -------------------------------------------------------------------------------
-    def _corners(self, px, py, th) -> np.ndarray:
-        w, h = self.params.plate_width / 2, self.params.plate_height / 2
-        local = np.array([[w, h], [-w, h], [-w, -h], [w, -h], [w, h]])
-        c, s = math.cos(th), math.sin(th)
-        return local @ np.array([[c, s], [-s, c]]) + np.array([px, py])
-
     def _draw(self, r, belief) -> None:
         """Goal pose (grey), plate path and outline (blue), force arrow at the attachment point (red, 0.3 m
         per N) and, given a belief over the 11-D state, its plate pose (green) and 95% position ellipse."""
         p = self.params
         gx, gy, gth = p.goal[:3]
-        r.polyline(self._corners(gx, gy, gth), (160, 160, 160), 2)
+        r.polyline(mp.plate_outline(p, gx, gy, gth), (160, 160, 160), 2)
         r.heading((gx, gy), gth, p.plate_width / 2, (160, 160, 160))
         path = np.asarray(self._path)
         r.polyline(path[:, :2], (40, 90, 200), 2)
         px, py, th = self._state[:3]
-        r.polyline(self._corners(px, py, th), (40, 90, 200), 3)
+        r.polyline(mp.plate_outline(p, px, py, th), (40, 90, 200), 3)
         r.heading((px, py), th, p.plate_width / 2, (10, 30, 90))
         rx, ry = self._state[8:10]
         c, s = math.cos(th), math.sin(th)
@@ -216,5 +210,5 @@ class ObjectManipulationEnv(CagefreeEnv):
         r.line(attach, attach + 0.3 * self._u[:2], (200, 70, 40), 3)
         if belief is not None:
             mean, cov = np.asarray(belief.mean, np.float64), np.asarray(belief.cov, np.float64)
-            r.polyline(self._corners(mean[0], mean[1], mean[2]), (30, 150, 60), 2)
+            r.polyline(mp.plate_outline(p, mean[0], mean[1], mean[2]), (30, 150, 60), 2)
             r.ellipse(mean[:2], cov[:2, :2], 5.991, (30, 150, 60))

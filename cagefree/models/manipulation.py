@@ -203,6 +203,14 @@ def prior(params: ManipulationParams) -> GaussianBelief:
     return GaussianBelief(jnp.asarray(params.prior_mean), jnp.diag(jnp.asarray(params.prior_variance)))
 
 
+def plate_outline(params: ManipulationParams, px: float, py: float, th: float) -> np.ndarray:
+    """The plate's closed outline (5, 2) in the world frame (m) for the pose (px, py, θ): drawing only."""
+    w, h = params.plate_width / 2, params.plate_height / 2
+    local = np.array([[w, h], [-w, h], [-w, -h], [w, -h], [w, h]])
+    c, s = math.cos(th), math.sin(th)
+    return local @ np.array([[c, s], [-s, c]]) + np.array([px, py])
+
+
 def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -> np.ndarray:
     """The true initial state (11,): ``start`` (θ wrapped to [0, 2π)) and the plate's (m, J, rx, ry, µ)
     (default: the params' true values)."""

@@ -1,11 +1,9 @@
 """Figures of the object-manipulation experiments (thesis §3.4.2, Fig 3.3), keyed by the config's ``figure:``."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from cagefree.models.manipulation import ManipulationParams
+from cagefree.models.manipulation import ManipulationParams, plate_outline
 from cagefree.reports import FigureFunction, RunResult, curves_and_step_times, map_axes, pyplot
 
 PARAMETERS = ("m (kg)", "J (kg m²)", "rx (m)", "ry (m)", "µ (N s/m)")  # state entries 6..10
@@ -14,13 +12,6 @@ PARAMETERS = ("m (kg)", "J (kg m²)", "rx (m)", "ry (m)", "µ (N s/m)")  # state
 def residual_and_time(runs: dict[str, RunResult]):
     """Fig 3.3 middle and right: residual norm vs time (mean ± std) and planner time per update vs tcalc."""
     return curves_and_step_times(runs, "residual_norm_curve", "residual norm")
-
-
-def _plate_outline(params: ManipulationParams, x, y, th) -> np.ndarray:
-    w, h = params.plate_width / 2, params.plate_height / 2
-    corners = np.array([[w, h], [-w, h], [-w, -h], [w, -h], [w, h]])
-    c, s = math.cos(th), math.sin(th)
-    return corners @ np.array([[c, s], [-s, c]]) + np.array([x, y])
 
 
 def single_runs(runs: dict[str, RunResult]):
@@ -35,10 +26,10 @@ def single_runs(runs: dict[str, RunResult]):
         ax = row[0]
         every = max(1, int(round(2.0 / run.dt)))
         for k in range(0, len(X), every):
-            outline = _plate_outline(params, *X[k, :3])
+            outline = plate_outline(params, *X[k, :3])
             ax.plot(outline[:, 0], outline[:, 1], color="tab:blue", lw=0.6, alpha=0.5,
                     label="plate every 2 s" if k == 0 else None)
-        goal = _plate_outline(params, *params.goal[:3])
+        goal = plate_outline(params, *params.goal[:3])
         ax.plot(goal[:, 0], goal[:, 1], color="gray", lw=2, ls="--", label="goal pose")
         ax.plot(X[:, 0], X[:, 1], color="tab:blue", lw=1.5, label="centre of mass")
         map_axes(ax, f"{label}: final residual {run.episode.get('residual_norm_final', np.nan):.2f}", fontsize=7)
