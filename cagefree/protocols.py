@@ -94,6 +94,54 @@ class BeliefModel(Protocol):
 
 
 @runtime_checkable
+class SampledCostModel(Protocol):
+    """What RSSAC, nominal search and exhaustive search plan on: a deterministic, control-affine system
+    whose cost depends on an uncertain world known only through samples (e.g. predicted futures of
+    other agents), so a control schedule U (T, m) on the ``dtc`` grid has one cost per sample.
+
+    ``plan_inputs`` reads the planner's inputs from the env's observation and ``info`` (NumPy pytrees);
+    the other methods are pure, jit-able JAX functions (shapes fixed per context shape). The running cost's
+    control part must be ``½uᵀ diag(control_cost_diag) u`` and the dynamics control-affine (SAC's mode
+    insertion gradient relies on both).
+    """
+
+    dt: float                       # s per env step (the replanning interval)
+    dtc: float                      # s, the control grid
+    dto: float                      # s, the sampling interval of the world's samples
+    action_dim: int                 # m
+    control_cost_diag: Array        # (m,)
+
+    def plan_inputs(self, observation: np.ndarray, info: dict) -> tuple[Array, float, Any]:
+        """Env observation and info -> (state x (n,), time t in s, context pytree)."""
+
+    def project_control(self, u: Array) -> Array:
+        """Controls (..., m) -> the nearest admissible ones (..., m)."""
+
+    def sample_world(self, key: Array, context: Any, num_samples: int) -> Any:
+        """``num_samples`` samples of the uncertain world given the context: a pytree with leading axis M."""
+
+    def sample_costs(self, x: Array, t: Array, U: Array, context: Any, samples: Any) -> Array:
+        """Cost of schedule U (T, m) from x at time t under each sample -> (M,)."""
+
+
+@runtime_checkable
+class BufferedCellModel(Protocol):
+    """What BIC (buffered input cell) plans on: a planar double-integrator robot p̈ = u among other agents
+    whose current positions are measured every ``dto`` seconds; ``½eᵀ(position_weight·I)e +
+    ½uᵀ(control_weight·I)u`` tracking cost."""
+
+    dto: float                      # s, LQ step
+    control_limit: float            # max ‖u‖₂
+    position_weight: float
+    control_weight: float
+
+    def cell_inputs(self, observation: np.ndarray, info: dict
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """-> (position (2,), velocity (2,), others' measured positions (P, 2), reference positions (N, 2) at
+        the next N steps of dto)."""
+
+
+@runtime_checkable
 class BeliefFilter(Protocol):
     """What ``BeliefWrapper`` needs to turn a POMDP env into its belief MDP.
 
@@ -137,7 +185,7 @@ def check_model(model: Any, protocol: type, who: str) -> None:
                          f"(env.unwrapped.model)")
     missing = missing_members(model, protocol)
     if missing:
-        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel)
+        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "
