@@ -1,0 +1,185 @@
+"""A synthetic pedestrian crowd (social-force model) for the crowd-navigation env's "synthetic" scene.
+
+Pedestrians walk across the square ``[-w, w]²`` (``w = half_width``): each is spawned ``margin`` outside a
+random point of one side at a random entry time and walks to a random point ``margin`` outside another side
+(the opposite side with probability ``opposite_probability``, else an adjacent one), so most paths cross the
+centre, where the env's robot passes from (0, -5) to (0, 5). They ignore the robot ("invisible robot") and
+interact among themselves with the simple social-force model of Helbing & Molnár (1995), per pedestrian ``i``
+
+    dv_i/dt = (v0_i·e_i − v_i)/τ + Σ_j A·exp((r_ij − d_ij)/B)·n_ij·w_ij,   |v_i| ≤ max_speed_factor·v0_i,
+
+with ``e_i`` the unit vector to its goal, ``d_ij`` the distance, ``n_ij`` the unit vector from j to i,
+``r_ij = 2·radius`` and the field-of-view weight ``w_ij = λ + (1 − λ)(1 + cos φ_ij)/2`` (``φ_ij`` between
+``e_i`` and the direction to j; ``λ = anisotropy``, 1 is isotropic). Semi-implicit Euler steps of ``sim_dt``.
+
+Entry times are uniform over ``[t_first − warm_up, t_last]`` (``t_first = −history·dt``, ``t_last =
+steps·dt``) so the crowd is in a steady state at the first sample. A pedestrian is present (finite) from when
+it is first inside the square until it first leaves it again, absent (NaN) otherwise; it never re-enters.
+
+Measured with the defaults (``num_pedestrians = 36``, ``steps = 25``, ``dt = 0.4``, ``history = 7``,
+20 seeds): pedestrians present at once mean 12.9, min 5, max 21 over all samples (per-seed means 8.8 to
+18.5); median speed 1.12 m/s; 0.044 % of the present pair-times are closer than 0.4 m and 3.6 % of the
+samples have such a pair (0.36 % and 22 % with ``repulsion = 0``); about 6 of the 36 columns are NaN
+throughout. The density scales with the entry rate ``num_pedestrians / (warm_up + (history + steps)·dt)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cagefree.config import Validated, param
+
+
+@dataclass(frozen=True)
+class SyntheticCrowdParams(Validated):
+    """Crowd and social-force settings (SI units)."""
+
+    num_pedestrians: int = param(36, ge=0, le=10_000)   # total simulated, entering at random times
+    half_width: float = param(6.0, gt=0, le=1e3)        # m, the square is [-w, w]²
+    speed_mean: float = param(1.2, gt=0)                # m/s, desired speed ~ N(mean, std) clipped to speed_clip
+    speed_std: float = param(0.2, ge=0)
+    speed_clip: tuple[float, float] = param((0.5, 2.0), gt=0)   # m/s
+    opposite_probability: float = param(0.6, ge=0, le=1)        # exit on the opposite side, else adjacent
+    side_fraction: float = param(0.9, gt=0, le=1)       # entry/exit points uniform on the central part of a side
+    margin: float = param(1.0, gt=0, le=100)            # m, spawn/goal distance outside the square
+    goal_tolerance: float = param(0.5, gt=0)            # m, a pedestrian this close to its goal is removed
+    warm_up: float = param(12.0, ge=0, le=1e3)          # s, simulated before the first sample
+    relaxation_time: float = param(0.5, gt=0)           # s, τ
+    repulsion: float = param(2.0, ge=0)                 # m/s², A
+    repulsion_range: float = param(0.3, gt=0)           # m, B
+    radius: float = param(0.3, gt=0)                    # m, each pedestrian
+    anisotropy: float = param(0.5, ge=0, le=1)          # λ, weight of interactions from behind (1: isotropic)
+    max_speed_factor: float = param(1.3, ge=1)          # speed cap / desired speed
+    sim_dt: float = param(0.1, gt=0, le=1)              # s, integration step
+
+    def check(self) -> None:
+        lo, hi = self.speed_clip
+        if lo > hi:
+            raise ValueError(f"speed_clip {self.speed_clip} must be (low, high) with low <= high")
+        if self.goal_tolerance >= self.margin:
+            raise ValueError(f"goal_tolerance={self.goal_tolerance} must be below margin={self.margin} "
+                             f"(pedestrians must leave the square before they are removed)")
+
+
+def _side_points(side: np.ndarray, along: np.ndarray, distance: float) -> np.ndarray:
+    """Points at ``distance`` from the centre beyond side ``side`` (0 bottom, 1 right, 2 top, 3 left) at
+    coordinate ``along`` (m) along it; shapes (P,), (P,) -> (P,) complex ``x + iy`` in m."""
+    normal = (-1j) * 1j ** side                          # outward unit normal: -i, 1, i, -1
+    return normal * (distance + 1j * along)
+
+
+def _sample_pedestrians(rng: np.random.Generator, p: SyntheticCrowdParams, t_start: float, t_end: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Spawn points and goals (P,) (complex x + iy, m), desired speeds (P,) m/s and entry times (P,) s,
+    sorted by entry time."""
+    n, w = p.num_pedestrians, p.half_width
+    entry_side = rng.integers(0, 4, n)
+    adjacent = rng.choice([1, 3], n)
+    exit_side = (entry_side + np.where(rng.random(n) < p.opposite_probability, 2, adjacent)) % 4
+    half = p.side_fraction * w
+    start = _side_points(entry_side, rng.uniform(-half, half, n), w + p.margin)
+    goal = _side_points(exit_side, rng.uniform(-half, half, n), w + p.margin)
+    speed = np.clip(rng.normal(p.speed_mean, p.speed_std, n), *p.speed_clip)
+    t_enter = rng.uniform(t_start, t_end, n)
+    order = np.argsort(t_enter, kind="stable")
+    return start[order], goal[order], speed[order], t_enter[order]
+
+
+def _accelerations(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, speed: np.ndarray,
+                   p: SyntheticCrowdParams) -> tuple[np.ndarray, np.ndarray]:
+    """Social-force accelerations (A,) m/s² of the active pedestrians and their distances to goal (A,) m.
+    Planar vectors are complex numbers ``x + iy`` (fewer array operations than (A, 2) arrays)."""
+    to_goal = goal - pos
+    dist_goal = np.abs(to_goal)
+    e = to_goal / np.maximum(dist_goal, 1e-9)
+    acc = (speed * e - vel) / p.relaxation_time
+    if p.repulsion > 0 and len(pos) > 1:
+        diff = pos[:, None] - pos[None, :]                   # (A, A), from j to i
+        dist = np.abs(diff)
+        np.fill_diagonal(dist, np.inf)
+        n_ij = diff / dist
+        mag = p.repulsion * np.exp((2 * p.radius - dist) / p.repulsion_range)
+        if p.anisotropy < 1:
+            cos_phi = -(n_ij * e.conj()[:, None]).real
+            mag *= p.anisotropy + (1 - p.anisotropy) * 0.5 * (1 + cos_phi)
+        acc += (mag * n_ij).sum(axis=1)
+    return acc, dist_goal
+
+
+def _simulate(start: np.ndarray, goal: np.ndarray, speed: np.ndarray, t_enter: np.ndarray, t0: float,
+              h: float, n_warm: int, n_rec: int, every: int, p: SyntheticCrowdParams) -> np.ndarray:
+    """Integrate from ``t0`` in steps ``h``; record after ``n_warm`` steps, every ``every`` steps, ``n_rec``
+    samples. ``start``, ``goal`` (P,) complex m, ``speed`` (P,) m/s, ``t_enter`` (P,) s sorted. Returns
+    (n_rec, P) complex positions in m, NaN where a pedestrian is not (yet or any more) simulated."""
+    n = len(speed)
+    out = np.full((n_rec, n), np.nan, dtype=complex)
+    pos, vel = start.copy(), np.zeros(n, dtype=complex)
+    active = np.zeros(n, dtype=bool)
+    started = 0
+    for step in range(n_warm + (n_rec - 1) * every + 1):
+        now = int(np.searchsorted(t_enter, t0 + step * h, side="right"))
+        if now > started:                                    # spawn, walking at desired speed to the goal
+            active[started:now] = True
+            d = goal[started:now] - start[started:now]
+            vel[started:now] = speed[started:now] * d / np.abs(d)
+            started = now
+        idx = np.flatnonzero(active)
+        k, rem = divmod(step - n_warm, every)
+        if k >= 0 and rem == 0:
+            out[k, idx] = pos[idx]
+        if k == n_rec - 1 or len(idx) == 0:
+            continue
+        acc, dist_goal = _accelerations(pos[idx], vel[idx], goal[idx], speed[idx], p)
+        v = vel[idx] + h * acc
+        v *= np.minimum(1.0, p.max_speed_factor * speed[idx] / np.maximum(np.abs(v), 1e-9))
+        vel[idx] = v
+        pos[idx] += h * v
+        active[idx[dist_goal < p.goal_tolerance]] = False
+    return out
+
+
+def _mask_outside(tracks: np.ndarray, half_width: float) -> np.ndarray:
+    """NaN out (in place) the samples of ``tracks`` (T, P, 2) outside the square or after a pedestrian's first
+    exit from it, so each track is one contiguous run of present samples; returns ``tracks``."""
+    inside = np.all(np.abs(tracks) <= half_width, axis=-1)        # NaN compares False
+    entered = np.logical_or.accumulate(inside, axis=0)
+    left = np.logical_or.accumulate(entered & ~inside, axis=0)
+    tracks[~(inside & ~left)] = np.nan
+    return tracks
+
+
+def synthetic_crowd(rng: np.random.Generator, params: SyntheticCrowdParams, steps: int, dt: float = 0.4,
+                    history: int = 7) -> np.ndarray:
+    """Simulate a synthetic crowd that ignores the robot.
+
+    Args:
+        rng: the only source of randomness (same state -> identical output).
+        params: crowd settings.
+        steps: samples after t = 0 (the episode length).
+        dt: sampling interval in s; the integration step is ``dt / round(dt / sim_dt)`` (``sim_dt`` if ``dt``
+            is a multiple of it).
+        history: samples before t = 0.
+
+    Returns:
+        (history + steps + 1, P, 2) positions in m at times (k − history)·dt, k = 0..history+steps, with
+        ``P = num_pedestrians`` in order of entry time; NaN (x and y together) where a pedestrian is absent
+        (before entering / after leaving the square; pedestrians that leave before the first sample or enter
+        after the last are NaN throughout). Each pedestrian's finite samples are one contiguous run.
+
+    Raises:
+        ValueError: ``steps`` or ``history`` negative, ``dt`` not a positive finite number.
+    """
+    if steps < 0 or history < 0:
+        raise ValueError(f"steps={steps} and history={history} must be >= 0")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt} must be a positive finite number")
+    every = max(1, round(dt / params.sim_dt))
+    h = dt / every
+    n_warm = math.ceil(params.warm_up / h - 1e-9)
+    t_first, t_last = -history * dt, steps * dt
+    t0 = t_first - n_warm * h
+    start, goal, speed, t_enter = _sample_pedestrians(rng, params, t0, t_last)
+    z = _simulate(start, goal, speed, t_enter, t0, h, n_warm, history + steps + 1, every, params)
+    return _mask_outside(np.stack([z.real, z.imag], axis=-1), params.half_width)
