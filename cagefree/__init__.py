@@ -14,6 +14,8 @@ ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",
     "cagefree/RangeOnlyTracking-v0": "cagefree.envs.target_tracking:RangeOnlyTrackingEnv",
     "cagefree/ObjectManipulation-v0": "cagefree.envs.manipulation:ObjectManipulationEnv",
+    "cagefree/CrowdNavigation-v0": "cagefree.envs.crowd_navigation:CrowdNavigationEnv",
+    "cagefree/CrowdIntersection-v0": "cagefree.envs.crowd_navigation:CrowdIntersectionEnv",
 }
 BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
     "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",

@@ -1,0 +1,241 @@
+"""``cagefree/CrowdNavigation-v0`` and ``cagefree/CrowdIntersection-v0``: a double-integrator robot among
+pedestrians who do not react to it (thesis chapter 4; model in ``cagefree.models.crowd_navigation``).
+
+``config["scene"]``: ``"synthetic"`` (default: a built-in social-force crowd, new each episode),
+``"eth"``, ``"hotel"`` or ``"univ"`` (the thesis' windows of the ETH/UCY test files, replayed; needs
+``config["data_dir"]``, a folder with the Trajectron++ ``raw/<scene>/test/*.txt`` layout). The intersection
+id has one pedestrian crossing at y = 0 with Gaussian per-step velocities.
+
+Observation (7 + 5K,) float32, K = ``num_observed`` (16): robot ``(px, py, vx, vy)`` (m, m/s), goal ``(gx, gy)``,
+time (s); then for the K nearest pedestrians (by the last measurement) their last and previous measured
+positions relative to the robot, ``(dx, dy, dx_prev, dy_prev)`` each (K·4, m, zeros where absent), and a
+presence mask (K,). Pedestrians are measured every 0.4 s and held in between.
+Action (2,) float32: acceleration (m/s²); outside ``‖u‖ ≤ 5`` it is scaled onto the disc.
+Reward: minus the cost of ``cagefree.models.crowd_navigation`` over the step (plus the terminal cost at the end).
+Episodes are truncated at the scene's horizon (10 s; UNIV 20 s); nothing terminates them.
+
+``info``: ``pedestrians`` = {``ids`` (P,), ``history`` (P, 8, 2) the last 8 measurements, oldest first (the
+first measurement repeated before a pedestrian was seen), ``num_measured`` (P,) how many are real (1-8),
+``time`` of the last measurement, s}; ``reference`` = {``start``,
+``start_time``, ``goal``, ``speed``} (the line the cost tracks, re-planned from the robot when it is more
+than 2 m off); ``distance`` (min centre distance over this step's 0.02-s sub-steps), ``min_distance`` (so
+far), ``collision`` (distance < 0.4 m), ``intrusion`` (distance < 0.8 m), ``goal_distance``,
+``normalized_goal_distance``, ``path_length``, ``state`` (the robot); ``is_success`` at the end (within
+0.5 m of the goal, no collision); intersection: ``yielded`` (the pedestrian crossed y = 0 before the robot
+crossed x = 0).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from cagefree.envs._base import CagefreeEnv
+from cagefree.models import crowd_navigation as cn
+
+
+class CrowdNavigationEnv(CagefreeEnv):
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    config_name = "crowd_navigation"
+    episode_metrics = {"min_distance": ("min_distance", "min"),
+                       "normalized_goal_distance": ("normalized_goal_distance", "final"),
+                       "collision": ("collision", "any"), "intrusion": ("intrusion", "mean"),
+                       "path_length": ("path_length", "final")}
+    scenes = ("synthetic", "eth", "hotel", "univ")
+
+    def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
+        p = self._setup(cn.CrowdNavigationParams(scene=self.scenes[0]), config, render_mode)
+        if p.scene not in self.scenes:
+            raise ValueError(f"scene={p.scene!r} is invalid for {type(self).__name__}: expected one of "
+                             f"{list(self.scenes)}")
+        self.model = cn.CrowdNavigationModel(p)
+        self._replay = None
+        if p.scene in cn.DATA_SCENES:
+            if p.data_dir is None:
+                raise ValueError(f"scene {p.scene!r} replays the ETH/UCY files: pass config={{'data_dir': ...}}, "
+                                 f"a folder holding raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ "
+                                 f"layout), or use scene='synthetic'")
+            self._replay = cn.load_replay(p.data_dir, p.scene)
+        if p.scene == "synthetic":
+            from cagefree.models.crowd_synthetic import SyntheticCrowdParams
+
+            self._crowd = SyntheticCrowdParams()
+        k = p.num_observed
+        self.action_space = spaces.Box(-p.control_limit, p.control_limit, (2,), np.float32)
+        low = np.full(7 + 5 * k, -np.inf, np.float32)
+        high = np.full(7 + 5 * k, np.inf, np.float32)
+        low[6], high[6] = 0.0, p.episode_steps * p.dt
+        low[7 + 4 * k:], high[7 + 4 * k:] = 0.0, 1.0
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._substeps = int(round(p.dt / p.dtc))
+        self._per_measurement = int(round(p.dto / p.dt))
+        start, goal = np.asarray(p.spec.start), np.asarray(p.spec.goal)
+        span = np.abs(goal - start).max() / 2 + 4.0
+        mid = (start + goal) / 2
+        self.world = (mid[0] - span, mid[0] + span, mid[1] - span, mid[1] + span)
+        self._predictions = None
+
+    @property
+    def dt(self) -> float:
+        return self.params.dt
+
+    # -- Gymnasium API ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        p = self.params
+        goal_rng, crowd_rng = (np.random.default_rng(s) for s in self.np_random.integers(0, 2**63 - 1, size=2))
+        if self._replay is not None:
+            self._positions, self._ids = self._replay
+        elif p.scene == "intersection":
+            self._positions, self._ids = cn.crossing_pedestrian(crowd_rng, p), np.zeros(1)
+        else:
+            from cagefree.models.crowd_synthetic import synthetic_crowd
+
+            self._positions = synthetic_crowd(crowd_rng, self._crowd, p.spec.steps, p.dto, cn.HISTORY - 1)
+            self._ids = np.arange(self._positions.shape[1], dtype=np.float64)
+        start = np.asarray(p.spec.start, np.float64)
+        self._goal = np.asarray(p.spec.goal, np.float64) + p.goal_std * goal_rng.standard_normal(2)
+        heading = (self._goal - start) / max(np.linalg.norm(self._goal - start), 1e-9)
+        self._x = np.concatenate([start, p.spec.speed * heading])
+        self._ref = {"start": start.copy(), "start_time": 0.0, "goal": self._goal.copy(), "speed": p.spec.speed}
+        self._step = 0
+        self._initial_goal_distance = float(np.linalg.norm(start - self._goal))
+        self._path_length = 0.0
+        self._crossed = {"robot": np.inf, "pedestrian": np.inf}
+        self._trajectory = [self._x.copy()]
+        self._measure()
+        self._min_distance = self._distance(self._x[None, :2])
+        self._predictions = None
+        self._begin_episode()
+        return self._obs(), self._info(self._min_distance)
+
+    def step(self, action):
+        self._check_step()
+        u = self._check_action(action)
+        p = self.params
+        n = self._substeps
+        xs = cn.rollout(self._x, u, n, p.dtc, np)                                   # (n + 1, 4)
+        ts = (self._step * n + np.arange(n)) * p.dtc
+        refs = cn.reference(ts, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
+        cost = p.dtc * float(np.sum(cn.tracking_cost(xs[:-1, :2], refs, p, np)) + n * cn.control_cost(u, p, np)
+                             + np.sum(cn.proximity_cost(xs[:-1, :2], self._measured, self._present, p, np)))
+        self._path_length += float(np.sum(np.linalg.norm(np.diff(xs[:, :2], axis=0), axis=1)))
+        if self._crossed["robot"] == np.inf and xs[0, 0] < 0.0 <= xs[-1, 0]:
+            self._crossed["robot"] = (self._step * n + int(np.argmax(xs[1:, 0] >= 0.0)) + 1) * p.dtc
+        distance = self._distance(xs[1:, :2])
+        self._x = x = xs[-1]
+        self._step += 1
+        self._trajectory.append(x)
+        t = self._step * p.dt
+        if self._step % self._per_measurement == 0:
+            self._measure()
+            distance = min(distance, self._distance(x[None, :2]))
+        self._min_distance = min(self._min_distance, distance)
+        truncated = self._step >= p.episode_steps
+        if truncated:
+            r = cn.reference(t, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
+            cost += p.terminal_weight * float(cn.tracking_cost(x[:2], r, p, np)
+                                              + cn.proximity_cost(x[:2], self._measured, self._present, p, np))
+            self._end_episode()
+        self._replan_reference(t)
+        info = self._info(distance)
+        if truncated:
+            info["is_success"] = bool(info["goal_distance"] <= p.success_radius and self._min_distance >= p.collision_distance)
+        if self.render_mode == "human":
+            self.render()
+        return self._obs(), -float(cost), False, truncated, info
+
+    def _check_action(self, action) -> np.ndarray:
+        u = np.asarray(action, np.float64)
+        if u.shape != (2,):
+            raise ValueError(f"action must have shape (2,) (m/s²), got {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"action must be finite, got {u.tolist()}")
+        return cn.project_control(u, self.params.control_limit, np)
+
+    # -- pedestrians ----------------------------------------------------------------------------
+    def _measure(self) -> None:
+        """Take the measurement of the current 0.4-s step: held positions, presence, the history."""
+        row = cn.HISTORY - 1 + self._step // self._per_measurement
+        current = self._positions[row]
+        present = np.isfinite(current[:, 0])
+        self._measured = np.where(present[:, None], current, 1e6)
+        self._present = present.astype(np.float64)
+        history = self._positions[row - cn.HISTORY + 1:row + 1, present].transpose(1, 0, 2)
+        self._pedestrians = {"ids": self._ids[present], "history": cn.fill_histories(history),
+                             "num_measured": cn.measurement_counts(history),
+                             "time": self._step // self._per_measurement * self.params.dto}
+        previous = self._positions[row - 1, present]
+        self._previous = np.where(np.isfinite(previous), previous, current[present])
+        if self.params.scene == "intersection" and present.any() and current[0, 1] >= 0.0 \
+                and self._crossed["pedestrian"] == np.inf:
+            self._crossed["pedestrian"] = self._pedestrians["time"]
+
+    def _distance(self, points) -> float:
+        """Min centre distance from points (n, 2) to the present pedestrians' measured positions, m."""
+        if not self._present.any():
+            return np.inf
+        d2 = np.sum((points[:, None, :] - self._measured[None, self._present > 0]) ** 2, axis=-1)
+        return float(np.sqrt(d2.min()))
+
+    def _replan_reference(self, t: float) -> None:
+        p = self.params
+        r = cn.reference(t, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
+        if np.linalg.norm(self._x[:2] - r) > p.reference_replan_error:
+            self._ref = {**self._ref, "start": self._x[:2].copy(), "start_time": t}
+
+    # -- observation and info ---------------------------------------------------------------------
+    def _obs(self) -> np.ndarray:
+        k = self.params.num_observed
+        obs = np.zeros(7 + 5 * k, np.float32)
+        obs[:4], obs[4:6], obs[6] = self._x, self._goal, self._step * self.params.dt
+        last = self._measured[self._present > 0] - self._x[:2]
+        if len(last):
+            order = np.argsort(np.sum(last * last, axis=1), kind="stable")[:k]
+            near = np.concatenate([last[order], self._previous[order] - self._x[:2]], axis=1)
+            obs[7:7 + 4 * len(order)] = near.reshape(-1)
+            obs[7 + 4 * k:7 + 4 * k + len(order)] = 1.0
+        return obs
+
+    def _info(self, distance: float) -> dict[str, Any]:
+        p = self.params
+        goal_distance = float(np.linalg.norm(self._x[:2] - self._goal))
+        peds = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._pedestrians.items()}
+        ref = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._ref.items()}
+        info = {"pedestrians": peds, "reference": ref, "distance": distance,
+                "min_distance": self._min_distance, "collision": float(distance < p.collision_distance),
+                "intrusion": float(distance < p.intrusion_distance), "goal_distance": goal_distance,
+                "normalized_goal_distance": goal_distance / max(self._initial_goal_distance, 1e-9),
+                "path_length": self._path_length, "state": self._x.copy()}
+        if p.scene == "intersection":
+            info["yielded"] = float(self._crossed["pedestrian"] < self._crossed["robot"])
+        return info
+
+    # -- rendering -------------------------------------------------------------------------------
+    def show_predictions(self, samples) -> None:
+        """Draw sampled futures on the next frames: (M, H, P, 2) positions (e.g. an RSSAC agent's
+        ``last_info["predictions"]``), or None to stop."""
+        self._predictions = None if samples is None else np.asarray(samples)
+
+    def _draw(self, r, belief) -> None:
+        r.line(self._ref["start"], self._goal, (170, 170, 170), 1)
+        r.disc(self._goal, 0.15, (40, 160, 60))
+        if self._predictions is not None:
+            for sample in self._predictions:
+                for j in range(sample.shape[1]):
+                    if np.all(np.abs(sample[:, j]) < 1e5):
+                        r.polyline(sample[:, j], (250, 190, 150), 1)
+        for track in self._pedestrians["history"]:
+            r.polyline(track[np.isfinite(track[:, 0])], (200, 70, 40), 1)
+        for q in self._measured[self._present > 0]:
+            r.disc(q, 0.2, (200, 70, 40))
+        r.polyline(np.asarray(self._trajectory)[:, :2], (40, 90, 200), 2)
+        r.disc(self._x[:2], 0.2, (40, 90, 200))
+
+
+class CrowdIntersectionEnv(CrowdNavigationEnv):
+    """One pedestrian crossing the robot's path (thesis Fig 4.5); ``yielded`` is an episode metric."""
+
+    episode_metrics = {**CrowdNavigationEnv.episode_metrics, "yielded": ("yielded", "final")}
+    scenes = ("intersection",)

@@ -1,0 +1,353 @@
+"""Crowd navigation (thesis chapter 4): a double-integrator robot crosses a crowd known through samples.
+
+Robot state ``x = (px, py, vx, vy)`` (m, m/s), control ``u`` (m/s², ``‖u‖₂ ≤ control_limit``),
+``ẋ = (v, u)``, explicit Euler at ``dtc`` = 0.02 s. Pedestrians are measured every ``dto`` = 0.4 s
+(positions only, held in between) and do not react to the robot.
+
+Cost per second (thesis 4.5-4.6, the authors' values, ``reference_code_facts.md`` §4.2)::
+
+    ½ eᵀ(position_weight·I)e + ½ uᵀ(control_weight·I)u + Σ_i α·exp(−‖p − p_i‖² / (2λ)),   e = p − r(t)
+
+terminal: ``terminal_weight`` × (position + pedestrian terms). ``r(t)`` is a straight line from
+``reference.start`` (at ``reference.start_time``) to the goal at ``reference.speed``, held at the goal.
+
+Scenes (``scene``): ``synthetic`` (a built-in social-force crowd, no data needed), ``eth``, ``hotel`` and
+``univ`` (the thesis' windows of the ETH/UCY files, replayed) and ``intersection`` (one pedestrian with
+Gaussian per-step velocities, Fig 4.5). Functions take ``xp`` = numpy (the env) or jax.numpy (planners).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cagefree.config import Validated, param
+from cagefree.predictors import ConstantVelocityPredictor, GaussianVelocityPredictor
+from cagefree.predictors.data import DT as DATA_DT
+from cagefree.predictors.data import load_file, scene_dir
+
+
+class SceneSpec(NamedTuple):
+    """A scene's robot task and, for replayed scenes, its window of an ETH/UCY test file."""
+
+    start: tuple[float, float]      # robot start, m (raw file coordinates for data scenes)
+    goal: tuple[float, float]       # m
+    speed: float                    # m/s, target speed of the reference
+    steps: int                      # measurements after the start (episode = steps · dto)
+    replan_error: float             # m, the reference is re-planned beyond this tracking error
+    file: str = ""                  # data scenes: test file and its Trajectron++ start time index
+    data_scene: str = ""
+    start_index: int = 0
+
+
+SCENES: dict[str, SceneSpec] = {  # reference_code_facts.md §4.7-4.8; data/eth_ucy/README.md
+    "eth": SceneSpec((5.0, 0.5), (5.0, 8.9), 0.7, 25, 2.0, "biwi_eth.txt", "eth", 905),
+    "hotel": SceneSpec((-1.5, -8.5), (3.5, 0.0), 1.0, 25, 2.0, "biwi_hotel.txt", "hotel", 401),
+    "univ": SceneSpec((13.0, 8.0), (2.5, 2.5), 0.7, 50, 2.0, "students001.txt", "univ", 103),
+    "synthetic": SceneSpec((0.0, -5.0), (0.0, 5.0), 1.0, 25, 2.0),
+    "intersection": SceneSpec((-5.0, 0.0), (5.0, 0.0), 1.0, 25, 5.0),
+}
+DATA_SCENES = ("eth", "hotel", "univ")
+HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the predictors' input
+
+
+@dataclass(frozen=True)
+class CrowdNavigationParams(Validated):
+    """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §4)."""
+
+    scene: str = param("synthetic", choices=tuple(SCENES))
+    data_dir: str | None = None           # ETH/UCY folder (Trajectron++ ``raw`` layout) for the data scenes
+    dt: float = param(0.1, gt=0)          # s per env step = replanning interval
+    dtc: float = param(0.02, gt=0)        # s, Euler step of the robot and the cost
+    dto: float = param(0.4, gt=0)         # s between pedestrian measurements
+    max_steps: int | None = param(None, ge=1)  # env steps; None: the scene's (measurements · dto / dt)
+    control_limit: float = param(5.0, gt=0)    # m/s², ‖u‖₂ bound
+    position_weight: float = param(0.5, ge=0)
+    control_weight: float = param(0.2, gt=0)
+    collision_weight: float = param(100.0, ge=0)   # α
+    collision_scale: float = param(0.2, gt=0)      # λ, m²
+    terminal_weight: float = param(0.1, ge=0)      # β for position and pedestrian terms
+    goal_noise: float | None = param(None, ge=0)   # m, std of the per-episode goal shift; None: 1 (0 intersection)
+    replan_error: float | None = param(None, gt=0)  # m; None: the scene's (2 m, 5 m intersection)
+    num_observed: int = param(16, ge=1)            # K nearest pedestrians in the RL observation
+    collision_distance: float = param(0.4, gt=0)   # m, centre to centre
+    intrusion_distance: float = param(0.8, gt=0)   # m, CrowdNav's discomfort distance
+    success_radius: float = param(0.5, gt=0)       # m from the goal at the end
+    prediction_noise: float = param(0.1, ge=0)     # constant-velocity predictor's velocity random walk, m/s
+    crossing_velocity: tuple[float, float] = param((0.0, 1.0), length=2)       # intersection: mean, m/s
+    crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, length=2)  # (m/s)² per step
+    crossing_start: tuple[float, float] = param((0.0, -5.0), length=2)          # m
+
+    def check(self) -> None:
+        for name in ("dt", "dto"):
+            ratio = getattr(self, name) / self.dtc
+            if abs(ratio - round(ratio)) > 1e-6:
+                raise ValueError(f"{name}={getattr(self, name)} must be a multiple of dtc={self.dtc}")
+        ratio = self.dto / self.dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"dto={self.dto} must be a multiple of dt={self.dt}")
+        if self.scene in DATA_SCENES and abs(self.dto - DATA_DT) > 1e-9:
+            raise ValueError(f"scene {self.scene!r} replays data recorded every {DATA_DT} s: dto must be {DATA_DT}")
+
+    @property
+    def spec(self) -> SceneSpec:
+        return SCENES[self.scene]
+
+    @property
+    def episode_steps(self) -> int:
+        """Env steps per episode."""
+        return self.max_steps or int(round(self.spec.steps * self.dto / self.dt))
+
+    @property
+    def goal_std(self) -> float:
+        return self.goal_noise if self.goal_noise is not None else (0.0 if self.scene == "intersection" else 1.0)
+
+    @property
+    def reference_replan_error(self) -> float:
+        return self.replan_error if self.replan_error is not None else self.spec.replan_error
+
+
+# ----------------------------------------------------------------------------------------------
+# Dynamics, reference and cost (xp = numpy or jax.numpy)
+# ----------------------------------------------------------------------------------------------
+
+def project_control(u, limit: float, xp: Any = jnp):
+    """Scale controls (..., 2) onto the disc ‖u‖ ≤ limit (directions kept)."""
+    norm = xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True))
+    return u * xp.minimum(1.0, limit / xp.maximum(norm, 1e-12))
+
+
+def robot_step(x, u, dtc: float, xp: Any = jnp):
+    """Euler step of the double integrator: x (..., 4), u (..., 2) -> (..., 4)."""
+    return xp.concatenate([x[..., :2] + dtc * x[..., 2:], x[..., 2:] + dtc * u], axis=-1)
+
+
+def rollout(x, u, n: int, dtc: float, xp: Any = np):
+    """The states after 0..n Euler steps (``robot_step``) under a constant u: x (4,), u (2,) -> (n + 1, 4),
+    in closed form (v_i = v + i·dtc·u, p_i = p + i·dtc·v + i(i−1)/2·dtc²·u)."""
+    i = xp.arange(n + 1, dtype=float)[:, None]
+    p = x[:2] + i * dtc * x[2:] + (0.5 * i * (i - 1) * dtc * dtc) * u
+    return xp.concatenate([p, x[2:] + i * dtc * u], axis=1)
+
+
+def reference(t, start, start_time, goal, speed, xp: Any = jnp):
+    """r(t) (..., 2) for times t (...): from ``start`` at ``start_time`` straight to ``goal`` at ``speed``,
+    then held."""
+    d = goal - start
+    length = xp.sqrt(xp.sum(d * d))
+    s = xp.clip((t - start_time) * speed, 0.0, length)
+    return start + d * (s / xp.maximum(length, 1e-9))[..., None]
+
+
+def proximity_cost(p, others, mask, params: CrowdNavigationParams, xp: Any = jnp):
+    """Σ_i mask_i α exp(−‖p − p_i‖²/(2λ)): p (..., 2), others (..., P, 2), mask (..., P) -> (...)."""
+    d2 = xp.sum((p[..., None, :] - others) ** 2, axis=-1)
+    return params.collision_weight * xp.sum(mask * xp.exp(-d2 / (2.0 * params.collision_scale)), axis=-1)
+
+
+def tracking_cost(p, r, params: CrowdNavigationParams, xp: Any = jnp):
+    """½ eᵀ(position_weight·I)e, e = p − r."""
+    return 0.5 * params.position_weight * xp.sum((p - r) ** 2, axis=-1)
+
+
+def control_cost(u, params: CrowdNavigationParams, xp: Any = jnp):
+    return 0.5 * params.control_weight * xp.sum(u * u, axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Scenes: pedestrian positions on the dto grid
+# ----------------------------------------------------------------------------------------------
+
+def load_replay(data_dir: str | Path, scene: str) -> tuple[np.ndarray, np.ndarray]:
+    """The thesis' window of a data scene: positions (HISTORY − 1 + steps + 1, P, 2), m, rows at times
+    (k − HISTORY + 1)·0.4 s (NaN where absent), and the pedestrian ids (P,); P counts the pedestrians present
+    in the window (16 ETH, 8 HOTEL, 95 UNIV).
+
+    Raises FileNotFoundError naming the expected file, ValueError for a malformed one.
+    """
+    spec = SCENES[scene]
+    path = scene_dir(data_dir, spec.data_scene, "test") / spec.file
+    if not path.is_file():
+        raise FileNotFoundError(f"scene {scene!r} replays {path}, which does not exist: data_dir must hold the "
+                                f"Trajectron++ layout raw/{spec.data_scene}/test/{spec.file}")
+    tracks = load_file(path)
+    first = spec.start_index - (HISTORY - 1)
+    rows = HISTORY + spec.steps
+    present = [tr for tr in tracks if tr.start <= spec.start_index + spec.steps
+               and tr.start + len(tr) - 1 >= spec.start_index]
+    positions = np.full((rows, len(present), 2), np.nan)
+    for i, tr in enumerate(present):
+        lo, hi = max(tr.start, first), min(tr.start + len(tr), first + rows)
+        positions[lo - first:hi - first, i] = tr.positions[lo - tr.start:hi - tr.start]
+    if not present:
+        raise ValueError(f"{path} has no pedestrian in the window of scene {scene!r} (time index "
+                         f"{spec.start_index}…{spec.start_index + spec.steps}); is it the original file?")
+    return positions, np.asarray([tr.ped_id for tr in present])
+
+
+def crossing_pedestrian(rng: np.random.Generator, params: CrowdNavigationParams) -> np.ndarray:
+    """The intersection's pedestrian: (HISTORY + steps, 1, 2) positions, NaN before t = 0; from
+    ``crossing_start``, p_{k+1} = p_k + dto·v_k with v_k ~ N(crossing_velocity, diag(crossing_velocity_var)).
+
+    The authors' code drew the new position uniformly from the planner's own 30 samples of the next step;
+    this is the same distribution drawn independently of the planner.
+    """
+    steps = params.spec.steps
+    v = np.asarray(params.crossing_velocity) + np.sqrt(params.crossing_velocity_var) * rng.standard_normal((steps, 2))
+    path = np.asarray(params.crossing_start) + params.dto * np.concatenate([np.zeros((1, 2)), np.cumsum(v, 0)])
+    positions = np.full((HISTORY - 1 + steps + 1, 1, 2), np.nan)
+    positions[HISTORY - 1:, 0] = path
+    return positions
+
+
+def fill_histories(history: np.ndarray) -> np.ndarray:
+    """(P, H, 2) histories with leading NaN rows (not yet measured) -> the first measurement repeated
+    (a pedestrian seen once is predicted static)."""
+    finite = np.isfinite(history[..., 0])
+    first = np.argmax(finite, axis=1)
+    idx = np.maximum(np.arange(history.shape[1])[None, :], first[:, None])
+    return history[np.arange(history.shape[0])[:, None], idx]
+
+
+def measurement_counts(history: np.ndarray) -> np.ndarray:
+    """(P, H, 2) histories with leading NaN rows -> (P,) number of measurements."""
+    return np.isfinite(history[..., 0]).sum(axis=1)
+
+
+def padded_size(n: int) -> int:
+    """Pedestrian count padded to 8, 16, 32, 64, … (bounds the planners' recompilations)."""
+    return max(8, 1 << max(0, int(n) - 1).bit_length())
+
+
+# ----------------------------------------------------------------------------------------------
+# The planners' model
+# ----------------------------------------------------------------------------------------------
+
+class Context(NamedTuple):
+    """What the planners know besides the robot state (jit-able pytree; P padded, see ``padded_size``)."""
+
+    histories: jnp.ndarray         # (P, HISTORY, 2) measured positions, oldest first, m
+    mask: jnp.ndarray              # (P,) 1 for a present pedestrian, 0 for padding
+    measured_at: jnp.ndarray       # () time of the last measurement, s
+    reference: jnp.ndarray         # (6,) start (2), start_time, goal (2), speed
+
+
+@dataclass(frozen=True)
+class CrowdNavigationModel:
+    """The robot's model for RSSAC, nominal/exhaustive search (``SampledCostModel``) and BIC
+    (``BufferedCellModel``). Pedestrian futures come from ``predictor`` (constant velocity; the exact
+    Gaussian model in the intersection). Hashable: planners with equal models share compiled code."""
+
+    params: CrowdNavigationParams
+
+    @property
+    def dt(self) -> float:
+        return self.params.dt
+
+    @property
+    def dtc(self) -> float:
+        return self.params.dtc
+
+    @property
+    def dto(self) -> float:
+        return self.params.dto
+
+    action_dim = 2
+
+    @property
+    def control_cost_diag(self) -> np.ndarray:
+        return np.full(2, self.params.control_weight, np.float32)
+
+    @property
+    def control_limit(self) -> float:
+        return self.params.control_limit
+
+    @property
+    def position_weight(self) -> float:
+        return self.params.position_weight
+
+    @property
+    def control_weight(self) -> float:
+        return self.params.control_weight
+
+    @cached_property
+    def predictor(self):
+        p = self.params
+        if p.scene == "intersection":
+            return GaussianVelocityPredictor(p.dto, 12, p.crossing_velocity, p.crossing_velocity_var)
+        return ConstantVelocityPredictor(p.dto, 12, p.prediction_noise)
+
+    # -- inputs from the env -------------------------------------------------------------------
+    def plan_inputs(self, observation, info) -> tuple[np.ndarray, float, Context]:
+        """Observation (robot state first, time at index 6) and ``info["pedestrians"]``,
+        ``info["reference"]`` -> (x (4,), t, Context)."""
+        peds, ref = _info(info)
+        history = np.asarray(peds["history"], np.float32).reshape(-1, HISTORY, 2)
+        n = history.shape[0]
+        size = padded_size(n)
+        histories = np.zeros((size, HISTORY, 2), np.float32)
+        mask = np.zeros(size, np.float32)
+        if n:
+            histories[:n] = history
+            mask[:n] = 1.0
+        histories[n:] = 1e3  # padding far away (masked anyway)
+        reference_ = np.concatenate([ref["start"], [ref["start_time"]], ref["goal"], [ref["speed"]]]).astype(np.float32)
+        obs = np.asarray(observation, np.float32)
+        return obs[:4], float(obs[6]), Context(histories, mask, np.float32(peds["time"]), reference_)
+
+    def cell_inputs(self, observation, info):
+        """BIC's inputs: position, velocity, the present pedestrians' last measurement (P, 2) and the
+        reference at the next 12 measurement steps (12, 2)."""
+        peds, ref = _info(info)
+        obs = np.asarray(observation, np.float64)
+        history = np.asarray(peds["history"], np.float64).reshape(-1, HISTORY, 2)
+        ts = obs[6] + self.dto * np.arange(1, 13)
+        r = np.stack([reference(t, np.asarray(ref["start"]), ref["start_time"], np.asarray(ref["goal"]),
+                                ref["speed"], np) for t in ts])
+        return obs[:2], obs[2:4], history[:, -1], r
+
+    # -- jit-able planning functions -----------------------------------------------------------------
+    def project_control(self, u):
+        return project_control(u, self.params.control_limit)
+
+    def sample_world(self, key, context: Context, num_samples: int):
+        """(M, 13, P, 2): the last measurement then 12 predicted positions, per sample."""
+        samples = self.predictor.sample(key, context.histories, num_samples)        # (P, M, 12, 2)
+        now = jnp.broadcast_to(context.histories[:, None, -1:], (samples.shape[0], num_samples, 1, 2))
+        return jnp.transpose(jnp.concatenate([now, samples], axis=2), (1, 2, 0, 3))
+
+    def sample_costs(self, x, t, U, context: Context, samples):
+        """Cost of schedule U (T, 2) from x (4,) at time t under each sample (M, 13, P, 2) -> (M,).
+
+        Pedestrian positions are held: the last measurement until ``measured_at + dto``, prediction k over
+        ``[measured_at + k·dto, measured_at + (k+1)·dto)``, the last one to the end of the horizon."""
+        p = self.params
+        ref = context.reference
+        T = U.shape[0]
+
+        def step(x_, u):
+            return robot_step(x_, u, p.dtc), x_
+
+        x_end, xs = jax.lax.scan(step, x, U)                                        # xs (T, 4): x_0..x_{T-1}
+        times = t + p.dtc * jnp.arange(T + 1, dtype=U.dtype)
+        positions = jnp.concatenate([xs[:, :2], x_end[None, :2]], axis=0)           # (T + 1, 2)
+        refs = jax.vmap(lambda s: reference(s, ref[:2], ref[2], ref[3:5], ref[5]))(times)
+        track = tracking_cost(positions, refs, p)
+        deterministic = (jnp.sum(track[:-1]) + jnp.sum(control_cost(U, p))) * p.dtc + p.terminal_weight * track[-1]
+        k = jnp.clip(jnp.floor((times - context.measured_at) / p.dto + 1e-4).astype(jnp.int32), 0,
+                     samples.shape[1] - 1)                                          # (T + 1,)
+        held = samples[:, k]                                                        # (M, T + 1, P, 2)
+        near = proximity_cost(positions[None], held, context.mask, p)               # (M, T + 1)
+        return deterministic + jnp.sum(near[:, :-1], axis=1) * p.dtc + p.terminal_weight * near[:, -1]
+
+
+def _info(info) -> tuple[dict, dict]:
+    if not isinstance(info, dict) or "pedestrians" not in info or "reference" not in info:
+        raise ValueError("crowd-navigation planners need the env's info dict (keys 'pedestrians' and "
+                         "'reference'): call agent.act(observation, info)")
+    return info["pedestrians"], info["reference"]
