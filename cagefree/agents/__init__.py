@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
+from cagefree.agents.bic import BIC
 from cagefree.agents.greedy import Greedy
 from cagefree.agents.mcts_dpw import MCTSDPW
 from cagefree.agents.nominal import NominalPolicyAgent
@@ -87,11 +88,12 @@ for _name, _factory in {
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
+    "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "random": RandomAgent,
     "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
 }.items():
     register(_name, _factory)
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "NominalPolicyAgent", "REGISTRY", "make", "register", "agent_defaults",
-           "resolve_settings"]
+           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "agent_defaults", "resolve_settings"]
