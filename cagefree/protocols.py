@@ -128,7 +128,7 @@ class SampledCostModel(Protocol):
 class BufferedCellModel(Protocol):
     """What BIC (buffered input cell) plans on: a planar double-integrator robot p̈ = u among other agents
     whose current positions are measured every ``dto`` seconds; ``½eᵀ(position_weight·I)e +
-    ½uᵀ(control_weight·I)u`` tracking cost."""
+    ½uᵀ(control_weight·I)u`` reference-following cost."""
 
     dto: float                      # s, LQ step
     control_limit: float            # max ‖u‖₂
