@@ -20,6 +20,7 @@ from cagefree.agents.mcts_dpw import MCTSDPW
 from cagefree.agents.nominal import NominalPolicyAgent
 from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
+from cagefree.agents.rssac import RSSAC, NominalSearch
 from cagefree.agents.sacbp import SACBP
 from cagefree.agents.sb3 import SB3Agent
 from cagefree.config import load_yaml, merge_config
@@ -89,11 +90,13 @@ for _name, _factory in {
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
+    "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
+    "nominal_search": NominalSearch,  # RSSAC without the perturbation
     "random": RandomAgent,
     "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
 }.items():
     register(_name, _factory)
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "SB3Agent", "SACBP", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

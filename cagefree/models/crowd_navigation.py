@@ -316,34 +316,42 @@ class CrowdNavigationModel:
         return project_control(u, self.params.control_limit)
 
     def sample_world(self, key, context: Context, num_samples: int):
-        """(M, 13, P, 2): the last measurement then 12 predicted positions, per sample."""
+        """(M, 13, 2, P): the last measurement then 12 predicted positions (x row, y row), per sample."""
         samples = self.predictor.sample(key, context.histories, num_samples)        # (P, M, 12, 2)
         now = jnp.broadcast_to(context.histories[:, None, -1:], (samples.shape[0], num_samples, 1, 2))
-        return jnp.transpose(jnp.concatenate([now, samples], axis=2), (1, 2, 0, 3))
+        return jnp.transpose(jnp.concatenate([now, samples], axis=2), (1, 2, 3, 0))
 
     def sample_costs(self, x, t, U, context: Context, samples):
-        """Cost of schedule U (T, 2) from x (4,) at time t under each sample (M, 13, P, 2) -> (M,).
+        """Cost of schedule U (T, 2) from x (4,) at time t under each sample (M, K, 2, P) -> (M,).
 
         Pedestrian positions are held: the last measurement until ``measured_at + dto``, prediction k over
-        ``[measured_at + k·dto, measured_at + (k+1)·dto)``, the last one to the end of the horizon."""
+        ``[measured_at + k·dto, measured_at + (k+1)·dto)``, the last one to the end of the horizon. For
+        speed the robot's positions are laid on a grid aligned with the measurements, (blocks, dto/dtc),
+        so each block meets one set of positions by broadcasting (no gather)."""
         p = self.params
         ref = context.reference
         T = U.shape[0]
-
-        def step(x_, u):
-            return robot_step(x_, u, p.dtc), x_
-
-        x_end, xs = jax.lax.scan(step, x, U)                                        # xs (T, 4): x_0..x_{T-1}
+        x_end, xs = jax.lax.scan(lambda x_, u: (robot_step(x_, u, p.dtc), x_), x, U)  # xs: x_0..x_{T-1}
         times = t + p.dtc * jnp.arange(T + 1, dtype=U.dtype)
         positions = jnp.concatenate([xs[:, :2], x_end[None, :2]], axis=0)           # (T + 1, 2)
-        refs = jax.vmap(lambda s: reference(s, ref[:2], ref[2], ref[3:5], ref[5]))(times)
+        refs = reference(times, ref[:2], ref[2], ref[3:5], ref[5])
         track = tracking_cost(positions, refs, p)
-        deterministic = (jnp.sum(track[:-1]) + jnp.sum(control_cost(U, p))) * p.dtc + p.terminal_weight * track[-1]
-        k = jnp.clip(jnp.floor((times - context.measured_at) / p.dto + 1e-4).astype(jnp.int32), 0,
-                     samples.shape[1] - 1)                                          # (T + 1,)
-        held = samples[:, k]                                                        # (M, T + 1, P, 2)
-        near = proximity_cost(positions[None], held, context.mask, p)               # (M, T + 1)
-        return deterministic + jnp.sum(near[:, :-1], axis=1) * p.dtc + p.terminal_weight * near[:, -1]
+        weights = jnp.concatenate([jnp.full(T, p.dtc, U.dtype), jnp.full(1, p.terminal_weight, U.dtype)])
+        deterministic = jnp.sum(weights * track) + jnp.sum(control_cost(U, p)) * p.dtc
+        per = int(round(p.dto / p.dtc))
+        blocks = -(-(T + per) // per)                                              # covers any offset < per
+        offset = jnp.clip(jnp.round((t - context.measured_at) / p.dtc).astype(jnp.int32), 0, per - 1)
+        pad = blocks * per - (T + 1)
+        grid = jax.lax.dynamic_slice(jnp.concatenate([jnp.zeros((per - 1, 2), U.dtype), positions,
+                                                      jnp.zeros((pad, 2), U.dtype)]), (per - 1 - offset, 0),
+                                     (blocks * per, 2)).reshape(blocks, per, 2)
+        w = jax.lax.dynamic_slice(jnp.concatenate([jnp.zeros(per - 1, U.dtype), weights, jnp.zeros(pad, U.dtype)]),
+                                  (per - 1 - offset,), (blocks * per,)).reshape(blocks, per)
+        held = samples[:, np.minimum(np.arange(blocks), samples.shape[1] - 1)]     # (M, blocks, 2, P)
+        d2 = ((grid[None, :, :, 0, None] - held[:, :, None, 0]) ** 2
+              + (grid[None, :, :, 1, None] - held[:, :, None, 1]) ** 2)             # (M, blocks, per, P)
+        near = p.collision_weight * jnp.sum(context.mask * jnp.exp(-d2 / (2.0 * p.collision_scale)), axis=-1)
+        return deterministic + jnp.sum(w * near, axis=(1, 2))
 
 
 def _info(info) -> tuple[dict, dict]:

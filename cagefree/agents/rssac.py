@@ -1,0 +1,207 @@
+"""RSSAC (thesis Algorithm 4.1): risk-sensitive sequential action control, and nominal search only.
+
+The world is known through M samples (``SampledCostModel.sample_world``), so a control schedule U (T, m)
+on the ``dtc`` grid has costs J_j(U), j = 1..M, and RSSAC minimises their entropic risk
+
+    R_θ(U) = (1/θ) log( (1/M) Σ_j exp(θ J_j(U)) )      (θ > 0; the mean of J_j for θ = 0).
+
+Each replanning step (every env step):
+
+1. **Nominal search**: the previous schedule, and 16 copies with the window [t0 + tcalc, t0 + tcalc + dto)
+   overwritten by a constant ``a·(cos b, sin b)`` (a ∈ ``amplitudes``, b on ``directions`` angles), scored
+   by R_θ; the best is the nominal U_n.
+2. **Risk-weighted adjoint**: ρ̄ = Σ_j w_j ρ_j / Σ_j w_j with w_j ∝ exp(θ J_j); it is the gradient of R_θ,
+   so it is computed by reverse-mode autodiff of R_θ(U_n) (``risk_adjoint``; the test checks it against
+   the per-sample formula and finite differences).
+3. **Perturbation**: SAC's optimal value v*(τ) (``cagefree.agents.sac``), projected onto the control set,
+   and τ minimising the mode insertion gradient over [t0 + tcalc + max ε, t0 + horizon].
+4. **ε search**: v* inserted on the grid points (τ − ε, τ] for each ε in ``epsilons`` (for 0 < ε < dtc the
+   one grid value at τ is replaced by v*·ε/dtc, as in the authors' code); every candidate is re-scored with
+   the same samples and the best is kept only if it lowers R_θ below the nominal's.
+
+The env executes the mean of the schedule over its step; the schedule then shifts by one step with zeros
+appended. With ``perturb=False`` (``NominalSearch``) steps 2-4 are skipped and the first nominal candidate
+is all zeros (the authors' "nominal search only" baseline).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cagefree.agents import sac
+from cagefree.agents.base import BaseAgent
+from cagefree.config import Validated, param
+from cagefree.jax_setup import configure_jax, shared_jit
+from cagefree.protocols import SampledCostModel
+
+EPSILONS = (0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08)
+
+
+@dataclass(frozen=True)
+class RSSACSettings(Validated):
+    horizon: float = param(4.8, gt=0)                  # s
+    num_samples: int = param(30, ge=1)                 # M world samples per replan
+    theta: float = param(0.0, ge=0)                    # risk sensitivity θ (0: risk neutral)
+    tcalc: float = param(0.1, ge=0)                    # s, computation time the nominal window and τ skip
+    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched
+    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0)  # nominal-search controls a·(cos b, sin b)
+    directions: int = param(8, ge=1)                   # b = 0, 360°/directions, ...
+    perturb: bool = True                               # False: nominal search only
+
+    def check(self) -> None:
+        if not self.epsilons:
+            raise ValueError("epsilons must hold at least one duration")
+        if self.tcalc + max(self.epsilons) >= self.horizon:
+            raise ValueError(f"tcalc + max(epsilons) = {self.tcalc + max(self.epsilons)} s must be below the "
+                             f"horizon {self.horizon} s")
+
+
+@dataclass(frozen=True)
+class NominalSearchSettings(RSSACSettings):
+    perturb: bool = False
+
+
+def steps(seconds: float, dtc: float) -> int:
+    """Number of dtc cells in ``seconds``."""
+    return int(round(seconds / dtc))
+
+
+def entropic_risk(costs, theta: float):
+    """(1/θ) log mean exp(θ J) of costs (..., M) -> (...); the mean for θ = 0 (stable for any θ)."""
+    if theta == 0:
+        return jnp.mean(costs, axis=-1)
+    top = jax.lax.stop_gradient(jnp.max(costs, axis=-1, keepdims=True))
+    log_mean = jax.scipy.special.logsumexp(theta * (costs - top), axis=-1) - math.log(costs.shape[-1])
+    return top[..., 0] + log_mean / theta
+
+
+def nominal_candidates(U, settings: RSSACSettings, dtc: float, dto: float):
+    """(C, T, m) nominal candidates: U (zeros for nominal search only), then U with the window
+    [tcalc, tcalc + dto) set to each constant control (the controls are rounded to 5 digits)."""
+    angles = 2 * np.pi * np.arange(settings.directions) / settings.directions
+    consts = np.round([[a * np.cos(b), a * np.sin(b)] for a in settings.amplitudes for b in angles], 5)
+    first = U if settings.perturb else jnp.zeros_like(U)
+    if consts.size == 0:
+        return first[None]
+    idx = jnp.arange(U.shape[0])
+    lo = steps(settings.tcalc, dtc)
+    window = (idx >= lo) & (idx < lo + steps(dto, dtc))
+    overwritten = jnp.where(window[None, :, None], jnp.asarray(consts, U.dtype)[:, None, :], U[None])
+    return jnp.concatenate([first[None], overwritten])
+
+
+def risk_adjoint(risk, U, control_cost_diag, dtc: float):
+    """(R(U), ρ̄ (T, m)): the risk-weighted Hᵀρ just after each grid cell, from the gradient of R.
+
+    With explicit Euler, ∂R/∂u_k = dtc·(C u_k + Hᵀρ̄_{k+1}), so Hᵀρ̄ = ∂R/∂u_k / dtc − C u_k."""
+    value, grad = jax.value_and_grad(risk)(U)
+    return value, grad / dtc - control_cost_diag * U
+
+
+def epsilon_candidates(U, value, tau_index, epsilons: tuple[float, ...], dtc: float):
+    """(E, T, m): U with ``value`` on the grid points (τ − ε, τ] for each ε (ε < dtc: the point at τ
+    replaced by value·ε/dtc; ε = 0: U unchanged)."""
+    idx = jnp.arange(U.shape[0])
+    out = []
+    for eps in epsilons:
+        n = steps(eps, dtc)
+        if eps == 0:
+            out.append(U)
+        elif n < 1:
+            out.append(jnp.where((idx == tau_index)[:, None], value * (eps / dtc), U))
+        else:
+            on = (idx > tau_index - n) & (idx <= tau_index)
+            out.append(jnp.where(on[:, None], value, U))
+    return jnp.stack(out)
+
+
+def rssac_step(model, settings: RSSACSettings, x, t, U, context, samples):
+    """One replan: U (T, m), the world samples -> (new U, diagnostics dict of scalars)."""
+    dtc, c = model.dtc, jnp.asarray(model.control_cost_diag, U.dtype)
+
+    def risk(U_):
+        return entropic_risk(model.sample_costs(x, t, U_, context, samples), settings.theta)
+
+    candidates = nominal_candidates(U, settings, dtc, model.dto)
+    risks = jax.lax.map(risk, candidates)  # sequential: faster than vmap on CPU (cache-sized temporaries)
+    best = jnp.argmin(risks)
+    U_nominal, risk_nominal = candidates[best], risks[best]
+    info = {"nominal_candidate": best, "risk_nominal": risk_nominal}
+    if not settings.perturb:
+        return U_nominal, {**info, "risk": risk_nominal, "epsilon": jnp.zeros(()), "tau": jnp.zeros(())}
+    _, rho_bar = risk_adjoint(risk, U_nominal, c, dtc)
+    v = model.project_control(-rho_bar / c)
+    scores = sac.mode_insertion_gradient(rho_bar, v, U_nominal, c)
+    k = jnp.arange(U.shape[0])
+    window = k >= steps(settings.tcalc + max(settings.epsilons), dtc)
+    tau = jnp.argmin(jnp.where(window, scores, jnp.inf))
+    perturbed = epsilon_candidates(U_nominal, v[tau], tau, settings.epsilons, dtc)
+    eps_risks = jax.lax.map(risk, perturbed)
+    j = jnp.argmin(eps_risks)
+    improved = eps_risks[j] < risk_nominal
+    U_new = jnp.where(improved, perturbed[j], U_nominal)
+    eps = jnp.asarray(settings.epsilons, U.dtype)[j]
+    return U_new, {**info, "risk": jnp.where(improved, eps_risks[j], risk_nominal),
+                   "epsilon": jnp.where(improved, eps, 0.0), "tau": tau * dtc, "score": scores[tau]}
+
+
+class RSSAC(BaseAgent):
+    """RSSAC on an env whose model is a ``SampledCostModel``; ``act(observation, info)`` (the model may need
+    ``info``, e.g. for measured histories). ``last_info``: ``compute_time``, ``risk`` (after),
+    ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau`` (s after now), ``inserted``,
+    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed``."""
+
+    Settings = RSSACSettings
+    Model = SampledCostModel
+    _compiled_attributes = ("_plan",)
+
+    def __init__(self, model, action_space, observation_space, settings: RSSACSettings | None = None):
+        self.settings = s = settings or self.Settings()
+        super().__init__(action_space, observation_space, model)
+        configure_jax()
+        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dt, model.dtc)
+        if self._T < 1 or self._per < 1 or self._T < self._per:
+            raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= env step ({model.dt} s) <= "
+                             f"horizon ({s.horizon} s)")
+        self._rng = np.random.default_rng()
+        self._build()
+        self.reset()
+
+    def _build(self) -> None:
+        self._plan = shared_jit(rssac_step, self.model, self.settings)
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._rng = np.random.default_rng(seed)
+        self._schedule = np.zeros((self._T, self.model.action_dim), np.float32)
+
+    def act(self, observation, info=None) -> np.ndarray:
+        start = time.perf_counter()
+        x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
+        key = jax.random.PRNGKey(self._rng.integers(2**31))
+        samples = self.model.sample_world(key, context, self.settings.num_samples)
+        U, diagnostics = self._plan(x, t, self._schedule, context, samples)
+        U = np.asarray(U)
+        failed = not np.all(np.isfinite(U))
+        if failed:  # keep the previous schedule rather than execute garbage
+            U = self._schedule
+        action = np.asarray(self.model.project_control(U[: self._per].mean(axis=0)), np.float32)
+        self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, U.shape[1]), np.float32)])
+        diag = {key_: float(value) for key_, value in diagnostics.items()}
+        self.last_info = {**diag, "inserted": diag.get("epsilon", 0.0) > 0, "failed": failed,
+                          "nominal_candidate": int(diag["nominal_candidate"]),
+                          "predictions": np.asarray(jax.tree_util.tree_leaves(samples)[0][:5]),
+                          "compute_time": time.perf_counter() - start}
+        return action
+
+
+class NominalSearch(RSSAC):
+    """RSSAC without the perturbation (``perturb=False``): the best of the nominal candidates."""
+
+    Settings = NominalSearchSettings
