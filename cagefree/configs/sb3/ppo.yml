@@ -28,3 +28,17 @@ cagefree/ObjectManipulationBelief-v0:   # about 10 minutes on 2 CPU cores; rewar
   clip_range: 0.2
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[128, 128])"
+cagefree/CrowdNavigation-v0:   # the synthetic crowd (default scene); about 10 minutes on 2 CPU cores
+  n_timesteps: !!float 5e5
+  policy: MlpPolicy
+  normalize: "{'norm_obs': False, 'norm_reward': True}"
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: "dict(net_arch=[128, 128])"
