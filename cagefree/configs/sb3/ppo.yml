@@ -29,7 +29,7 @@ cagefree/ObjectManipulationBelief-v0:   # about 10 minutes on 2 CPU cores; rewar
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[128, 128])"
 cagefree/CrowdNavigation-v0:   # the synthetic crowd (default scene); about 10 minutes on 2 CPU cores
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 1e6
   policy: MlpPolicy
   normalize: "{'norm_obs': False, 'norm_reward': True}"
   n_envs: 8
