@@ -25,7 +25,11 @@ Config schema (``configs/<scenario>.yaml``; the scenario's own keys are examples
         env: {noise: 0.1}                    # added to the top-level env
         columns: []                          # optional: columns added to summary_columns
         runs:
-          - {label: "Planner", agent: planner, settings: {horizon: 10}, env: {}, env_id: <id>}
+          - {label: "Planner", agent: planner, settings: {horizon: 10}, env: {}, env_id: <id>,
+             max_episodes: 20}                # optional: this run stops at 20 episodes (a slow baseline)
+
+``--env KEY=VALUE`` sets an env config key in every run (e.g. ``data_dir=PATH``). An env that replays files
+exposes ``data_fingerprint`` (a hash of their contents), which joins the cache key.
 
 ``--sb3 LABEL=PATH[@ENV_ID]`` adds a trained model to every selected experiment with a run on its env id,
 read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` unless ``@ENV_ID`` is given.
@@ -68,12 +72,14 @@ class Run:
     env: dict[str, Any]         # env config given to gym.make
     env_params: dict[str, Any]  # the env's resolved params
     dt: float                   # seconds per env step
+    max_episodes: int | None = None  # the run's cap on --episodes (a slow baseline)
+    data: str | None = None     # the env's ``data_fingerprint`` (e.g. sha256 of the files it replays)
 
     @property
     def key(self) -> str:
         """Identity of the computation: runs with equal keys are computed once."""
         return canonical_json({"agent": self.agent, "settings": self.settings, "env_id": self.env_id,
-                               "env_params": self.env_params})
+                               "env_params": self.env_params, "max_episodes": self.max_episodes, "data": self.data})
 
 
 def canonical_json(obj: Any) -> str:
@@ -100,10 +106,26 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--set", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="override an agent setting in every run of that agent (VALUE is YAML), "
                              "e.g. rat_ilqr.cem_iterations=2")
+    parser.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                        help="set an env config key in every run (VALUE is YAML), e.g. data_dir=/path/to/eth_ucy")
     parser.add_argument("--no-cache", action="store_true", help="recompute runs found in <out>/cache")
     parser.add_argument("--sb3", action="append", default=[], metavar="LABEL=PATH[@ENV_ID]",
                         help="add a trained SB3 model to the experiments on its env id, e.g. 'SB3 PPO=models/ppo.zip'")
     return parser, parser.parse_args(argv)
+
+
+def parse_env_overrides(items: Iterable[str]) -> dict[str, Any]:
+    """``["data_dir=/data", ...]`` -> ``{"data_dir": "/data"}`` (values are YAML scalars)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not (sep and key):
+            raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--env {item!r}: the value is not YAML ({exc})") from exc
+    return out
 
 
 def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
@@ -143,9 +165,11 @@ def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
     return specs
 
 
-def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, Any]]) -> dict[str, Rows]:
-    """Experiment name -> its runs ``{label, agent, settings, env_id, env}`` (env ids and env configs merged
-    from config, experiment and run); each SB3 spec joins every experiment with a run on its env id."""
+def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, Any]],
+              env_overrides: dict[str, Any] | None = None) -> dict[str, Rows]:
+    """Experiment name -> its runs ``{label, agent, settings, env_id, env, max_episodes}`` (env ids and env
+    configs merged from config, experiment, run and ``env_overrides``); each SB3 spec joins every experiment
+    with a run on its env id."""
     all_exps = cfg.get("experiments") or {}
     names = names or list(all_exps)
     unknown = [n for n in names if n not in all_exps]
@@ -157,15 +181,23 @@ def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, 
         env = {**(cfg.get("env") or {}), **(exp.get("env") or {})}
         runs = [{"label": run["label"], "agent": run["agent"], "settings": dict(run.get("settings") or {}),
                  "env_id": run.get("env_id") or exp.get("env_id") or cfg.get("env_id"),
-                 "env": {**env, **(run.get("env") or {})}} for run in exp["runs"]]
+                 "env": {**env, **(run.get("env") or {}), **(env_overrides or {})},
+                 "max_episodes": _max_episodes(run)} for run in exp["runs"]]
         ids = {run["env_id"] for run in runs}
-        out[name] = runs + [{**spec, "env": dict(env)} for spec in sb3 if spec["env_id"] in ids]
+        out[name] = runs + [{**spec, "env": {**env, **(env_overrides or {})}} for spec in sb3 if spec["env_id"] in ids]
     ids = {run["env_id"] for runs in out.values() for run in runs}
     for spec in sb3:
         if spec["env_id"] not in ids:
             raise ValueError(f"--sb3 {spec['label']!r} was trained on {spec['env_id']}; no selected experiment "
                              f"runs it (they run {sorted(ids)})")
     return out
+
+
+def _max_episodes(run: dict[str, Any]) -> int | None:
+    value = run.get("max_episodes")
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"run {run.get('label')!r}: max_episodes must be a positive integer, got {value!r}")
+    return value
 
 
 def resolve_runs(specs: dict[str, Rows], overrides: dict[str, dict[str, Any]], max_steps: int | None,
@@ -190,7 +222,8 @@ def resolve_runs(specs: dict[str, Rows], overrides: dict[str, dict[str, Any]], m
             given = {**spec["settings"], **overrides.get(spec["agent"], {})}
             settings = agents.resolve_settings(spec["agent"], env, given, agent_configs=agent_configs)
             out[name].append(Run(spec["label"], spec["agent"], settings, spec["env_id"], config,
-                                 dataclasses.asdict(env.unwrapped.params), float(env.unwrapped.dt)))
+                                 dataclasses.asdict(env.unwrapped.params), float(env.unwrapped.dt),
+                                 spec.get("max_episodes"), getattr(env.unwrapped, "data_fingerprint", None)))
     for env in envs.values():
         env.close()
     return out
@@ -240,13 +273,14 @@ def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, see
 
     from cagefree import agents
 
-    seeds = [seed + i for i in range(episodes)]
     for key, run in tqdm(unique.items(), desc="runs", file=sys.stderr):
+        n = min(episodes, run.max_episodes or episodes)
+        seeds = [seed + i for i in range(n)]
         path = cache_dir / f"{cache_key(run, seeds)}.json"
         rows = read_cache(path, seeds) if reuse else None
         if rows is None:
             factory = partial(agents.make, run.agent, **run.settings)
-            rows = evaluation.evaluate(factory, run.env_id, episodes, seed=seed, config=run.env, n_jobs=n_jobs,
+            rows = evaluation.evaluate(factory, run.env_id, n, seed=seed, config=run.env, n_jobs=n_jobs,
                                        progress=run.label)
             write_cache(path, rows)
         results[key] = rows
@@ -315,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     parser, args = parse_args(argv)
     try:
         cfg = load_yaml(args.config)
-        specs = run_specs(cfg, args.experiments.split(",") if args.experiments else None, parse_sb3(args.sb3))
+        specs = run_specs(cfg, args.experiments.split(",") if args.experiments else None, parse_sb3(args.sb3),
+                          parse_env_overrides(args.env))
         exps = resolve_runs(specs, parse_overrides(args.set), args.max_steps, cfg.get("agents"))
     except (ValueError, FileNotFoundError) as exc:
         parser.error(str(exc))

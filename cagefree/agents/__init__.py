@@ -15,6 +15,7 @@ import gymnasium as gym
 
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
 from cagefree.agents.bic import BIC
+from cagefree.agents.exhaustive_search import ExhaustiveSearch
 from cagefree.agents.greedy import Greedy
 from cagefree.agents.mcts_dpw import MCTSDPW
 from cagefree.agents.nominal import NominalPolicyAgent
@@ -92,11 +93,12 @@ for _name, _factory in {
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
     "nominal_search": NominalSearch,  # RSSAC without the perturbation
+    "exhaustive_search": ExhaustiveSearch,  # SampledCostModel envs: every motion-primitive sequence
     "random": RandomAgent,
     "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
 }.items():
     register(_name, _factory)
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

@@ -21,23 +21,24 @@ summary_columns:
   - {key: step_time_median, title: "step time median (s)", format: median}
   - {key: step_time_p95, title: "step time p95 (s)", format: median}
 experiments:
-  fig4_2:     # min distance vs normalised goal distance (mean ± std) per scene
+  fig4_2:     # min distance vs normalised goal distance (mean ± std) per scene; exhaustive search
+              # (~0.5 s per replan, not real time) stops at 30 episodes
     figure: fig4_2
     runs:
       - {label: "RSSAC / ETH", agent: rssac, env: {scene: eth}}
       - {label: "Nominal search / ETH", agent: nominal_search, env: {scene: eth}}
-      - {label: "Exhaustive search / ETH", agent: exhaustive_search, env: {scene: eth}}
+      - {label: "Exhaustive search / ETH", agent: exhaustive_search, env: {scene: eth}, max_episodes: 30}
       - {label: "BIC / ETH", agent: bic, env: {scene: eth}}
       - {label: "RSSAC / HOTEL", agent: rssac, env: {scene: hotel}}
       - {label: "Nominal search / HOTEL", agent: nominal_search, env: {scene: hotel}}
-      - {label: "Exhaustive search / HOTEL", agent: exhaustive_search, env: {scene: hotel}}
+      - {label: "Exhaustive search / HOTEL", agent: exhaustive_search, env: {scene: hotel}, max_episodes: 30}
       - {label: "BIC / HOTEL", agent: bic, env: {scene: hotel}}
       - {label: "RSSAC / UNIV", agent: rssac, env: {scene: univ}}
       - {label: "Nominal search / UNIV", agent: nominal_search, env: {scene: univ}}
       - {label: "BIC / UNIV", agent: bic, env: {scene: univ}}
       - {label: "RSSAC / synthetic", agent: rssac, env: {scene: synthetic}}
       - {label: "Nominal search / synthetic", agent: nominal_search, env: {scene: synthetic}}
-      - {label: "Exhaustive search / synthetic", agent: exhaustive_search, env: {scene: synthetic}}
+      - {label: "Exhaustive search / synthetic", agent: exhaustive_search, env: {scene: synthetic}, max_episodes: 30}
       - {label: "BIC / synthetic", agent: bic, env: {scene: synthetic}}
   fig4_3:     # RSSAC θ = 0 vs θ = 1: the spread of the min distance
     figure: fig4_3

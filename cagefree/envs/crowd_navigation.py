@@ -57,6 +57,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                                  f"a folder holding raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ "
                                  f"layout), or use scene='synthetic'")
             self._replay = cn.load_replay(p.data_dir, p.scene)
+            self.data_fingerprint = cn.replay_fingerprint(p.data_dir, p.scene)  # joins benchmark cache keys
         if p.scene == "synthetic":
             from cagefree.models.crowd_synthetic import SyntheticCrowdParams
 

@@ -17,6 +17,7 @@ Gaussian per-step velocities, Fig 4.5). Functions take ``xp`` = numpy (the env) 
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -40,17 +41,18 @@ class SceneSpec(NamedTuple):
     speed: float                    # m/s, target speed of the reference
     steps: int                      # measurements after the start (episode = steps · dto)
     replan_error: float             # m, the reference is re-planned beyond this tracking error
+    slots: int                      # planners pad the pedestrians to this many (≥ the most present at once)
     file: str = ""                  # data scenes: test file and its Trajectron++ start time index
     data_scene: str = ""
     start_index: int = 0
 
 
 SCENES: dict[str, SceneSpec] = {  # reference_code_facts.md §4.7-4.8; data/eth_ucy/README.md
-    "eth": SceneSpec((5.0, 0.5), (5.0, 8.9), 0.7, 25, 2.0, "biwi_eth.txt", "eth", 905),
-    "hotel": SceneSpec((-1.5, -8.5), (3.5, 0.0), 1.0, 25, 2.0, "biwi_hotel.txt", "hotel", 401),
-    "univ": SceneSpec((13.0, 8.0), (2.5, 2.5), 0.7, 50, 2.0, "students001.txt", "univ", 103),
-    "synthetic": SceneSpec((0.0, -5.0), (0.0, 5.0), 1.0, 25, 2.0),
-    "intersection": SceneSpec((-5.0, 0.0), (5.0, 0.0), 1.0, 25, 5.0),
+    "eth": SceneSpec((5.0, 0.5), (5.0, 8.9), 0.7, 25, 2.0, 16, "biwi_eth.txt", "eth", 905),       # 4-11 present
+    "hotel": SceneSpec((-1.5, -8.5), (3.5, 0.0), 1.0, 25, 2.0, 8, "biwi_hotel.txt", "hotel", 401),  # 4-7
+    "univ": SceneSpec((13.0, 8.0), (2.5, 2.5), 0.7, 50, 2.0, 64, "students001.txt", "univ", 103),  # 36-54
+    "synthetic": SceneSpec((0.0, -5.0), (0.0, 5.0), 1.0, 25, 2.0, 32),                            # 5-21
+    "intersection": SceneSpec((-5.0, 0.0), (5.0, 0.0), 1.0, 25, 5.0, 8),
 }
 DATA_SCENES = ("eth", "hotel", "univ")
 HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the predictors' input
@@ -163,6 +165,21 @@ def control_cost(u, params: CrowdNavigationParams, xp: Any = jnp):
 # Scenes: pedestrian positions on the dto grid
 # ----------------------------------------------------------------------------------------------
 
+def replay_path(data_dir: str | Path, scene: str) -> Path:
+    """The ETH/UCY test file a data scene replays (FileNotFoundError naming the expected layout)."""
+    spec = SCENES[scene]
+    path = scene_dir(data_dir, spec.data_scene, "test") / spec.file
+    if not path.is_file():
+        raise FileNotFoundError(f"scene {scene!r} replays {path}, which does not exist: data_dir must hold the "
+                                f"Trajectron++ layout raw/{spec.data_scene}/test/{spec.file}")
+    return path
+
+
+def replay_fingerprint(data_dir: str | Path, scene: str) -> str:
+    """sha256 of the replayed file's bytes (results depend on its contents, not its path)."""
+    return hashlib.sha256(replay_path(data_dir, scene).read_bytes()).hexdigest()
+
+
 def load_replay(data_dir: str | Path, scene: str) -> tuple[np.ndarray, np.ndarray]:
     """The thesis' window of a data scene: positions (HISTORY − 1 + steps + 1, P, 2), m, rows at times
     (k − HISTORY + 1)·0.4 s (NaN where absent), and the pedestrian ids (P,); P counts the pedestrians present
@@ -171,10 +188,7 @@ def load_replay(data_dir: str | Path, scene: str) -> tuple[np.ndarray, np.ndarra
     Raises FileNotFoundError naming the expected file, ValueError for a malformed one.
     """
     spec = SCENES[scene]
-    path = scene_dir(data_dir, spec.data_scene, "test") / spec.file
-    if not path.is_file():
-        raise FileNotFoundError(f"scene {scene!r} replays {path}, which does not exist: data_dir must hold the "
-                                f"Trajectron++ layout raw/{spec.data_scene}/test/{spec.file}")
+    path = replay_path(data_dir, scene)
     tracks = load_file(path)
     first = spec.start_index - (HISTORY - 1)
     rows = HISTORY + spec.steps
@@ -219,9 +233,10 @@ def measurement_counts(history: np.ndarray) -> np.ndarray:
     return np.isfinite(history[..., 0]).sum(axis=1)
 
 
-def padded_size(n: int) -> int:
-    """Pedestrian count padded to 8, 16, 32, 64, … (bounds the planners' recompilations)."""
-    return max(8, 1 << max(0, int(n) - 1).bit_length())
+def padded_size(n: int, slots: int = 8) -> int:
+    """Pedestrian count padded to ``slots`` or, beyond it, to the next power of two (fixed shapes bound the
+    planners' recompilations)."""
+    return max(slots, 1 << max(0, int(n) - 1).bit_length())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -289,7 +304,7 @@ class CrowdNavigationModel:
         peds, ref = _info(info)
         history = np.asarray(peds["history"], np.float32).reshape(-1, HISTORY, 2)
         n = history.shape[0]
-        size = padded_size(n)
+        size = padded_size(n, self.params.spec.slots)
         histories = np.zeros((size, HISTORY, 2), np.float32)
         mask = np.zeros(size, np.float32)
         if n:
