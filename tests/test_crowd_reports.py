@@ -6,6 +6,8 @@ import dataclasses
 
 import gymnasium as gym
 import numpy as np
+
+from cagefree.models.crowd_navigation import Measurements
 import pytest
 
 from cagefree.models.crowd_navigation import CrowdNavigationParams
@@ -151,8 +153,8 @@ def fake_episode(steps=70, pedestrians=3, slots=8):
         m = k // 4 * 0.4  # measurement time
         now = np.array([[-3.0 + m + i, 1.0 * i] for i in range(pedestrians)])
         history = now[:, None] - 0.4 * np.arange(7, -1, -1)[None, :, None] * np.array([1.0, 0.0])
-        env_infos.append({"pedestrians": {"ids": np.arange(pedestrians, dtype=float), "history": history,
-                                          "num_measured": np.full(pedestrians, 8), "time": m},
+        env_infos.append({"pedestrians": Measurements(np.arange(pedestrians, dtype=float), history,
+                                                      np.full(pedestrians, 8), m),
                           "reference": {"start": np.array([0.0, -3.0]), "start_time": 0.0,
                                         "goal": np.array([0.0, 5.0]), "speed": 1.0},
                           "min_distance": 0.7, "normalized_goal_distance": 0.3})

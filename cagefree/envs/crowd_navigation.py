@@ -14,9 +14,9 @@ Action (2,) float32: acceleration (m/s²); outside ``‖u‖ ≤ 5`` it is scale
 Reward: minus the cost of ``cagefree.models.crowd_navigation`` over the step (plus the terminal cost at the end).
 Episodes are truncated at the scene's horizon (10 s; UNIV 20 s); nothing terminates them.
 
-``info``: ``pedestrians`` = {``ids`` (P,), ``history`` (P, 8, 2) the last 8 measurements, oldest first (the
-first measurement repeated before a pedestrian was seen), ``num_measured`` (P,) how many are real (1-8),
-``time`` of the last measurement, s}; ``reference`` = {``start``,
+``info``: ``pedestrians``, a ``Measurements`` named tuple: ``.ids`` (P,), ``.history`` (P, 8, 2) the last 8
+measurements, oldest first (the first one repeated before a pedestrian was seen), ``.num_measured`` (P,) how
+many are real (1-8), ``.time`` of the last measurement (s); ``reference`` = {``start``,
 ``start_time``, ``goal``, ``speed``} (the line the cost tracks, re-planned from the robot when it is more
 than 2 m off); ``distance`` (min centre distance over this step's 0.02-s sub-steps), ``min_distance`` (so
 far), ``collision`` (distance < 0.4 m), ``intrusion`` (distance < 0.8 m), ``goal_distance``,
@@ -164,14 +164,14 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._measured = np.where(present[:, None], current, 1e6)
         self._present = present.astype(np.float64)
         history = self._positions[row - cn.HISTORY + 1:row + 1, present].transpose(1, 0, 2)
-        self._pedestrians = {"ids": self._ids[present], "history": cn.fill_histories(history),
-                             "num_measured": cn.measurement_counts(history),
-                             "time": self._step // self._per_measurement * self.params.dto}
+        self._pedestrians = cn.Measurements(self._ids[present], cn.fill_histories(history),
+                                            cn.measurement_counts(history),
+                                            self._step // self._per_measurement * self.params.dto)
         previous = self._positions[row - 1, present]
         self._previous = np.where(np.isfinite(previous), previous, current[present])
         if self.params.scene == "intersection" and present.any() and current[0, 1] >= 0.0 \
                 and self._crossed["pedestrian"] == np.inf:
-            self._crossed["pedestrian"] = self._pedestrians["time"]
+            self._crossed["pedestrian"] = self._pedestrians.time
 
     def _distance(self, points) -> float:
         """Min centre distance from points (n, 2) to the present pedestrians' measured positions, m."""
@@ -202,7 +202,7 @@ class CrowdNavigationEnv(CagefreeEnv):
     def _info(self, distance: float) -> dict[str, Any]:
         p = self.params
         goal_distance = float(np.linalg.norm(self._x[:2] - self._goal))
-        peds = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._pedestrians.items()}
+        peds = cn.Measurements(*(v.copy() if isinstance(v, np.ndarray) else v for v in self._pedestrians))
         ref = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._ref.items()}
         info = {"pedestrians": peds, "reference": ref, "distance": distance,
                 "min_distance": self._min_distance, "collision": float(distance < p.collision_distance),
@@ -227,7 +227,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                 for j in range(sample.shape[1]):
                     if np.all(np.abs(sample[:, j]) < 1e5):
                         r.polyline(sample[:, j], (250, 190, 150), 1)
-        for track in self._pedestrians["history"]:
+        for track in self._pedestrians.history:
             r.polyline(track[np.isfinite(track[:, 0])], (200, 70, 40), 1)
         for q in self._measured[self._present > 0]:
             r.disc(q, 0.2, (200, 70, 40))

@@ -243,6 +243,16 @@ def padded_size(n: int, slots: int = 8) -> int:
 # The planners' model
 # ----------------------------------------------------------------------------------------------
 
+class Measurements(NamedTuple):
+    """The env's ``info["pedestrians"]``: the present pedestrians' measured positions (a tuple, not a dict,
+    so that vector envs keep it whole although P varies)."""
+
+    ids: np.ndarray           # (P,) pedestrian ids
+    history: np.ndarray       # (P, HISTORY, 2) last measurements, oldest first, m (first one repeated before)
+    num_measured: np.ndarray  # (P,) how many of the rows are real measurements (1..HISTORY)
+    time: float               # s, time of the last measurement
+
+
 class Context(NamedTuple):
     """What the planners know besides the robot state (jit-able pytree; P padded, see ``padded_size``)."""
 
@@ -302,7 +312,7 @@ class CrowdNavigationModel:
         """Observation (robot state first, time at index 6) and ``info["pedestrians"]``,
         ``info["reference"]`` -> (x (4,), t, Context)."""
         peds, ref = _info(info)
-        history = np.asarray(peds["history"], np.float32).reshape(-1, HISTORY, 2)
+        history = np.asarray(peds.history, np.float32).reshape(-1, HISTORY, 2)
         n = history.shape[0]
         size = padded_size(n, self.params.spec.slots)
         histories = np.zeros((size, HISTORY, 2), np.float32)
@@ -313,14 +323,14 @@ class CrowdNavigationModel:
         histories[n:] = 1e3  # padding far away (masked anyway)
         reference_ = np.concatenate([ref["start"], [ref["start_time"]], ref["goal"], [ref["speed"]]]).astype(np.float32)
         obs = np.asarray(observation, np.float32)
-        return obs[:4], float(obs[6]), Context(histories, mask, np.float32(peds["time"]), reference_)
+        return obs[:4], float(obs[6]), Context(histories, mask, np.float32(peds.time), reference_)
 
     def cell_inputs(self, observation, info):
         """BIC's inputs: position, velocity, the present pedestrians' last measurement (P, 2) and the
         reference at the next 12 measurement steps (12, 2)."""
         peds, ref = _info(info)
         obs = np.asarray(observation, np.float64)
-        history = np.asarray(peds["history"], np.float64).reshape(-1, HISTORY, 2)
+        history = np.asarray(peds.history, np.float64).reshape(-1, HISTORY, 2)
         ts = obs[6] + self.dto * np.arange(1, 13)
         r = np.stack([reference(t, np.asarray(ref["start"]), ref["start_time"], np.asarray(ref["goal"]),
                                 ref["speed"], np) for t in ts])
@@ -369,8 +379,8 @@ class CrowdNavigationModel:
         return deterministic + jnp.sum(w * near, axis=(1, 2))
 
 
-def _info(info) -> tuple[dict, dict]:
-    if not isinstance(info, dict) or "pedestrians" not in info or "reference" not in info:
+def _info(info) -> tuple[Measurements, dict]:
+    if not isinstance(info, dict) or not isinstance(info.get("pedestrians"), Measurements) or "reference" not in info:
         raise ValueError("crowd-navigation planners need the env's info dict (keys 'pedestrians' and "
                          "'reference'): call agent.act(observation, info)")
     return info["pedestrians"], info["reference"]

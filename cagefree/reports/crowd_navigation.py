@@ -204,12 +204,12 @@ def pedestrian_tracks(env_infos: list[dict]) -> dict[float, np.ndarray]:
     """Pedestrian id -> its measured positions (n, 2) over the episode, one per measurement time."""
     tracks: dict[float, dict[float, np.ndarray]] = {}
     for k, info in enumerate(env_infos):
-        peds = info.get("pedestrians") or {}
-        ids = np.asarray(peds.get("ids", []), float).reshape(-1)
+        peds = info.get("pedestrians")
+        ids = np.asarray(peds.ids if peds is not None else [], float).reshape(-1)
         if ids.size == 0:
             continue
-        history = np.asarray(peds["history"], float).reshape(ids.size, -1, 2)
-        when = float(peds.get("time", k))
+        history = np.asarray(peds.history, float).reshape(ids.size, -1, 2)
+        when = float(peds.time)
         for pid, last in zip(ids, history[:, -1]):
             if np.all(np.isfinite(last)):
                 tracks.setdefault(float(pid), {})[when] = last
@@ -260,7 +260,8 @@ def recorded_runs(runs: dict[str, RunResult]):
                     label="measured pedestrians" if i == 0 else None)
         for n, step in enumerate(_snapshot_steps(min(len(agent_infos), len(env_infos) + 1), run.dt)):
             colour = cmap(step * run.dt / t_end)
-            present = len(np.asarray(env_infos[step - 1].get("pedestrians", {}).get("ids", [])))
+            peds = env_infos[step - 1].get("pedestrians")
+                present = 0 if peds is None else len(peds.ids)
             for j, path in enumerate(_predictions(agent_infos[step], present)):
                 ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.6, alpha=0.35,
                         label="sampled predictions" if n == j == 0 else None)
