@@ -261,7 +261,7 @@ def recorded_runs(runs: dict[str, RunResult]):
         for n, step in enumerate(_snapshot_steps(min(len(agent_infos), len(env_infos) + 1), run.dt)):
             colour = cmap(step * run.dt / t_end)
             peds = env_infos[step - 1].get("pedestrians")
-                present = 0 if peds is None else len(peds.ids)
+            present = 0 if peds is None else len(peds.ids)
             for j, path in enumerate(_predictions(agent_infos[step], present)):
                 ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.6, alpha=0.35,
                         label="sampled predictions" if n == j == 0 else None)
