@@ -26,6 +26,7 @@ crossed x = 0).
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -70,6 +71,7 @@ class CrowdNavigationEnv(CagefreeEnv):
         low[7 + 4 * k:], high[7 + 4 * k:] = 0.0, 1.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._substeps = int(round(p.dt / p.dtc))
+        self._substep_times = p.dtc * np.arange(self._substeps)
         self._per_measurement = int(round(p.dto / p.dt))
         start, goal = np.asarray(p.spec.start), np.asarray(p.spec.goal)
         span = np.abs(goal - start).max() / 2 + 4.0
@@ -106,7 +108,7 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._crossed = {"robot": np.inf, "pedestrian": np.inf}
         self._trajectory = [self._x.copy()]
         self._measure()
-        self._min_distance = self._distance(self._x[None, :2])
+        self._min_distance = self._distance(self._x[:2])
         self._predictions = None
         self._begin_episode()
         return self._obs(), self._info(self._min_distance)
@@ -115,31 +117,34 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._check_step()
         u = self._check_action(action)
         p = self.params
-        n = self._substeps
+        n, ref = self._substeps, self._ref
         xs = cn.rollout(self._x, u, n, p.dtc, np)                                   # (n + 1, 4)
-        ts = (self._step * n + np.arange(n)) * p.dtc
-        refs = cn.reference(ts, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
-        cost = p.dtc * float(np.sum(cn.tracking_cost(xs[:-1, :2], refs, p, np)) + n * cn.control_cost(u, p, np)
-                             + np.sum(cn.proximity_cost(xs[:-1, :2], self._measured, self._present, p, np)))
-        self._path_length += float(np.sum(np.linalg.norm(np.diff(xs[:, :2], axis=0), axis=1)))
+        ts = self._step * p.dt + self._substep_times
+        refs = cn.reference(ts, ref["start"], ref["start_time"], self._goal, p.spec.speed, np)
+        d2 = self._squared_distances(xs[:, :2])                                     # (n + 1, P present)
+        cost = p.dtc * float(cn.tracking_cost(xs[:-1, :2], refs, p, np).sum() + n * cn.control_cost(u, p, np)
+                             + cn.proximity_cost(xs[:-1, :2], self._others, 1.0, p, np).sum())
+        steps = xs[1:, :2] - xs[:-1, :2]
+        self._path_length += float(np.sqrt((steps * steps).sum(axis=1)).sum())
         if self._crossed["robot"] == np.inf and xs[0, 0] < 0.0 <= xs[-1, 0]:
             self._crossed["robot"] = (self._step * n + int(np.argmax(xs[1:, 0] >= 0.0)) + 1) * p.dtc
-        distance = self._distance(xs[1:, :2])
+        distance = math.sqrt(d2[1:].min()) if d2.size else math.inf
         self._x = x = xs[-1]
         self._step += 1
         self._trajectory.append(x)
         t = self._step * p.dt
         if self._step % self._per_measurement == 0:
             self._measure()
-            distance = min(distance, self._distance(x[None, :2]))
+            distance = min(distance, self._distance(x[:2]))
         self._min_distance = min(self._min_distance, distance)
         truncated = self._step >= p.episode_steps
+        r = cn.reference(t, ref["start"], ref["start_time"], self._goal, p.spec.speed, np)
         if truncated:
-            r = cn.reference(t, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
             cost += p.terminal_weight * float(cn.tracking_cost(x[:2], r, p, np)
-                                              + cn.proximity_cost(x[:2], self._measured, self._present, p, np))
+                                              + cn.proximity_cost(x[:2], self._others, 1.0, p, np))
             self._end_episode()
-        self._replan_reference(t)
+        if math.dist(x[:2], r) > p.reference_replan_error:  # re-plan the reference from the robot
+            self._ref = {**ref, "start": x[:2].copy(), "start_time": t}
         info = self._info(distance)
         if truncated:
             info["is_success"] = bool(info["goal_distance"] <= p.success_radius and self._min_distance >= p.collision_distance)
@@ -151,49 +156,45 @@ class CrowdNavigationEnv(CagefreeEnv):
         u = np.asarray(action, np.float64)
         if u.shape != (2,):
             raise ValueError(f"action must have shape (2,) (m/s²), got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             raise ValueError(f"action must be finite, got {u.tolist()}")
         return cn.project_control(u, self.params.control_limit, np)
 
     # -- pedestrians ----------------------------------------------------------------------------
     def _measure(self) -> None:
-        """Take the measurement of the current 0.4-s step: held positions, presence, the history."""
+        """Take the measurement of the current 0.4-s step: the present pedestrians' held positions
+        (``_others``), their previous ones and histories."""
         row = cn.HISTORY - 1 + self._step // self._per_measurement
         current = self._positions[row]
         present = np.isfinite(current[:, 0])
-        self._measured = np.where(present[:, None], current, 1e6)
-        self._present = present.astype(np.float64)
+        self._others = current[present]
         history = self._positions[row - cn.HISTORY + 1:row + 1, present].transpose(1, 0, 2)
         self._pedestrians = cn.Measurements(self._ids[present], cn.fill_histories(history),
                                             cn.measurement_counts(history),
                                             self._step // self._per_measurement * self.params.dto)
-        previous = self._positions[row - 1, present]
-        self._previous = np.where(np.isfinite(previous), previous, current[present])
+        self._previous = self._pedestrians.history[:, -2] if cn.HISTORY > 1 else self._others
         if self.params.scene == "intersection" and present.any() and current[0, 1] >= 0.0 \
                 and self._crossed["pedestrian"] == np.inf:
             self._crossed["pedestrian"] = self._pedestrians.time
 
-    def _distance(self, points) -> float:
-        """Min centre distance from points (n, 2) to the present pedestrians' measured positions, m."""
-        if not self._present.any():
-            return np.inf
-        d2 = np.sum((points[:, None, :] - self._measured[None, self._present > 0]) ** 2, axis=-1)
-        return float(np.sqrt(d2.min()))
+    def _squared_distances(self, points) -> np.ndarray:
+        """(n, P) squared distances from points (n, 2) to the present pedestrians, m²."""
+        diff = points[:, None, :] - self._others[None]
+        return (diff * diff).sum(axis=-1)
 
-    def _replan_reference(self, t: float) -> None:
-        p = self.params
-        r = cn.reference(t, self._ref["start"], self._ref["start_time"], self._goal, p.spec.speed, np)
-        if np.linalg.norm(self._x[:2] - r) > p.reference_replan_error:
-            self._ref = {**self._ref, "start": self._x[:2].copy(), "start_time": t}
+    def _distance(self, point) -> float:
+        """Min centre distance from a point (2,) to the present pedestrians' measured positions, m."""
+        d2 = self._squared_distances(point[None])
+        return math.sqrt(d2.min()) if d2.size else math.inf
 
     # -- observation and info ---------------------------------------------------------------------
     def _obs(self) -> np.ndarray:
         k = self.params.num_observed
         obs = np.zeros(7 + 5 * k, np.float32)
         obs[:4], obs[4:6], obs[6] = self._x, self._goal, self._step * self.params.dt
-        last = self._measured[self._present > 0] - self._x[:2]
+        last = self._others - self._x[:2]
         if len(last):
-            order = np.argsort(np.sum(last * last, axis=1), kind="stable")[:k]
+            order = np.argsort((last * last).sum(axis=1), kind="stable")[:k]
             near = np.concatenate([last[order], self._previous[order] - self._x[:2]], axis=1)
             obs[7:7 + 4 * len(order)] = near.reshape(-1)
             obs[7 + 4 * k:7 + 4 * k + len(order)] = 1.0
@@ -201,7 +202,7 @@ class CrowdNavigationEnv(CagefreeEnv):
 
     def _info(self, distance: float) -> dict[str, Any]:
         p = self.params
-        goal_distance = float(np.linalg.norm(self._x[:2] - self._goal))
+        goal_distance = math.dist(self._x[:2], self._goal)
         peds = cn.Measurements(*(v.copy() if isinstance(v, np.ndarray) else v for v in self._pedestrians))
         ref = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._ref.items()}
         info = {"pedestrians": peds, "reference": ref, "distance": distance,
@@ -229,7 +230,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                         r.polyline(sample[:, j], (250, 190, 150), 1)
         for track in self._pedestrians.history:
             r.polyline(track[np.isfinite(track[:, 0])], (200, 70, 40), 1)
-        for q in self._measured[self._present > 0]:
+        for q in self._others:
             r.disc(q, 0.2, (200, 70, 40))
         r.polyline(np.asarray(self._trajectory)[:, :2], (40, 90, 200), 2)
         r.disc(self._x[:2], 0.2, (40, 90, 200))

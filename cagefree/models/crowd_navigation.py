@@ -120,7 +120,7 @@ class CrowdNavigationParams(Validated):
 
 def project_control(u, limit: float, xp: Any = jnp):
     """Scale controls (..., 2) onto the disc ‖u‖ ≤ limit (directions kept)."""
-    norm = xp.sqrt(xp.sum(u * u, axis=-1, keepdims=True))
+    norm = xp.sqrt((u * u).sum(axis=-1, keepdims=True))
     return u * xp.minimum(1.0, limit / xp.maximum(norm, 1e-12))
 
 
@@ -141,24 +141,26 @@ def reference(t, start, start_time, goal, speed, xp: Any = jnp):
     """r(t) (..., 2) for times t (...): from ``start`` at ``start_time`` straight to ``goal`` at ``speed``,
     then held."""
     d = goal - start
-    length = xp.sqrt(xp.sum(d * d))
-    s = xp.clip((t - start_time) * speed, 0.0, length)
+    length = xp.sqrt((d * d).sum())
+    s = xp.minimum(xp.maximum((t - start_time) * speed, 0.0), length)
     return start + d * (s / xp.maximum(length, 1e-9))[..., None]
 
 
 def proximity_cost(p, others, mask, params: CrowdNavigationParams, xp: Any = jnp):
     """Σ_i mask_i α exp(−‖p − p_i‖²/(2λ)): p (..., 2), others (..., P, 2), mask (..., P) -> (...)."""
-    d2 = xp.sum((p[..., None, :] - others) ** 2, axis=-1)
-    return params.collision_weight * xp.sum(mask * xp.exp(-d2 / (2.0 * params.collision_scale)), axis=-1)
+    diff = p[..., None, :] - others
+    d2 = (diff * diff).sum(axis=-1)
+    return params.collision_weight * (mask * xp.exp(-d2 / (2.0 * params.collision_scale))).sum(axis=-1)
 
 
 def tracking_cost(p, r, params: CrowdNavigationParams, xp: Any = jnp):
     """½ eᵀ(position_weight·I)e, e = p − r."""
-    return 0.5 * params.position_weight * xp.sum((p - r) ** 2, axis=-1)
+    e = p - r
+    return 0.5 * params.position_weight * (e * e).sum(axis=-1)
 
 
 def control_cost(u, params: CrowdNavigationParams, xp: Any = jnp):
-    return 0.5 * params.control_weight * xp.sum(u * u, axis=-1)
+    return 0.5 * params.control_weight * (u * u).sum(axis=-1)
 
 
 # ----------------------------------------------------------------------------------------------
