@@ -326,3 +326,17 @@ def test_rssac_on_the_synthetic_crowd_is_safer_than_driving_blind():
         dists = [smoke_episode(agent, env, seed)[0]["min_distance"] for seed in range(3)]
         results[name] = np.mean(dists)
     assert results["rssac"] > results["blind"]
+
+
+def test_rendering_with_the_planners_predictions():
+    env = gym.make(NAV, render_mode="rgb_array")
+    agent = agents.make("rssac", env, horizon=1.2, num_samples=3)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    env.step(agent.act(obs, info))
+    plain = env.render()
+    env.unwrapped.show_predictions(agent.last_info["predictions"])
+    drawn = env.render()
+    assert drawn.shape == plain.shape and (drawn != plain).any()
+    with pytest.raises(ValueError, match="shape"):
+        env.unwrapped.show_predictions(np.zeros((3, 2)))

@@ -216,18 +216,23 @@ class CrowdNavigationEnv(CagefreeEnv):
 
     # -- rendering -------------------------------------------------------------------------------
     def show_predictions(self, samples) -> None:
-        """Draw sampled futures on the next frames: (M, H, P, 2) positions (e.g. an RSSAC agent's
-        ``last_info["predictions"]``), or None to stop."""
-        self._predictions = None if samples is None else np.asarray(samples)
+        """Draw sampled futures on the next frames: (M, K, 2, P) positions (x row, y row) as
+        ``model.sample_world`` makes them and RSSAC's ``last_info["predictions"]`` holds, or None to stop."""
+        if samples is not None:
+            samples = np.asarray(samples, np.float64)
+            if samples.ndim != 4 or samples.shape[2] != 2:
+                raise ValueError(f"predictions must have shape (M, K, 2, P), got {samples.shape}")
+        self._predictions = samples
 
     def _draw(self, r, belief) -> None:
         r.line(self._ref["start"], self._goal, (170, 170, 170), 1)
         r.disc(self._goal, 0.15, (40, 160, 60))
         if self._predictions is not None:
             for sample in self._predictions:
-                for j in range(sample.shape[1]):
-                    if np.all(np.abs(sample[:, j]) < 1e5):
-                        r.polyline(sample[:, j], (250, 190, 150), 1)
+                for j in range(sample.shape[2]):
+                    path = sample[:, :, j]
+                    if np.all(np.abs(path) < 1e2):  # padding slots sit far away
+                        r.polyline(path, (250, 190, 150), 1)
         for track in self._pedestrians.history:
             r.polyline(track[np.isfinite(track[:, 0])], (200, 70, 40), 1)
         for q in self._others:
