@@ -1,6 +1,11 @@
 """Planner latency and env throughput: median and p95 wall time of ``act`` after warm-up, compile time apart.
 
-    python scripts/bench_latency.py [--steps 200] [--out results/latency.md]
+    python scripts/bench_latency.py [--steps 200] [--out results/latency.md] [--sections crowd ...]
+
+``--sections`` picks the tables (default: all): ``planners``, ``sacbp``, ``envs`` (the earlier scenarios),
+``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three). The crowd
+ETH/HOTEL/UNIV rows replay the ETH/UCY files under ``--data-dir`` (relative paths from the repo root) and are
+skipped with a note where those files are missing.
 
 Each planner acts along an episode of the env (replanning every step, as in the benchmark) so the timings
 include warm starts of realistic difficulty. XLA runs single-threaded unless XLA_FLAGS is set already:
@@ -38,9 +43,27 @@ ENV_TARGETS = {"cagefree/PedestrianCrossing-v0": 20_000, "cagefree/RangeOnlyTrac
                "cagefree/ObjectManipulationBelief-v0": None}  # None: reported, no target
 SACBP_TARGET_COUNTS = (5, 10, 20, 40, 80)
 
+ROOT = Path(__file__).resolve().parents[1]
+CROWD_ID, INTERSECTION_ID = "cagefree/CrowdNavigation-v0", "cagefree/CrowdIntersection-v0"
+DEFAULT_DATA_DIR = "../shared/data/eth_ucy"  # relative to the repo root (as in configs/crowd_navigation.yaml)
+# (scene, planner, overrides, target s per replan or None, time only the replanning calls)
+CROWD_PLANNERS = [("univ", "rssac", {"num_samples": 30}, 0.05, False),   # UNIV: the busiest scene (36-54 present)
+                  ("univ", "nominal_search", {}, None, False),
+                  ("univ", "bic", {}, None, False),
+                  ("eth", "exhaustive_search", {}, None, True)]         # replans every dto = 0.4 s
+# (env id, scene, target steps/s or None); zero actions, resets inside the timing
+CROWD_ENV_TARGETS = [(CROWD_ID, "eth", 5_000), (CROWD_ID, "hotel", 5_000), (CROWD_ID, "univ", 5_000),
+                     (CROWD_ID, "synthetic", None), (INTERSECTION_ID, "intersection", None)]
+SCALING_PEDESTRIANS = (8, 16, 32, 64)
+SCALING_SAMPLES = (10, 30, 100)
+SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs")
+CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
+
 
 def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: int = 0,
-                    env_config: dict | None = None) -> dict:
+                    env_config: dict | None = None, replans_only: bool = False) -> dict:
+    """``replans_only``: time only the calls with ``agent.last_info["replanned"]`` (planners that replan less
+    often than every env step); ``steps`` of those are timed."""
     env = gym.make(env_id, config=env_config) if env_config else gym.make(env_id)
     agent = agents.make(name, env, **overrides)
     obs, info = env.reset(seed=seed)
@@ -48,26 +71,34 @@ def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: i
     start = time.perf_counter()
     agent.act(obs, info)
     compile_time = time.perf_counter() - start
+    if replans_only:  # start the replanning cycle again, on the env's first step
+        agent.reset(seed=seed)
     times, episode = [], 0
     while len(times) < steps:
         start = time.perf_counter()
         action = agent.act(obs, info)
-        times.append(time.perf_counter() - start)
+        elapsed = time.perf_counter() - start
+        if not replans_only or agent.last_info.get("replanned"):
+            times.append(elapsed)
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             episode += 1
             obs, info = env.reset(seed=seed + episode)
             agent.reset(seed=seed + episode)
-    return {"compile": compile_time, "median": float(np.median(times)), "p95": float(np.percentile(times, 95))}
+    return {"compile": compile_time, "median": float(np.median(times)), "p95": float(np.percentile(times, 95)),
+            "dt": getattr(env.unwrapped, "dt", None)}
 
 
-def env_throughput(env_id: str, steps: int = 20_000) -> float:
-    env = gym.make(env_id, disable_env_checker=True)
+def env_throughput(env_id: str, steps: int = 20_000, config: dict | None = None, zero_actions: bool = False) -> float:
+    env = gym.make(env_id, disable_env_checker=True, **({"config": config} if config else {}))
     env = env.unwrapped if env_id not in cagefree.BELIEF_IDS else env  # raw envs without the order wrapper
     steps = steps if env_id not in cagefree.BELIEF_IDS else steps // 10
     env.reset(seed=0)
     env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(1000)]
+    if zero_actions:
+        actions = [np.zeros(env.action_space.shape, env.action_space.dtype)] * 1000
+    else:
+        actions = [env.action_space.sample() for _ in range(1000)]
     start = time.perf_counter()
     for i in range(steps):
         _, _, term, trunc, _ = env.step(actions[i % 1000])
@@ -76,33 +107,176 @@ def env_throughput(env_id: str, steps: int = 20_000) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def resolve_data_dir(data_dir: str) -> Path:
+    path = Path(data_dir).expanduser()
+    return path if path.is_absolute() else (ROOT / path).resolve()
+
+
+def missing_scene(data_dir: Path, scene: str) -> str | None:
+    """None if ``scene`` (synthetic, intersection or a data scene with its file under ``data_dir``) can run,
+    else a note saying why it is skipped."""
+    from cagefree.models import crowd_navigation as cn
+
+    if scene not in cn.DATA_SCENES:
+        return None
+    try:
+        cn.replay_path(data_dir, scene)
+    except FileNotFoundError as err:
+        return f"skipped {scene.upper()}: {err}"
+    return None
+
+
+def ring_measurements(center: np.ndarray, count: int, time_: float, radius: float = 3.0, speed: float = 1.0,
+                      dto: float = 0.4):
+    """``count`` pedestrians evenly on a ring of ``radius`` m around ``center``, each walking past it
+    tangentially at ``speed`` m/s (alternately clockwise and anticlockwise): a full ``Measurements`` history
+    (positions ``dto`` s apart, oldest first, the last one on the ring at ``time_``)."""
+    from cagefree.models import crowd_navigation as cn
+
+    angles = 2 * np.pi * np.arange(count) / count
+    now = center[None, :] + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)         # (P, 2)
+    sign = np.where(np.arange(count) % 2 == 0, 1.0, -1.0)[:, None]
+    velocity = speed * sign * np.stack([-np.sin(angles), np.cos(angles)], axis=1)               # (P, 2)
+    ago = dto * np.arange(cn.HISTORY - 1, -1, -1)                                               # oldest first
+    history = now[:, None, :] - ago[None, :, None] * velocity[:, None, :]                       # (P, H, 2)
+    return cn.Measurements(np.arange(count, dtype=np.float64), history,
+                           np.full(count, cn.HISTORY, dtype=np.int64), float(time_))
+
+
+def rssac_scaling(pedestrians: int, samples: int, calls: int, seed: int = 0) -> dict:
+    """RSSAC's time per replan with exactly ``pedestrians`` on a ring around the robot and ``samples`` world
+    samples: one warm-up call (compile) then ``calls`` timed ones on the same state (fresh samples each).
+
+    The intersection env is used because its slot count is 8, so P = 8, 16, 32, 64 are padded to themselves
+    (synthetic pads to at least 32). Its model predicts with a Gaussian velocity model instead of constant
+    velocity: a random walk of the same shapes, so the cost per replan is the same."""
+    env = gym.make(INTERSECTION_ID)
+    model = env.unwrapped.model
+    agent = agents.make("rssac", env, num_samples=samples)
+    obs, info = env.reset(seed=seed)
+    agent.reset(seed=seed)
+    info = {**info, "pedestrians": ring_measurements(np.asarray(obs[:2], np.float64), pedestrians,
+                                                     info["pedestrians"].time, dto=model.dto)}
+    _, _, ctx = model.plan_inputs(obs, info)
+    start = time.perf_counter()
+    agent.act(obs, info)
+    compile_time = time.perf_counter() - start
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        agent.act(obs, info)
+        times.append(time.perf_counter() - start)
+    return {"padded": len(ctx.mask), "compile": compile_time, "median": float(np.median(times)),
+            "p95": float(np.percentile(times, 95))}
+
+
+def crowd_planner_rows(data_dir: Path, steps: int, replans: int) -> list[str]:
+    lines = ["", "Crowd navigation, time per replan (exhaustive search: its replanning calls only, every 0.4 s):",
+             "", "| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
+    notes = []
+    for scene, name, overrides, target, replans_only in CROWD_PLANNERS:
+        note = missing_scene(data_dir, scene)
+        if note:
+            notes.append(f"{name}: {note}")
+            print(notes[-1], flush=True)
+            continue
+        r = planner_latency(CROWD_ID, name, overrides, replans if replans_only else steps,
+                            env_config={"scene": scene, "data_dir": str(data_dir)}, replans_only=replans_only)
+        label = name + ("".join(f" {k}={v}" for k, v in overrides.items()))
+        if target is not None:
+            goal = f"≤ {target}"
+        elif r["dt"] is not None and r["median"] > r["dt"]:
+            goal = f"— (not real time: median > env step {r['dt']} s)"
+        else:
+            goal = "—"
+        lines.append(f"| {CROWD_ID} {scene.upper()} | {label} | {r['compile']:.2f} | {r['median']:.4f} | "
+                     f"{r['p95']:.4f} | {goal} |")
+        print(lines[-1], flush=True)
+    return lines + ([""] + notes if notes else [])
+
+
+def crowd_scaling_rows(calls: int) -> list[str]:
+    lines = ["", f"RSSAC time per replan against the number of pedestrians P and samples M ({calls} timed calls "
+             "after one warm-up; CrowdIntersection-v0 model, 8 slots, so P is padded to itself; pedestrians on a "
+             "3-m ring around the robot, walking past it):", "",
+             "| P | padded P | M | median (s) | p95 (s) | compile (s) |", "|---|---|---|---|---|---|"]
+    for m in SCALING_SAMPLES:
+        for count in SCALING_PEDESTRIANS:
+            r = rssac_scaling(count, m, calls)
+            lines.append(f"| {count} | {r['padded']} | {m} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
+def crowd_env_rows(data_dir: Path, steps: int) -> list[str]:
+    lines = ["", "Crowd envs, zero actions, resets inside the timing:", "",
+             "| env | steps/s | target |", "|---|---|---|"]
+    notes = []
+    for env_id, scene, target in CROWD_ENV_TARGETS:
+        note = missing_scene(data_dir, scene)
+        if note:
+            notes.append(f"{env_id}: {note}")
+            print(notes[-1], flush=True)
+            continue
+        config = {"scene": scene, "data_dir": str(data_dir)} if env_id == CROWD_ID else None
+        rate = env_throughput(env_id, steps, config=config, zero_actions=True)
+        lines.append(f"| {env_id} {scene.upper()} | {rate:,.0f} | {'—' if target is None else f'≥ {target:,}'} |")
+        print(lines[-1], flush=True)
+    return lines + ([""] + notes if notes else [])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=200, help="timed act calls per planner")
     parser.add_argument("--out", default=None, help="also write the Markdown table here")
+    parser.add_argument("--sections", nargs="+", default=["all"], choices=("all", "crowd") + SECTIONS,
+                        metavar="SECTION", help="tables to run: all (default), crowd (the three crowd-* ones) or "
+                        f"any of {', '.join(SECTIONS)}")
+    parser.add_argument("--env-steps", type=int, default=20_000, help="env steps per throughput row")
+    parser.add_argument("--data-dir", default=DEFAULT_DATA_DIR,
+                        help="ETH/UCY folder (Trajectron++ raw/ layout) for the crowd ETH/HOTEL/UNIV rows; a "
+                        "relative path is taken from the repo root")
+    parser.add_argument("--crowd-steps", type=int, default=100, help="timed act calls per crowd planner")
+    parser.add_argument("--crowd-replans", type=int, default=20,
+                        help="timed replanning calls of exhaustive search (every 4th env step)")
+    parser.add_argument("--scaling-calls", type=int, default=20, help="timed RSSAC calls per (P, M) of the scaling table")
     args = parser.parse_args()
+    sections = set()
+    for name in args.sections:
+        sections |= set(SECTIONS if name == "all" else CROWD_SECTIONS if name == "crowd" else (name,))
+    data_dir = resolve_data_dir(args.data_dir)
     import jax
 
     lines = [f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-             f"jax {jax.__version__}, XLA_FLAGS=`{os.environ.get('XLA_FLAGS', '')}`\n",
-             "| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
-    for env_id, planners in PLANNERS.items():
+             f"jax {jax.__version__}, XLA_FLAGS=`{os.environ.get('XLA_FLAGS', '')}`\n"]
+    if "planners" in sections:
+        lines += ["| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
+    for env_id, planners in (PLANNERS.items() if "planners" in sections else ()):
         for name, overrides, target in planners:
             r = planner_latency(env_id, name, overrides, args.steps)
             label = name + ("".join(f" {k}={v}" for k, v in overrides.items()))
             lines.append(f"| {env_id} | {label} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | ≤ {target} |")
             print(lines[-1], flush=True)
-    lines += ["", "SACBP time per update against the number of targets (N = 10 samples):", "",
-              "| targets | median (s) | p95 (s) | compile (s) |", "|---|---|---|---|"]
-    for k in SACBP_TARGET_COUNTS:
+    if "sacbp" in sections:
+        lines += ["", "SACBP time per update against the number of targets (N = 10 samples):", "",
+                  "| targets | median (s) | p95 (s) | compile (s) |", "|---|---|---|---|"]
+    for k in (SACBP_TARGET_COUNTS if "sacbp" in sections else ()):
         corners = [[0.0, 0.0], [20.0, 20.0]] if k >= 2 else [[0.0, 0.0]]
         r = planner_latency("cagefree/RangeOnlyTrackingBelief-v0", "sacbp", {}, max(20, args.steps // 4),
                             env_config={"num_targets": k, "group_corners": corners})
         lines.append(f"| {k} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
         print(lines[-1], flush=True)
-    lines += ["", "| env | steps/s | target |", "|---|---|---|"]
-    for env_id, target in ENV_TARGETS.items():
-        lines.append(f"| {env_id} | {env_throughput(env_id):,.0f} | {'—' if target is None else f'≥ {target:,}'} |")
+    if "envs" in sections:
+        lines += ["", "| env | steps/s | target |", "|---|---|---|"]
+    for env_id, target in (ENV_TARGETS.items() if "envs" in sections else ()):
+        lines.append(f"| {env_id} | {env_throughput(env_id, args.env_steps):,.0f} | "
+                     f"{'—' if target is None else f'≥ {target:,}'} |")
+    if "crowd-planners" in sections:
+        lines += crowd_planner_rows(data_dir, args.crowd_steps, args.crowd_replans)
+    if "crowd-scaling" in sections:
+        lines += crowd_scaling_rows(args.scaling_calls)
+    if "crowd-envs" in sections:
+        lines += crowd_env_rows(data_dir, args.env_steps)
     text = "\n".join(lines)
     print(text)
     if args.out:
