@@ -18,6 +18,7 @@ from cagefree.predictors import ConstantVelocityPredictor, ade_fde, load_scene, 
 
 TRAJECTRON = {"eth": (0.39, 0.83), "hotel": (0.12, 0.21), "univ": (0.20, 0.44), "zara1": (0.15, 0.33),
               "zara2": (0.11, 0.25)}  # Salzmann et al. ECCV 2020, best-of-20 ADE/FDE (m)
+SOCIAL_GAN = {"eth": (0.81, 1.52), "hotel": (0.72, 1.61), "univ": (0.60, 1.26)}  # Gupta et al. CVPR 2018, best-of-20
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
 
 
@@ -37,13 +38,14 @@ def main() -> None:
         vals = [float(v) for v in (*best, *mean)]
         sums = [s + v for s, v in zip(sums, vals)]
         ta, tf = TRAJECTRON[scene]
+        sgan = "{:.2f} / {:.2f}".format(*SOCIAL_GAN[scene]) if scene in SOCIAL_GAN else ""
         rows.append(f"| {scene.upper()} | {len(hist)} | {vals[0]:.2f} / {vals[1]:.2f} | {vals[2]:.2f} / {vals[3]:.2f} "
-                    f"| {ta:.2f} / {tf:.2f} |")
+                    f"| {ta:.2f} / {tf:.2f} | {sgan} |")
     n = len(TRAJECTRON)
     print(f"| scene | windows | CV best-of-{args.samples} ADE / FDE (m) | CV mean (M = 1) ADE / FDE (m) "
-          "| Trajectron++ best-of-20 ADE / FDE (m) |\n|---|---|---|---|---|")
+          "| Trajectron++ best-of-20 ADE / FDE (m) | Social GAN best-of-20 |\n|---|---|---|---|---|---|")
     print("\n".join(rows))
-    print(f"| average | | {sums[0] / n:.2f} / {sums[1] / n:.2f} | {sums[2] / n:.2f} / {sums[3] / n:.2f} | 0.19 / 0.41 |")
+    print(f"| average | | {sums[0] / n:.2f} / {sums[1] / n:.2f} | {sums[2] / n:.2f} / {sums[3] / n:.2f} | 0.19 / 0.41 | |")
     print(f"\nCV noise = {cv.noise} m/s per step, fit_steps = {cv.fit_steps}, seed = {args.seed}, "
           f"{time.perf_counter() - t0:.1f} s on {jax.devices()[0].platform}")
 
