@@ -231,3 +231,40 @@ def test_ctrl_c_writes_partial_results_and_keeps_finished_runs_cached(tmp_path, 
     monkeypatch.setattr(evaluation, "evaluate", stand_in)
     assert bench(config, tmp_path) == 0
     assert [c[0] for c in calls] == ["iLQG", "Random", "Random raw", "Random belief"]
+
+
+def test_max_episodes_env_overrides_and_data_fingerprint(tmp_path, calls, monkeypatch):
+    config = json.loads(json.dumps(CONFIG))
+    config["experiments"]["a"]["runs"][1]["max_episodes"] = 1
+    path = write_config(tmp_path, config)
+    assert main(["--config", path, "--episodes", "2", "--out", str(tmp_path / "o"), "--experiments", "a"]) == 0
+    rows = read_csv(tmp_path / "o" / "episodes.csv")
+    assert [r["label"] for r in rows].count("Random") == 1 and [r["label"] for r in rows].count("iLQG") == 2
+    from cagefree.envs.target_tracking import RangeOnlyTrackingEnv
+
+    monkeypatch.setattr(RangeOnlyTrackingEnv, "data_fingerprint", "a" * 64, raising=False)
+    assert main(["--config", path, "--episodes", "2", "--out", str(tmp_path / "o"), "--experiments", "a"]) == 0
+    assert len(calls) == 4  # the fingerprint is part of the cache key: both runs recomputed
+    config["experiments"]["a"]["runs"][1]["max_episodes"] = 0
+    with pytest.raises(SystemExit):
+        main(["--config", write_config(tmp_path, config), "--out", str(tmp_path / "p")])
+    with pytest.raises(SystemExit):
+        main(["--config", path, "--env", "novalue", "--out", str(tmp_path / "p")])
+
+
+def test_env_overrides_reach_every_run(tmp_path, calls):
+    assert bench(write_config(tmp_path), tmp_path, "--env", "num_targets=3", "--experiments", "b") == 0
+    assert all(config["num_targets"] == 3 for _, _, config in calls)
+
+
+def test_benchmark_crowd_navigation_config(tmp_path):
+    data = ROOT.parent / "shared" / "data" / "eth_ucy"
+    extra = [] if data.is_dir() else ["--experiments", "fig4_6"]
+    assert main(["--config", "crowd_navigation", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path),
+                 "--env", f"data_dir={data}", "--set", "rssac.num_samples=2", "--set", "rssac.horizon=0.8",
+                 "--set", "nominal_search.num_samples=2", "--set", "nominal_search.horizon=0.8",
+                 "--set", "exhaustive_search.depth=1", "--set", "exhaustive_search.num_samples=2", *extra]) == 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "yielded" in summary and (tmp_path / "fig4_6.png").exists()
+    if data.is_dir():
+        assert "BIC / UNIV" in summary and (tmp_path / "fig4_2.png").exists() and (tmp_path / "fig4_4.png").exists()
