@@ -259,11 +259,14 @@ def test_env_overrides_reach_every_run(tmp_path, calls):
 
 def test_benchmark_crowd_navigation_config(tmp_path):
     data = ROOT.parent / "shared" / "data" / "eth_ucy"
-    extra = [] if data.is_dir() else ["--experiments", "fig4_6"]
+    fast = ["--set", "rssac.num_samples=2", "--set", "rssac.horizon=0.8"]
+    if data.is_dir():
+        fast += ["--set", "nominal_search.num_samples=2", "--set", "nominal_search.horizon=0.8",
+                 "--set", "exhaustive_search.depth=1", "--set", "exhaustive_search.num_samples=2"]
+    else:  # without the ETH/UCY files only the intersection experiment can run
+        fast += ["--experiments", "fig4_6"]
     assert main(["--config", "crowd_navigation", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path),
-                 "--env", f"data_dir={data}", "--set", "rssac.num_samples=2", "--set", "rssac.horizon=0.8",
-                 "--set", "nominal_search.num_samples=2", "--set", "nominal_search.horizon=0.8",
-                 "--set", "exhaustive_search.depth=1", "--set", "exhaustive_search.num_samples=2", *extra]) == 0
+                 "--env", f"data_dir={data}", *fast]) == 0
     summary = (tmp_path / "summary.md").read_text()
     assert "yielded" in summary and (tmp_path / "fig4_6.png").exists()
     if data.is_dir():
