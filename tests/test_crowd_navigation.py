@@ -62,6 +62,8 @@ def test_missing_or_malformed_data_is_a_clear_error(tmp_path):
         _env(scene="mars")
     with pytest.raises(ValueError, match="intersection"):
         _env(CROSS, scene="synthetic")
+    with pytest.raises(ValueError, match="max_steps=101"):
+        _env(max_steps=101)
 
 
 def test_goal_is_randomised_from_the_reset_seed_and_fixed_in_the_intersection():

@@ -34,6 +34,7 @@ from gymnasium import spaces
 
 from cagefree.envs._base import CagefreeEnv
 from cagefree.models import crowd_navigation as cn
+from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd
 
 
 class CrowdNavigationEnv(CagefreeEnv):
@@ -59,10 +60,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                                  f"layout), or use scene='synthetic'")
             self._replay = cn.load_replay(p.data_dir, p.scene)
             self.data_fingerprint = cn.replay_fingerprint(p.data_dir, p.scene)  # joins benchmark cache keys
-        if p.scene == "synthetic":
-            from cagefree.models.crowd_synthetic import SyntheticCrowdParams
-
-            self._crowd = SyntheticCrowdParams()
+        self._crowd = SyntheticCrowdParams()
         k = p.num_observed
         self.action_space = spaces.Box(-p.control_limit, p.control_limit, (2,), np.float32)
         low = np.full(7 + 5 * k, -np.inf, np.float32)
@@ -93,8 +91,6 @@ class CrowdNavigationEnv(CagefreeEnv):
         elif p.scene == "intersection":
             self._positions, self._ids = cn.crossing_pedestrian(crowd_rng, p), np.zeros(1)
         else:
-            from cagefree.models.crowd_synthetic import synthetic_crowd
-
             self._positions = synthetic_crowd(crowd_rng, self._crowd, p.spec.steps, p.dto, cn.HISTORY - 1)
             self._ids = np.arange(self._positions.shape[1], dtype=np.float64)
         start = np.asarray(p.spec.start, np.float64)

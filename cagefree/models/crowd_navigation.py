@@ -93,6 +93,10 @@ class CrowdNavigationParams(Validated):
         ratio = self.dto / self.dt
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(f"dto={self.dto} must be a multiple of dt={self.dt}")
+        horizon = self.spec.steps * self.dto
+        if self.max_steps is not None and self.max_steps * self.dt > horizon + 1e-9:
+            raise ValueError(f"max_steps={self.max_steps} ({self.max_steps * self.dt:g} s) exceeds scene "
+                             f"{self.scene!r}'s {horizon:g} s of pedestrian motion")
         if self.scene in DATA_SCENES and abs(self.dto - DATA_DT) > 1e-9:
             raise ValueError(f"scene {self.scene!r} replays data recorded every {DATA_DT} s: dto must be {DATA_DT}")
 
