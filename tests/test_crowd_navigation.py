@@ -75,6 +75,12 @@ def test_goal_is_randomised_from_the_reset_seed_and_fixed_in_the_intersection():
     np.testing.assert_array_equal(cross.reset(seed=0)[0][4:6], cross.reset(seed=5)[0][4:6])
 
 
+def test_synthetic_density_is_a_setting():
+    sparse = _env(synthetic_pedestrians=4).reset(seed=0)[1]["pedestrians"]
+    dense = _env(synthetic_pedestrians=80).reset(seed=0)[1]["pedestrians"]
+    assert len(sparse.ids) <= 4 < len(dense.ids)
+
+
 def test_observation_layout_and_fixed_shape():
     env = _env(num_observed=4)
     obs, info = env.reset(seed=2)

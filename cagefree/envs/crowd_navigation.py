@@ -60,7 +60,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                                  f"layout), or use scene='synthetic'")
             self._replay = cn.load_replay(p.data_dir, p.scene)
             self.data_fingerprint = cn.replay_fingerprint(p.data_dir, p.scene)  # joins benchmark cache keys
-        self._crowd = SyntheticCrowdParams()
+        self._crowd = SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
         k = p.num_observed
         self.action_space = spaces.Box(-p.control_limit, p.control_limit, (2,), np.float32)
         low = np.full(7 + 5 * k, -np.inf, np.float32)

@@ -76,6 +76,7 @@ class CrowdNavigationParams(Validated):
     terminal_weight: float = param(0.1, ge=0)      # β for position and pedestrian terms
     goal_noise: float | None = param(None, ge=0)   # m, std of the per-episode goal shift; None: 1 (0 intersection)
     replan_error: float | None = param(None, gt=0)  # m; None: the scene's (2 m, 5 m intersection)
+    synthetic_pedestrians: int = param(36, ge=0, le=1000)  # synthetic scene: pedestrians per episode (≈ 12.9 at once)
     num_observed: int = param(16, ge=1)            # K nearest pedestrians in the RL observation
     collision_distance: float = param(0.4, gt=0)   # m, centre to centre
     intrusion_distance: float = param(0.8, gt=0)   # m, CrowdNav's discomfort distance
