@@ -271,3 +271,13 @@ def test_benchmark_crowd_navigation_config(tmp_path):
     assert "yielded" in summary and (tmp_path / "fig4_6.png").exists()
     if data.is_dir():
         assert "BIC / UNIV" in summary and (tmp_path / "fig4_2.png").exists() and (tmp_path / "fig4_4.png").exists()
+
+
+def test_describe_gives_ranges_when_runs_differ():
+    from cagefree.reports import RunResult, describe
+
+    def run(n, length):
+        return RunResult("x", "a", {}, "id", {}, 0.1, [{"length": length}] * n)
+
+    assert describe({"a": run(2, 4)}) == "2 episodes of 4 steps (0.4 s)"
+    assert describe({"a": run(30, 100), "b": run(100, 200)}) == "30–100 episodes of 100–200 steps (10–20 s)"

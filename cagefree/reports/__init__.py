@@ -60,10 +60,15 @@ def episode_steps(runs: Mapping[str, RunResult]) -> tuple[int, float]:
 
 
 def describe(runs: Mapping[str, RunResult]) -> str:
-    """What was run, e.g. ``2 episodes of 4 steps (0.4 s)``."""
-    episodes = max((len(run.rows) for run in runs.values()), default=0)
-    steps, dt = episode_steps(runs)
-    return f"{episodes} episodes of {steps} steps ({steps * dt:g} s)"
+    """What was run, e.g. ``2 episodes of 4 steps (0.4 s)``; ranges where runs differ (``30–100 episodes of
+    100–200 steps (10–20 s)``)."""
+    counts = sorted({len(run.rows) for run in runs.values()}) or [0]
+    lengths = sorted({(int(r.get("length", 0)), run.dt) for run in runs.values() for r in run.rows}) or [(0, 0.0)]
+    episodes = f"{counts[0]}–{counts[-1]}" if len(counts) > 1 else f"{counts[0]}"
+    (lo, dt_lo), (hi, dt_hi) = lengths[0], lengths[-1]
+    if lo == hi:
+        return f"{episodes} episodes of {hi} steps ({hi * dt_hi:g} s)"
+    return f"{episodes} episodes of {lo}–{hi} steps ({lo * dt_lo:g}–{hi * dt_hi:g} s)"
 
 
 def _cell(rows: Rows, column: Mapping[str, Any]) -> str:
