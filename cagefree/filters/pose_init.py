@@ -1,0 +1,249 @@
+"""Pinhole camera pose from known 3-D points: projection, Direct Linear Transformation, planar homography and
+Levenberg–Marquardt refinement (NumPy + SciPy, no JAX).
+
+Conventions (all lengths in metres, angles in radians, pixels in continuous image coordinates):
+
+* A pose is ``(omega, t)`` packed as a ``(6,)`` array: ``omega`` is the angle-axis vector of the body-to-world
+  rotation ``R_wb = exp([omega]x)``, ``t`` the position of the camera centre in the world frame.
+* A world point ``p`` has body coordinates ``R_wb.T @ (p - t)`` and camera coordinates
+  ``x_c = C @ R_wb.T @ (p - t)``, where the camera frame is x right, y down, z forward (optical axis) and
+  ``C`` is a fixed ``(3, 3)`` rotation from body to camera coordinates. ``C = I`` (the default) means the body
+  frame *is* the camera frame; a body frame with x forward, y left, z up has
+  ``C = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]``.
+* Pixels ``u = K @ x_c / x_c[2]`` (first two entries), with ``K`` from ``intrinsics``: the principal point at
+  the image centre ``(width / 2, height / 2)`` and no skew.
+
+``dlt_pose`` gives a linear estimate (switching to ``planar_pose`` when the points are (nearly) coplanar);
+``refine_pose`` then minimises the reprojection error with ``scipy.optimize.least_squares``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+__all__ = ["intrinsics", "project", "dlt_pose", "planar_pose", "refine_pose", "is_planar", "PLANAR_TOL"]
+
+PLANAR_TOL = 1e-3
+"""Points count as coplanar when the third singular value of their centred ``(N, 3)`` coordinates is below
+``PLANAR_TOL`` times the first (a plane thickness of about 0.1 % of the points' extent)."""
+
+
+# -- validation ---------------------------------------------------------------------------------------
+def _array(name: str, value, shape: tuple) -> np.ndarray:
+    """``value`` as a finite float array matching ``shape`` (``None`` entries are free)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got non-finite values")
+    return arr
+
+
+def _camera(K, C) -> tuple[np.ndarray, np.ndarray]:
+    K = _array("K", K, (3, 3))
+    if not (np.allclose(K[2], [0.0, 0.0, 1.0]) and K[1, 0] == 0.0 and K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K must be upper triangular with K[2] = (0, 0, 1) and positive focal lengths, got {K}")
+    C = np.eye(3) if C is None else _array("C", C, (3, 3))
+    if not (np.allclose(C @ C.T, np.eye(3), atol=1e-9) and np.linalg.det(C) > 0):
+        raise ValueError(f"C must be a rotation matrix (orthonormal, det +1), got {C}")
+    return K, C
+
+
+def _correspondences(points, pixels, minimum: int) -> tuple[np.ndarray, np.ndarray]:
+    points = _array("points", points, (None, 3))
+    pixels = _array("pixels", pixels, (None, 2))
+    if len(points) != len(pixels):
+        raise ValueError(f"points and pixels must have the same length, got N = {len(points)} and {len(pixels)}")
+    if len(points) < minimum:
+        raise ValueError(f"need at least {minimum} points, got N = {len(points)}")
+    return points, pixels
+
+
+# -- camera model -------------------------------------------------------------------------------------
+def intrinsics(width: float, height: float, hfov: float, vfov: float) -> np.ndarray:
+    """``(3, 3)`` pinhole intrinsics for an image of ``width`` x ``height`` px with full horizontal and vertical
+    fields of view ``hfov``, ``vfov`` (rad, in (0, pi)): ``fx = width / (2 tan(hfov / 2))``, likewise ``fy``,
+    principal point ``(width / 2, height / 2)``, no skew."""
+    values = np.array([width, height, hfov, vfov], dtype=float)
+    if not np.all(np.isfinite(values)) or width <= 0 or height <= 0:
+        raise ValueError(f"width and height must be finite and positive, got {width}, {height}")
+    if not (0 < hfov < np.pi and 0 < vfov < np.pi):
+        raise ValueError(f"hfov and vfov must lie in (0, pi) rad, got {hfov}, {vfov}")
+    fx, fy = width / (2 * np.tan(hfov / 2)), height / (2 * np.tan(vfov / 2))
+    return np.array([[fx, 0.0, width / 2], [0.0, fy, height / 2], [0.0, 0.0, 1.0]])
+
+
+def _body_from_world(pose) -> tuple[np.ndarray, np.ndarray]:
+    """``(6,)`` pose -> ``(R_bw (3, 3), t (3,))`` with body coordinates ``R_bw @ (p - t)``."""
+    pose = _array("pose", pose, (6,))
+    return Rotation.from_rotvec(pose[:3]).as_matrix().T, pose[3:]
+
+
+def _pose_from_extrinsics(R_cw: np.ndarray, t_c: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Camera extrinsics ``x_c = R_cw @ p + t_c`` -> ``(6,)`` pose: ``R_wb = R_cw.T @ C``, ``t = -R_cw.T t_c``."""
+    R_wb = R_cw.T @ C
+    return np.concatenate([Rotation.from_matrix(R_wb).as_rotvec(), -R_cw.T @ t_c])
+
+
+def project(points, pose, K, C=None) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection.
+
+    points: ``(N, 3)`` world points (m); pose: ``(6,)`` (rad, m), see the module docstring; K: ``(3, 3)``;
+    C: ``(3, 3)`` body-to-camera rotation (default identity).
+    Returns ``pixels (N, 2)`` (px) and ``in_front (N,)`` bool (depth ``x_c[2] > 0``). Points at or behind the
+    camera plane still get pixels (the division by a non-positive depth), so check ``in_front``.
+    """
+    points = _array("points", points, (None, 3))
+    K, C = _camera(K, C)
+    R_bw, t = _body_from_world(pose)
+    x_c = (points - t) @ (C @ R_bw).T
+    depth = x_c[:, 2]
+    safe = np.where(np.abs(depth) > 1e-12, depth, 1e-12)
+    uv = x_c[:, :2] / safe[:, None]
+    return uv @ K[:2, :2].T + K[:2, 2], depth > 0
+
+
+# -- linear estimates ---------------------------------------------------------------------------------
+def _normaliser(x: np.ndarray) -> np.ndarray:
+    """Hartley similarity ``(d+1, d+1)`` moving ``x (N, d)`` to zero mean and mean distance sqrt(d)."""
+    d = x.shape[1]
+    centre = x.mean(axis=0)
+    scale = np.sqrt(d) / max(np.mean(np.linalg.norm(x - centre, axis=1)), 1e-300)
+    T = np.eye(d + 1)
+    T[:d, :d] *= scale
+    T[:d, d] = -scale * centre
+    return T
+
+
+def _homogeneous(x: np.ndarray) -> np.ndarray:
+    return np.hstack([x, np.ones((len(x), 1))])
+
+
+def _normalised_image(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` pixels -> ``(N, 2)`` normalised image coordinates ``(x_c / z_c, y_c / z_c)``."""
+    return np.linalg.solve(K, _homogeneous(pixels).T).T[:, :2]
+
+
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation (det +1) nearest ``M (3, 3)`` in the Frobenius norm."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def _singular_values(points: np.ndarray) -> np.ndarray:
+    return np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+
+
+def is_planar(points, tol: float = PLANAR_TOL) -> bool:
+    """Whether ``points (N, 3)`` are coplanar to relative tolerance ``tol`` (see ``PLANAR_TOL``)."""
+    s = _singular_values(_array("points", points, (None, 3)))
+    return bool(s[2] <= tol * s[0])
+
+
+def _check_spread(points: np.ndarray) -> np.ndarray:
+    s = _singular_values(points)
+    if s[0] <= 0 or s[1] <= PLANAR_TOL * s[0]:
+        raise ValueError(f"the N = {len(points)} points are (nearly) collinear or coincident: "
+                         f"singular values {s}; a pose needs points spanning a plane at least")
+    return s
+
+
+def dlt_pose(points, pixels, K, C=None, planar_tol: float = PLANAR_TOL) -> np.ndarray:
+    """Direct Linear Transformation pose estimate.
+
+    points: ``(N, 3)`` world points (m), pixels: ``(N, 2)`` their images (px), K: ``(3, 3)``, C: ``(3, 3)``.
+    Returns the ``(6,)`` pose. Pixels are mapped to normalised image coordinates with ``K``, both point sets are
+    Hartley-normalised, the ``(3, 4)`` matrix ``[R_cw | t_c]`` (up to scale) is the right singular vector of
+    the ``(2N, 12)`` DLT system, its sign is chosen so that most points lie in front of the camera, and its
+    left ``(3, 3)`` block is replaced by the nearest rotation (det +1), the mean singular value fixing the scale.
+    Needs N >= 6 points not coplanar; when the points are coplanar (third singular value of the centred points
+    below ``planar_tol`` times the first) it returns ``planar_pose`` instead, which needs N >= 4.
+    Raises ValueError for too few points, collinear points, or bad shapes and values.
+    """
+    points, pixels = _correspondences(points, pixels, 4)
+    K, C = _camera(K, C)
+    s = _check_spread(points)
+    if s[2] <= planar_tol * s[0]:
+        return planar_pose(points, pixels, K, C)
+    if len(points) < 6:
+        raise ValueError(f"the DLT needs at least 6 non-coplanar points, got N = {len(points)}")
+    m = _normalised_image(pixels, K)
+    T3, T2 = _normaliser(points), _normaliser(m)
+    X = _homogeneous(points) @ T3.T
+    x = _homogeneous(m) @ T2.T
+    A = np.zeros((2 * len(X), 12))
+    A[0::2, 0:4], A[0::2, 8:12] = X, -x[:, :1] * X
+    A[1::2, 4:8], A[1::2, 8:12] = X, -x[:, 1:2] * X
+    P = np.linalg.solve(T2, np.linalg.svd(A)[2][-1].reshape(3, 4) @ T3)
+    if np.sum(_homogeneous(points) @ P[2] > 0) < len(points) / 2:
+        P = -P
+    R_cw = _nearest_rotation(P[:, :3])
+    scale = np.mean(np.linalg.svd(P[:, :3], compute_uv=False))
+    return _pose_from_extrinsics(R_cw, P[:, 3] / scale, C)
+
+
+def planar_pose(points, pixels, K, C=None) -> np.ndarray:
+    """Pose from N >= 4 coplanar points by a homography.
+
+    points: ``(N, 3)`` world points (m) on one plane, pixels: ``(N, 2)`` (px), K: ``(3, 3)``, C: ``(3, 3)``.
+    The plane is the points' best-fit plane (centroid ``c``, in-plane axes ``e1``, ``e2`` from the SVD, normal
+    ``n = e1 x e2``); each point gets plane coordinates ``q = ((p - c) . e1, (p - c) . e2)``. The normalised
+    image coordinates satisfy ``m ~ H (q, 1)`` with ``H ~ [R_cw e1, R_cw e2, R_cw c + t_c]``; ``H`` is found
+    by the Hartley-normalised homography DLT, its sign chosen so that most points lie in front of the camera,
+    scaled by the mean norm of its first two columns, and ``[h1, h2, h1 x h2]`` projected onto the nearest
+    rotation. Off-plane components of the points are ignored. Returns the ``(6,)`` pose.
+    """
+    points, pixels = _correspondences(points, pixels, 4)
+    K, C = _camera(K, C)
+    _check_spread(points)
+    centre = points.mean(axis=0)
+    Vt = np.linalg.svd(points - centre)[2]
+    B = np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])], axis=1)  # (3, 3) plane axes e1, e2, n as columns
+    q = (points - centre) @ B[:, :2]
+    m = _normalised_image(pixels, K)
+    Tq, Tm = _normaliser(q), _normaliser(m)
+    Q = _homogeneous(q) @ Tq.T
+    x = _homogeneous(m) @ Tm.T
+    A = np.zeros((2 * len(Q), 9))
+    A[0::2, 0:3], A[0::2, 6:9] = Q, -x[:, :1] * Q
+    A[1::2, 3:6], A[1::2, 6:9] = Q, -x[:, 1:2] * Q
+    H = np.linalg.solve(Tm, np.linalg.svd(A)[2][-1].reshape(3, 3) @ Tq)
+    if np.sum(_homogeneous(q) @ H[2] > 0) < len(q) / 2:
+        H = -H
+    H = H / (0.5 * (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1])))
+    R_plane = _nearest_rotation(np.stack([H[:, 0], H[:, 1], np.cross(H[:, 0], H[:, 1])], axis=1))
+    R_cw = R_plane @ B.T
+    return _pose_from_extrinsics(R_cw, H[:, 2] - R_cw @ centre, C)
+
+
+# -- refinement ---------------------------------------------------------------------------------------
+def refine_pose(points, pixels, pose0, K, C=None, sigma: float = 1.0,
+                max_nfev: int = 200) -> tuple[np.ndarray, float, bool]:
+    """Levenberg–Marquardt refinement of a pose on the reprojection error.
+
+    points: ``(N, 3)`` (m), pixels: ``(N, 2)`` (px), pose0: ``(6,)`` start, K: ``(3, 3)``, C: ``(3, 3)``,
+    sigma: pixel noise standard deviation (px) dividing the residuals, max_nfev: bound on function evaluations.
+    Minimises ``sum ||project(p_i) - u_i||^2 / sigma^2`` with ``scipy.optimize.least_squares(method="lm")``
+    (N >= 3). Returns ``(pose (6,), residual, success)``: ``residual`` is the sum of squared pixel residuals
+    (px^2, not divided by sigma^2), ``success`` that the solver converged to a finite pose with every point in
+    front of the camera. The angle-axis part is wrapped to norm <= pi.
+    """
+    points, pixels = _correspondences(points, pixels, 3)
+    pose0 = _array("pose0", pose0, (6,))
+    K, C = _camera(K, C)
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma must be finite and positive, got {sigma}")
+    if int(max_nfev) < 1:
+        raise ValueError(f"max_nfev must be a positive integer, got {max_nfev}")
+
+    def residuals(pose: np.ndarray) -> np.ndarray:
+        return ((project(points, pose, K, C)[0] - pixels) / sigma).ravel()
+
+    result = least_squares(residuals, pose0, method="lm", max_nfev=int(max_nfev))
+    pose = np.concatenate([Rotation.from_rotvec(result.x[:3]).as_rotvec(), result.x[3:]])
+    pixels_hat, in_front = project(points, pose, K, C)
+    residual = float(np.sum((pixels_hat - pixels) ** 2))
+    success = bool(result.success and np.isfinite(residual) and np.all(in_front))
+    return pose, residual, success
