@@ -1,0 +1,111 @@
+"""Multi-hypothesis extended Kalman filter (thesis Algorithm 2.1), pure JAX and jit-able.
+
+The state is uncertain and so is the class of its dynamics: hypothesis h in {0, ..., H-1} carries a Gaussian
+belief N(mean[h], cov[h]) over the state and a log weight log p(h | y_1..y_t).  Each hypothesis is an
+ordinary EKF (``ekf_predict``/``ekf_update`` of :mod:`cagefree.filters.kalman`, vmapped over hypotheses);
+the measurement update also scores each hypothesis by its predictive likelihood
+N(y; g(mean_h), G cov_h Gᵀ + R) and renormalises the weights in log space.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import logsumexp
+
+from cagefree.filters.gaussian import GaussianBelief, symmetrize
+from cagefree.filters.kalman import ekf_predict, ekf_update
+
+
+class MultiHypothesisBelief(NamedTuple):
+    log_weights: jnp.ndarray  # (H,), normalised: logsumexp(log_weights) == 0
+    mean: jnp.ndarray         # (H, n)
+    cov: jnp.ndarray          # (H, n, n)
+
+
+def init_belief(mean, cov, log_weights=None) -> MultiHypothesisBelief:
+    """A belief from per-hypothesis means (H, n) and covariances (H, n, n); uniform weights by default."""
+    mean = jnp.asarray(mean)
+    cov = jnp.asarray(cov, dtype=mean.dtype)
+    num = mean.shape[0]
+    if log_weights is None:
+        log_weights = jnp.full((num,), -jnp.log(num), dtype=mean.dtype)
+    return MultiHypothesisBelief(normalize_log_weights(jnp.asarray(log_weights, dtype=mean.dtype)), mean, cov)
+
+
+def normalize_log_weights(log_weights: jnp.ndarray) -> jnp.ndarray:
+    """Subtract the logsumexp; non-finite entries are floored to a very negative finite value first so the
+    result stays finite and normalised even when a hypothesis has (numerically) zero likelihood."""
+    floor = jnp.asarray(jnp.finfo(log_weights.dtype).min / 4, log_weights.dtype)
+    log_weights = jnp.where(jnp.isnan(log_weights), floor, jnp.maximum(log_weights, floor))
+    return log_weights - logsumexp(log_weights)
+
+
+def _per_hypothesis(value, num: int, matrix_ndim: int = 2):
+    """Broadcast a shared (…) noise matrix to (H, …) unless it is already per hypothesis."""
+    value = jnp.asarray(value)
+    return value if value.ndim == matrix_ndim + 1 else jnp.broadcast_to(value, (num,) + value.shape)
+
+
+def mhekf_predict(belief: MultiHypothesisBelief, f: Callable, Q, u) -> MultiHypothesisBelief:
+    """Hypothesis h propagates with x⁺ = f(x, u, h) + w, w ~ N(0, Q) (Q shared (n, n) or per hypothesis
+    (H, n, n)), linearised at its mean; weights are unchanged (the class does not switch)."""
+    num = belief.mean.shape[0]
+    Qs = _per_hypothesis(Q, num)
+
+    def one(mean, cov, Qh, h):
+        out = ekf_predict(GaussianBelief(mean, cov), u, lambda x, u_: f(x, u_, h), Qh)
+        return out.mean, out.cov
+
+    mean, cov = jax.vmap(one)(belief.mean, belief.cov, Qs, jnp.arange(num))
+    return MultiHypothesisBelief(belief.log_weights, mean, cov)
+
+
+def _log_predictive(mean, cov, g: Callable, R, y):
+    """log N(y; g(mean), G cov Gᵀ + R), G = ∂g/∂x at the mean."""
+    G = jax.jacfwd(g)(mean)
+    S = symmetrize(G @ cov @ G.T + R)
+    L = jnp.linalg.cholesky(S)
+    r = jax.scipy.linalg.solve_triangular(L, y - g(mean), lower=True)
+    m = y.shape[-1]
+    return -0.5 * (r @ r) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * m * jnp.log(2 * jnp.pi)
+
+
+def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True) -> MultiHypothesisBelief:
+    """Per-hypothesis EKF update with y = g(x) + v, v ~ N(0, R) (R may be callable R(x), evaluated at each
+    hypothesis' mean), and log w_h += log N(y; g(mean_h), G cov_h Gᵀ + R), then normalised.
+
+    ``visible`` may be a traced bool: when False nothing changes (means, covariances and weights)."""
+    y = jnp.asarray(y, dtype=belief.mean.dtype)
+
+    def one(mean, cov):
+        R_ = R(mean) if callable(R) else jnp.asarray(R, dtype=mean.dtype)
+        out = ekf_update(GaussianBelief(mean, cov), y, g, R_)
+        return out.mean, out.cov, _log_predictive(mean, cov, g, R_, y)
+
+    mean, cov, loglik = jax.vmap(one)(belief.mean, belief.cov)
+    updated = MultiHypothesisBelief(normalize_log_weights(belief.log_weights + loglik), mean, cov)
+    visible = jnp.asarray(visible, dtype=bool)
+    return jax.tree.map(lambda new, old: jnp.where(visible, new, old), updated, belief)
+
+
+def class_probabilities(belief: MultiHypothesisBelief) -> jnp.ndarray:
+    """p(h | y_1..y_t), shape (H,), summing to one."""
+    return jax.nn.softmax(belief.log_weights)
+
+
+def entropy(belief: MultiHypothesisBelief) -> jnp.ndarray:
+    """Shannon entropy (nats) of the class probabilities."""
+    logp = jax.nn.log_softmax(belief.log_weights)
+    return -jnp.sum(jnp.where(logp > -jnp.inf, jnp.exp(logp) * logp, 0.0))
+
+
+def mixture_moments(belief: MultiHypothesisBelief) -> GaussianBelief:
+    """Mean and covariance of the Gaussian mixture over hypotheses (moment matching)."""
+    p = class_probabilities(belief)
+    mean = p @ belief.mean
+    d = belief.mean - mean
+    cov = jnp.einsum("h,hij->ij", p, belief.cov) + jnp.einsum("h,hi,hj->ij", p, d, d)
+    return GaussianBelief(mean, symmetrize(cov))
