@@ -114,32 +114,30 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     return parser, parser.parse_args(argv)
 
 
+def _assignment(item: str, flag: str, form: str) -> tuple[str, Any]:
+    """``"KEY=VALUE"`` -> (KEY, VALUE parsed as a YAML scalar); ValueError naming ``flag`` and ``form``."""
+    key, sep, value = item.partition("=")
+    if not (sep and key):
+        raise ValueError(f"{flag} expects {form}, got {item!r}")
+    try:
+        return key, yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{flag} {item!r}: the value is not YAML ({exc})") from exc
+
+
 def parse_env_overrides(items: Iterable[str]) -> dict[str, Any]:
     """``["data_dir=/data", ...]`` -> ``{"data_dir": "/data"}`` (values are YAML scalars)."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not (sep and key):
-            raise ValueError(f"--env expects KEY=VALUE, got {item!r}")
-        try:
-            out[key] = yaml.safe_load(value)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"--env {item!r}: the value is not YAML ({exc})") from exc
-    return out
+    return dict(_assignment(item, "--env", "KEY=VALUE") for item in items)
 
 
 def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
     """``["rat_ilqr.cem_iterations=2", ...]`` -> ``{"rat_ilqr": {"cem_iterations": 2}}`` (values are YAML scalars)."""
     overrides: dict[str, dict[str, Any]] = {}
     for item in items:
-        key, sep, value = item.partition("=")
-        agent, _, setting = key.partition(".")
-        if not (sep and agent and setting):
+        agent, _, setting = item.partition("=")[0].partition(".")
+        if not (agent and setting):
             raise ValueError(f"--set expects AGENT.KEY=VALUE, got {item!r}")
-        try:
-            overrides.setdefault(agent, {})[setting] = yaml.safe_load(value)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"--set {item!r}: the value is not YAML ({exc})") from exc
+        overrides.setdefault(agent, {})[setting] = _assignment(item, "--set", "AGENT.KEY=VALUE")[1]
     return overrides
 
 
