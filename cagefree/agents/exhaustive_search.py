@@ -19,7 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import BaseAgent
-from cagefree.agents.rssac import entropic_risk, steps
+from cagefree.agents.rssac import entropic_risk
+from cagefree.agents.sac import steps
 from cagefree.config import Validated, param
 from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents import sac
+from cagefree.agents.sac import steps
 from cagefree.agents.base import BaseAgent
 from cagefree.config import Validated, param
 from cagefree.jax_setup import configure_jax, shared_jit
@@ -65,11 +66,6 @@ class RSSACSettings(Validated):
 @dataclass(frozen=True)
 class NominalSearchSettings(RSSACSettings):
     perturb: bool = False
-
-
-def steps(seconds: float, dtc: float) -> int:
-    """Number of dtc cells in ``seconds``."""
-    return int(round(seconds / dtc))
 
 
 def entropic_risk(costs, theta: float):

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents import sac
+from cagefree.agents.sac import steps
 from cagefree.agents.base import BeliefAgent
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
@@ -40,11 +41,6 @@ class SACBPSettings(Validated):
         if self.epsilon > self.horizon or self.tcalc >= self.horizon:
             raise ValueError(f"SACBPSettings needs epsilon <= horizon and tcalc < horizon, got epsilon="
                              f"{self.epsilon}, tcalc={self.tcalc}, horizon={self.horizon}")
-
-
-def steps(seconds: float, dtc: float) -> int:
-    """Number of dtc cells in ``seconds``."""
-    return int(round(seconds / dtc))
 
 
 def rollout_cost(model, r0, belief0, U, noise, sample: bool):
