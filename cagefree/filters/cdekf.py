@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from cagefree.filters.gaussian import GaussianBelief, symmetrize
-from cagefree.filters.kalman import _gain_update
+from cagefree.filters.kalman import gain_update
 
 TWO_PI = 2.0 * jnp.pi
 
@@ -70,7 +70,7 @@ def cd_ekf_update(belief: GaussianBelief, y, h: Callable, R, wrap_innovation: tu
     if wrap_innovation:
         idx = jnp.asarray(wrap_innovation)
         innovation = innovation.at[idx].set(wrap_to_pi(innovation[idx]))
-    out = _gain_update(belief, innovation, H, R(belief.mean) if callable(R) else R)
+    out = gain_update(belief, innovation, H, R(belief.mean) if callable(R) else R)
     if wrap_state:
         idx = jnp.asarray(wrap_state)
         out = out._replace(mean=out.mean.at[idx].set(wrap_to_2pi(out.mean[idx])))

@@ -15,7 +15,7 @@ def kf_predict(belief: GaussianBelief, u, A, B, Q) -> GaussianBelief:
     return GaussianBelief(mean, symmetrize(A @ belief.cov @ A.T + Q))
 
 
-def _gain_update(belief: GaussianBelief, innovation, H, R) -> GaussianBelief:
+def gain_update(belief: GaussianBelief, innovation, H, R) -> GaussianBelief:
     """Joseph-form measurement update with observation Jacobian H (m, n) and noise R (m, m)."""
     P = belief.cov
     S = symmetrize(H @ P @ H.T + R)
@@ -27,7 +27,7 @@ def _gain_update(belief: GaussianBelief, innovation, H, R) -> GaussianBelief:
 
 def kf_update(belief: GaussianBelief, y, H, R) -> GaussianBelief:
     """y = H x + v, v ~ N(0, R)."""
-    return _gain_update(belief, y - H @ belief.mean, H, R)
+    return gain_update(belief, y - H @ belief.mean, H, R)
 
 
 def ekf_predict(belief: GaussianBelief, u, f: Callable, Q) -> GaussianBelief:
@@ -40,4 +40,4 @@ def ekf_update(belief: GaussianBelief, y, h: Callable, R) -> GaussianBelief:
     """y = h(x) + v, v ~ N(0, R); R may be a callable R(x), evaluated at the mean (state-dependent noise)."""
     H = jax.jacfwd(h)(belief.mean)
     R_ = R(belief.mean) if callable(R) else R
-    return _gain_update(belief, y - h(belief.mean), H, R_)
+    return gain_update(belief, y - h(belief.mean), H, R_)

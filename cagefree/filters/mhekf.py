@@ -2,8 +2,8 @@
 
 The state is uncertain and so is the class of its dynamics: hypothesis h in {0, ..., H-1} carries a Gaussian
 belief N(mean[h], cov[h]) over the state and a log weight log p(h | y_1..y_t).  Each hypothesis is an
-ordinary EKF (``ekf_predict``/``ekf_update`` of :mod:`cagefree.filters.kalman`, vmapped over hypotheses);
-the measurement update also scores each hypothesis by its predictive likelihood
+ordinary EKF (``ekf_predict`` and the Joseph-form ``gain_update`` of :mod:`cagefree.filters.kalman`, vmapped
+over hypotheses); the measurement update, linearised once per hypothesis, also scores it by its predictive likelihood
 N(y; g(mean_h), G cov_h Gᵀ + R) and renormalises the weights in log space.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
 from cagefree.filters.gaussian import GaussianBelief, symmetrize
-from cagefree.filters.kalman import ekf_predict, ekf_update
+from cagefree.filters.kalman import ekf_predict, gain_update
 
 
 class MultiHypothesisBelief(NamedTuple):
@@ -63,13 +63,12 @@ def mhekf_predict(belief: MultiHypothesisBelief, f: Callable, Q, u) -> MultiHypo
     return MultiHypothesisBelief(belief.log_weights, mean, cov)
 
 
-def _log_predictive(mean, cov, g: Callable, R, y):
-    """log N(y; g(mean), G cov Gᵀ + R), G = ∂g/∂x at the mean."""
-    G = jax.jacfwd(g)(mean)
+def _log_predictive(cov, G, R, innovation):
+    """log N(innovation; 0, G cov Gᵀ + R)."""
     S = symmetrize(G @ cov @ G.T + R)
     L = jnp.linalg.cholesky(S)
-    r = jax.scipy.linalg.solve_triangular(L, y - g(mean), lower=True)
-    m = y.shape[-1]
+    r = jax.scipy.linalg.solve_triangular(L, innovation, lower=True)
+    m = innovation.shape[-1]
     return -0.5 * (r @ r) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * m * jnp.log(2 * jnp.pi)
 
 
@@ -82,8 +81,9 @@ def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True)
 
     def one(mean, cov):
         R_ = R(mean) if callable(R) else jnp.asarray(R, dtype=mean.dtype)
-        out = ekf_update(GaussianBelief(mean, cov), y, g, R_)
-        return out.mean, out.cov, _log_predictive(mean, cov, g, R_, y)
+        G, innovation = jax.jacfwd(g)(mean), y - g(mean)
+        out = gain_update(GaussianBelief(mean, cov), innovation, G, R_)
+        return out.mean, out.cov, _log_predictive(cov, G, R_, innovation)
 
     mean, cov, loglik = jax.vmap(one)(belief.mean, belief.cov)
     updated = MultiHypothesisBelief(normalize_log_weights(belief.log_weights + loglik), mean, cov)
