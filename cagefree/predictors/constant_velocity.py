@@ -28,6 +28,25 @@ def _step(histories: jnp.ndarray, fit_steps: int) -> jnp.ndarray:
     return jnp.einsum("t,ptd->pd", t, h - h.mean(1, keepdims=True)) / jnp.sum(t * t)
 
 
+def check_histories(histories, min_steps: int, who: str) -> jnp.ndarray:
+    """Histories as a float JAX array (P, H, 2) with H >= ``min_steps``; ValueError naming ``who`` otherwise."""
+    histories = jnp.asarray(histories)
+    if not jnp.issubdtype(histories.dtype, jnp.floating):
+        histories = histories.astype(jnp.float32)
+    if histories.ndim != 3 or histories.shape[-1] != 2:
+        raise ValueError(f"histories must have shape (P, H, 2) (agents, measurements, xy), got {histories.shape}")
+    if histories.shape[1] < min_steps:
+        raise ValueError(f"histories have H={histories.shape[1]} measurements; {who} needs H >= {min_steps}")
+    return histories
+
+
+def check_num_samples(num_samples) -> int:
+    """``num_samples`` as an int >= 1; ValueError showing the bad value otherwise."""
+    if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
+        raise ValueError(f"num_samples={num_samples!r} is invalid: expected an integer >= 1")
+    return int(num_samples)
+
+
 @functools.partial(jax.jit, static_argnames=("horizon", "fit_steps"))
 def _mean(histories, horizon: int, fit_steps: int):
     d = _step(histories, fit_steps)
@@ -68,15 +87,7 @@ class ConstantVelocityPredictor(Validated):
     fit_steps: int = param(2, ge=2)
 
     def _check(self, histories) -> jnp.ndarray:
-        histories = jnp.asarray(histories)
-        if not jnp.issubdtype(histories.dtype, jnp.floating):
-            histories = histories.astype(jnp.float32)
-        if histories.ndim != 3 or histories.shape[-1] != 2:
-            raise ValueError(f"histories must have shape (P, H, 2) (agents, measurements, xy), got {histories.shape}")
-        if histories.shape[1] < self.fit_steps:
-            raise ValueError(f"histories have H={histories.shape[1]} measurements; "
-                             f"ConstantVelocityPredictor.fit_steps={self.fit_steps} needs H >= {self.fit_steps}")
-        return histories
+        return check_histories(histories, self.fit_steps, f"ConstantVelocityPredictor.fit_steps={self.fit_steps}")
 
     def mean(self, histories) -> jnp.ndarray:
         """(P, H, 2) measured positions (last = most recent) -> (P, horizon, 2) mean future positions."""
@@ -87,7 +98,5 @@ class ConstantVelocityPredictor(Validated):
 
         Deterministic given ``key``; the same key and inputs give the same samples.
         """
-        if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
-            raise ValueError(f"num_samples={num_samples!r} is invalid: expected an integer >= 1")
         return _sample(key, self._check(histories), self.dt, self.noise, self.horizon, self.fit_steps,
-                       int(num_samples))
+                       check_num_samples(num_samples))

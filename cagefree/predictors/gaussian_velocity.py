@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from cagefree.config import Validated, param
+from cagefree.predictors.constant_velocity import check_histories, check_num_samples
 
 
 @functools.partial(jax.jit, static_argnames=("horizon", "num_samples"))
@@ -36,12 +37,7 @@ class GaussianVelocityPredictor(Validated):
     velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, length=2)
 
     def _check(self, histories) -> jnp.ndarray:
-        histories = jnp.asarray(histories)
-        if not jnp.issubdtype(histories.dtype, jnp.floating):
-            histories = histories.astype(jnp.float32)
-        if histories.ndim != 3 or histories.shape[-1] != 2 or histories.shape[1] < 1:
-            raise ValueError(f"histories must have shape (P, H, 2) (agents, measurements, xy), got {histories.shape}")
-        return histories
+        return check_histories(histories, 1, "GaussianVelocityPredictor")
 
     def mean(self, histories) -> jnp.ndarray:
         """(P, H, 2) measured positions -> (P, horizon, 2) mean future positions."""
@@ -51,9 +47,8 @@ class GaussianVelocityPredictor(Validated):
 
     def sample(self, key: jax.Array, histories, num_samples: int) -> jnp.ndarray:
         """(P, H, 2) measured positions -> (P, num_samples, horizon, 2) sampled future positions."""
-        if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
-            raise ValueError(f"num_samples={num_samples!r} is invalid: expected an integer >= 1")
+        num_samples = check_num_samples(num_samples)
         h = self._check(histories)
         mean = jnp.asarray(self.mean_velocity, h.dtype)
         std = jnp.sqrt(jnp.asarray(self.velocity_var, h.dtype))
-        return _sample(key, h, self.dt, mean, std, self.horizon, int(num_samples))
+        return _sample(key, h, self.dt, mean, std, self.horizon, num_samples)
