@@ -7,6 +7,19 @@ import numpy as np
 from gymnasium import spaces
 
 
+def box_action(action, space: spaces.Box) -> np.ndarray:
+    """A Box action as float64 of the space's shape, unchanged (an env may map it onto its own admissible
+    set); ValueError on a wrong shape or a non-finite entry."""
+    if isinstance(action, numbers.Number) and space.shape != ():
+        raise ValueError(f"action must have shape {space.shape} (got a scalar {action!r})")
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != space.shape:
+        raise ValueError(f"action must have shape {space.shape} (got shape {np.shape(action)})")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a.tolist()}")
+    return a
+
+
 def check_action(action, space: spaces.Space) -> np.ndarray | int:
     """Validate an action; a Box action is clipped into the box (float64), a Discrete one returned as int.
 
@@ -25,14 +38,7 @@ def check_action(action, space: spaces.Space) -> np.ndarray | int:
             raise ValueError(f"action must be in [{space.start}, {space.start + space.n - 1}], got {value}")
         return value
     if isinstance(space, spaces.Box):
-        if isinstance(action, numbers.Number) and space.shape != ():
-            raise ValueError(f"action must have shape {space.shape} (got a scalar {action!r})")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != space.shape:
-            raise ValueError(f"action must have shape {space.shape} (got shape {np.shape(action)})")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        return np.minimum(np.maximum(a, space.low), space.high)
+        return np.minimum(np.maximum(box_action(action, space), space.low), space.high)
     raise TypeError(f"unsupported action space {space}; cagefree uses Box and Discrete")
 
 

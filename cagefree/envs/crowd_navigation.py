@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from cagefree.actions import box_action
 from cagefree.envs._base import CagefreeEnv
 from cagefree.models import crowd_navigation as cn
 from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd
@@ -111,7 +112,7 @@ class CrowdNavigationEnv(CagefreeEnv):
 
     def step(self, action):
         self._check_step()
-        u = self._check_action(action)
+        u = cn.project_control(box_action(action, self.action_space), self.params.control_limit, np)
         p = self.params
         n, ref = self._substeps, self._ref
         xs = cn.rollout(self._x, u, n, p.dtc, np)                                   # (n + 1, 4)
@@ -148,14 +149,6 @@ class CrowdNavigationEnv(CagefreeEnv):
             self.render()
         return self._obs(), -float(cost), False, truncated, info
 
-    def _check_action(self, action) -> np.ndarray:
-        u = np.asarray(action, np.float64)
-        if u.shape != (2,):
-            raise ValueError(f"action must have shape (2,) (m/s²), got {u.shape}")
-        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
-            raise ValueError(f"action must be finite, got {u.tolist()}")
-        return cn.project_control(u, self.params.control_limit, np)
-
     # -- pedestrians ----------------------------------------------------------------------------
     def _measure(self) -> None:
         """Take the measurement of the current 0.4-s step: the present pedestrians' held positions
@@ -168,7 +161,7 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._pedestrians = cn.Measurements(self._ids[present], cn.fill_histories(history),
                                             cn.measurement_counts(history),
                                             self._step // self._per_measurement * self.params.dto)
-        self._previous = self._pedestrians.history[:, -2] if cn.HISTORY > 1 else self._others
+        self._previous = self._pedestrians.history[:, -2]
         if self.params.scene == "intersection" and present.any() and current[0, 1] >= 0.0 \
                 and self._crossed["pedestrian"] == np.inf:
             self._crossed["pedestrian"] = self._pedestrians.time

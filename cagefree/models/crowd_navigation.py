@@ -339,8 +339,7 @@ class CrowdNavigationModel:
         obs = np.asarray(observation, np.float64)
         history = np.asarray(peds.history, np.float64).reshape(-1, HISTORY, 2)
         ts = obs[6] + self.dto * np.arange(1, 13)
-        r = np.stack([reference(t, np.asarray(ref["start"]), ref["start_time"], np.asarray(ref["goal"]),
-                                ref["speed"], np) for t in ts])
+        r = reference(ts, np.asarray(ref["start"]), ref["start_time"], np.asarray(ref["goal"]), ref["speed"], np)
         return obs[:2], obs[2:4], history[:, -1], r
 
     # -- jit-able planning functions -----------------------------------------------------------------
