@@ -126,6 +126,21 @@ def _normalised_image(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.linalg.solve(K, _homogeneous(pixels).T).T[:, :2]
 
 
+def _normalised_dlt(src: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The (3, d + 1) matrix M with (m, 1) ~ M (src, 1) for source points src (N, d) and normalised image
+    points m (N, 2): Hartley-normalised DLT (null vector of the stacked cross-product rows), its sign chosen
+    so that most points lie in front (positive third row)."""
+    Ts, Tm = _normaliser(src), _normaliser(m)
+    X = _homogeneous(src) @ Ts.T
+    x = _homogeneous(m) @ Tm.T
+    w = X.shape[1]
+    A = np.zeros((2 * len(X), 3 * w))
+    A[0::2, 0:w], A[0::2, 2 * w:] = X, -x[:, :1] * X
+    A[1::2, w:2 * w], A[1::2, 2 * w:] = X, -x[:, 1:2] * X
+    M = np.linalg.solve(Tm, np.linalg.svd(A)[2][-1].reshape(3, w) @ Ts)
+    return -M if np.sum(_homogeneous(src) @ M[2] > 0) < len(src) / 2 else M
+
+
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
     """The rotation (det +1) nearest ``M (3, 3)`` in the Frobenius norm."""
     U, _, Vt = np.linalg.svd(M)
@@ -169,16 +184,7 @@ def dlt_pose(points, pixels, K, C=None, planar_tol: float = PLANAR_TOL) -> np.nd
         return planar_pose(points, pixels, K, C)
     if len(points) < 6:
         raise ValueError(f"the DLT needs at least 6 non-coplanar points, got N = {len(points)}")
-    m = _normalised_image(pixels, K)
-    T3, T2 = _normaliser(points), _normaliser(m)
-    X = _homogeneous(points) @ T3.T
-    x = _homogeneous(m) @ T2.T
-    A = np.zeros((2 * len(X), 12))
-    A[0::2, 0:4], A[0::2, 8:12] = X, -x[:, :1] * X
-    A[1::2, 4:8], A[1::2, 8:12] = X, -x[:, 1:2] * X
-    P = np.linalg.solve(T2, np.linalg.svd(A)[2][-1].reshape(3, 4) @ T3)
-    if np.sum(_homogeneous(points) @ P[2] > 0) < len(points) / 2:
-        P = -P
+    P = _normalised_dlt(points, _normalised_image(pixels, K))
     R_cw = _nearest_rotation(P[:, :3])
     scale = np.mean(np.linalg.svd(P[:, :3], compute_uv=False))
     return _pose_from_extrinsics(R_cw, P[:, 3] / scale, C)
@@ -202,16 +208,7 @@ def planar_pose(points, pixels, K, C=None) -> np.ndarray:
     Vt = np.linalg.svd(points - centre)[2]
     B = np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])], axis=1)  # (3, 3) plane axes e1, e2, n as columns
     q = (points - centre) @ B[:, :2]
-    m = _normalised_image(pixels, K)
-    Tq, Tm = _normaliser(q), _normaliser(m)
-    Q = _homogeneous(q) @ Tq.T
-    x = _homogeneous(m) @ Tm.T
-    A = np.zeros((2 * len(Q), 9))
-    A[0::2, 0:3], A[0::2, 6:9] = Q, -x[:, :1] * Q
-    A[1::2, 3:6], A[1::2, 6:9] = Q, -x[:, 1:2] * Q
-    H = np.linalg.solve(Tm, np.linalg.svd(A)[2][-1].reshape(3, 3) @ Tq)
-    if np.sum(_homogeneous(q) @ H[2] > 0) < len(q) / 2:
-        H = -H
+    H = _normalised_dlt(q, _normalised_image(pixels, K))
     H = H / (0.5 * (np.linalg.norm(H[:, 0]) + np.linalg.norm(H[:, 1])))
     R_plane = _nearest_rotation(np.stack([H[:, 0], H[:, 1], np.cross(H[:, 0], H[:, 1])], axis=1))
     R_cw = R_plane @ B.T
