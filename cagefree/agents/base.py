@@ -31,7 +31,8 @@ class Agent(Protocol):
 
 
 class BaseAgent:
-    """Base class: SB3-style ``predict`` on top of ``act`` so ``evaluate_policy`` scores any agent.
+    """Base class: SB3-style ``predict`` on top of ``act`` so ``evaluate_policy`` scores any agent, and a
+    generator ``_rng`` for the agent's own draws, reseeded by ``reset(seed)``.
 
     Subclasses implement ``act`` (one unbatched observation) and may override ``reset``. Planners take
     ``(model, action_space, observation_space[, settings])``; ``from_env`` builds them from an env and checks
@@ -51,6 +52,7 @@ class BaseAgent:
         self.observation_space = observation_space
         self.model = model
         self.last_info: dict[str, Any] = {}
+        self._rng = np.random.default_rng()  # the agent's own draws; reseeded by reset(seed)
 
     @classmethod
     def from_env(cls, env: gym.Env, **overrides: Any):
@@ -101,6 +103,7 @@ class BaseAgent:
 
     def reset(self, seed: int | None = None) -> None:
         self.last_info = {}
+        self._rng = np.random.default_rng(seed)
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
         raise NotImplementedError
@@ -134,13 +137,11 @@ class MPCAgent(BaseAgent):
         configure_jax()
         self.horizon = int(horizon)
         self._plan = np.zeros((self.horizon, model.action_dim), np.float32)
-        self._rng = np.random.default_rng()
         self._build()
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
         self._plan = np.zeros((self.horizon, self.model.action_dim), np.float32)
-        self._rng = np.random.default_rng(seed)
 
     def warm_start(self) -> np.ndarray:
         """The previous plan shifted by one step (last control repeated), (horizon, m)."""
@@ -164,8 +165,7 @@ class MPCAgent(BaseAgent):
 
 
 class BeliefAgent(BaseAgent):
-    """A planner on a belief env (``BeliefModel``): checks and splits the belief observation, seeds a
-    generator on ``reset``, times ``decide`` into ``last_info["compute_time"]`` and clips its action.
+    """A planner on a belief env (``BeliefModel``): checks and splits the belief observation, times ``decide`` into ``last_info["compute_time"]`` and clips its action.
     A non-finite decision is replaced by the zero action and reported as ``failed``."""
 
     Model = BeliefModel
@@ -173,12 +173,7 @@ class BeliefAgent(BaseAgent):
     def __init__(self, model, action_space, observation_space):
         super().__init__(action_space, observation_space, model)
         configure_jax()
-        self._rng = np.random.default_rng()
         self._build()
-
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._rng = np.random.default_rng(seed)
 
     def act(self, observation, info=None) -> np.ndarray:
         robot, belief, t = self.model.split_belief_observation(self.check_observation(observation))
@@ -200,11 +195,6 @@ class RandomAgent(BaseAgent):
 
     def __init__(self, model, action_space, observation_space):
         super().__init__(action_space, observation_space)
-        self._rng = np.random.default_rng()
-
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._rng = np.random.default_rng(seed)
 
     def act(self, observation, info=None) -> np.ndarray:
         space = self.action_space

@@ -109,11 +109,6 @@ class BIC(BaseAgent):
     def __init__(self, model, action_space, observation_space, settings: BICSettings | None = None):
         super().__init__(action_space, observation_space, model)
         self.settings = settings or BICSettings()
-        self._rng = np.random.default_rng()
-
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._rng = np.random.default_rng(seed)
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
         """The float32 (2,) input for this observation; ``info`` is passed to ``model.cell_inputs``."""

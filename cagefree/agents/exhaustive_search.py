@@ -80,7 +80,6 @@ class ExhaustiveSearch(BaseAgent):
             raise ValueError(f"ExhaustiveSearch needs replan_interval a multiple of the env step ({model.dt} s) "
                              f"and at most depth · dto ({s.depth * model.dto} s)")
         self._sequences = jnp.asarray(primitive_sequences(s))
-        self._rng = np.random.default_rng()
         self._build()
         self.reset()
 
@@ -89,7 +88,6 @@ class ExhaustiveSearch(BaseAgent):
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
-        self._rng = np.random.default_rng(seed)
         self._plan: np.ndarray | None = None
         self._cursor = 0
 

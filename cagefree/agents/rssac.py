@@ -165,7 +165,6 @@ class RSSAC(BaseAgent):
         if self._T < 1 or self._per < 1 or self._T < self._per:
             raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= env step ({model.dt} s) <= "
                              f"horizon ({s.horizon} s)")
-        self._rng = np.random.default_rng()
         self._build()
         self.reset()
 
@@ -174,7 +173,6 @@ class RSSAC(BaseAgent):
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
-        self._rng = np.random.default_rng(seed)
         self._schedule = np.zeros((self._T, self.model.action_dim), np.float32)
 
     def act(self, observation, info=None) -> np.ndarray:
