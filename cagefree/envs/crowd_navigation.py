@@ -27,6 +27,7 @@ crossed x = 0).
 from __future__ import annotations
 
 import math
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -60,7 +61,6 @@ class CrowdNavigationEnv(CagefreeEnv):
                                  f"a folder holding raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ "
                                  f"layout), or use scene='synthetic'")
             self._replay = cn.load_replay(p.data_dir, p.scene)
-            self.data_fingerprint = cn.replay_fingerprint(p.data_dir, p.scene)  # joins benchmark cache keys
         self._crowd = SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
         k = p.num_observed
         self.action_space = spaces.Box(-p.control_limit, p.control_limit, (2,), np.float32)
@@ -81,6 +81,12 @@ class CrowdNavigationEnv(CagefreeEnv):
     @property
     def dt(self) -> float:
         return self.params.dt
+
+    @cached_property
+    def data_fingerprint(self) -> str | None:
+        """sha256 of the replayed file (None for generated scenes); the benchmark puts it in its cache key."""
+        p = self.params
+        return cn.replay_fingerprint(p.data_dir, p.scene) if p.scene in cn.DATA_SCENES else None
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
