@@ -16,12 +16,15 @@ ENV_IDS: dict[str, str] = {
     "cagefree/ObjectManipulation-v0": "cagefree.envs.manipulation:ObjectManipulationEnv",
     "cagefree/CrowdNavigation-v0": "cagefree.envs.crowd_navigation:CrowdNavigationEnv",
     "cagefree/CrowdIntersection-v0": "cagefree.envs.crowd_navigation:CrowdIntersectionEnv",
+    "cagefree/MotionCommunication-v0": "cagefree.envs.motion_communication:MotionCommunicationEnv",
 }
 BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
     "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",
                                             "cagefree.models.target_tracking:make_filter"),
     "cagefree/ObjectManipulationBelief-v0": ("cagefree/ObjectManipulation-v0",
                                              "cagefree.models.manipulation:make_filter"),
+    "cagefree/MotionCommunicationBelief-v0": ("cagefree/MotionCommunication-v0",
+                                              "cagefree.models.motion_communication:make_filter"),
 }
 
 

@@ -51,10 +51,28 @@ class SampledNoiseModel(TrajectoryModel, Protocol):
 
 
 @runtime_checkable
-class BeliefModel(Protocol):
-    """What SACBP, greedy and MCTS-DPW plan on: a belief (over what the robot cannot see, and over its own
-    state where that is uncertain) that flows with the control and is updated every ``dto`` seconds from
-    an observation, plus ``r``, the robot state the planner knows exactly (shape (0,) if there is none).
+class BeliefTransitionModel(Protocol):
+    """What MCTS-DPW and the sampled greedy plan on: the belief MDP as a generative model. ``r`` is the part of
+    the state the planner knows exactly (a robot state, a step index; shape (0,) if there is none), the
+    belief a pytree of arrays; actions are whatever the env's action space holds (a Discrete index or a
+    Box vector)."""
+
+    observation_noise_shape: tuple[int, ...]  # shape of the N(0, I) draws ``belief_transition`` takes
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def belief_transition(self, r: Array, belief: Belief, u: Array, z: Array) -> tuple[Array, Belief, Array]:
+        """The belief MDP's generative step: apply u over one env step, one update with an observation sampled
+        from z ~ N(0, I); returns (r', belief', reward). For a belief env this is its reward."""
+
+
+@runtime_checkable
+class BeliefModel(BeliefTransitionModel, Protocol):
+    """What SACBP and the gradient greedy plan on (MCTS-DPW too, through ``belief_transition``): a belief
+    (over what the robot cannot see, and over its own state where that is uncertain) that flows with the
+    control and is updated every ``dto`` seconds from an observation, plus ``r``, the robot state the planner
+    knows exactly (shape (0,) if there is none).
 
     Control u (m,) is held over cells of ``dtc`` seconds. The running cost (per second) must be
     ``ℓ_b(r, b) + ½uᵀ diag(control_cost_diag) u`` (SAC's mode insertion gradient relies on that form).
@@ -67,10 +85,6 @@ class BeliefModel(Protocol):
     action_low: np.ndarray          # (m,)
     action_high: np.ndarray         # (m,)
     control_cost_diag: Array        # (m,) diagonal of the running cost's control term
-    observation_noise_shape: tuple[int, ...]  # shape of the N(0, I) draws ``sample_observation`` takes
-
-    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
-        """Belief-env observation -> (robot r, belief, time t in s); raises ValueError on a bad shape."""
 
     def belief_flow(self, r: Array, belief: Belief, u: Array) -> tuple[Array, Belief]:
         """One control cell of dtc seconds: the robot's motion and the belief's prediction under u."""
@@ -88,9 +102,6 @@ class BeliefModel(Protocol):
     def terminal_cost(self, belief: Belief) -> Array:
         """Cost of the belief at the end of the horizon -> ()."""
 
-    def belief_transition(self, r: Array, belief: Belief, u: Array, z: Array) -> tuple[Array, Belief, Array]:
-        """The belief MDP's generative step: hold u for dto, one update with an observation sampled from z;
-        returns (r', belief', reward). For a belief env this is its reward."""
 
 
 @runtime_checkable
@@ -185,7 +196,8 @@ def check_model(model: Any, protocol: type, who: str) -> None:
                          f"(env.unwrapped.model)")
     missing = missing_members(model, protocol)
     if missing:
-        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel, SampledCostModel, BufferedCellModel)
+        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel, BeliefTransitionModel,
+                                         SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "

@@ -1,11 +1,17 @@
-"""The greedy information-gathering baseline (thesis §3.4.1): a fixed-speed step down the gradient of the
-belief's terminal cost (the information cost) after one filter update, on any
-``cagefree.protocols.BeliefModel``."""
+"""The greedy baselines: the best action for the next belief update only, on a belief env.
+
+* Box actions (thesis §3.4.1, a ``cagefree.protocols.BeliefModel``): a fixed-speed step down the gradient of
+  the belief's terminal cost (the information cost) after one filter update.
+* Discrete actions (thesis §2.6, a ``cagefree.protocols.BeliefTransitionModel``): every action scored by the
+  mean reward of ``samples_per_action`` draws of the model's generative ``belief_transition``, all in one
+  compiled call; ties are broken at random (seeded).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,11 +19,13 @@ import numpy as np
 from cagefree.agents.base import BeliefAgent
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
+from cagefree.protocols import BeliefModel, BeliefTransitionModel, check_model
 
 
 @dataclass(frozen=True)
 class GreedySettings(Validated):
-    speed: float = param(1.0, gt=0)   # norm of the action (m/s for a velocity-controlled robot)
+    speed: float = param(1.0, gt=0)             # Box actions: norm of the action (m/s for a velocity-controlled robot)
+    samples_per_action: int = param(10, ge=1)   # Discrete actions: belief_transition draws per action
 
 
 def greedy_gradient(model, robot, belief):
@@ -33,19 +41,43 @@ def greedy_gradient(model, robot, belief):
     return jax.grad(cost_after)(jnp.zeros(jnp.shape(model.action_low)))
 
 
+def sampled_action_values(model, robot, belief, actions, z):
+    """Mean ``belief_transition`` reward of each action: actions (A,), z (A, N, *noise shape) -> (A,)."""
+
+    def value(a, draws):
+        return jnp.mean(jax.vmap(lambda zi: model.belief_transition(robot, belief, a, zi)[2])(draws))
+
+    return jax.vmap(value)(actions, z)
+
+
 class Greedy(BeliefAgent):
-    """The greedy baseline: the action of norm ``speed`` down the gradient of the terminal cost."""
+    """The greedy baseline: sampled one-step lookahead over a ``Discrete`` action space, otherwise the
+    action of norm ``speed`` down the gradient of the terminal cost."""
 
     Settings = GreedySettings
-    _compiled_attributes = ("_gradient",)
+    Model = BeliefTransitionModel
+    _compiled_attributes = ("_gradient", "_values")
 
     def __init__(self, model, action_space, observation_space, settings: GreedySettings | None = None):
         self.settings = settings or GreedySettings()
+        self.discrete = isinstance(action_space, gym.spaces.Discrete)
+        if not self.discrete:
+            check_model(model, BeliefModel, "Greedy (Box actions)")
         super().__init__(model, action_space, observation_space)
 
     def _build(self) -> None:
-        self._gradient = shared_jit(greedy_gradient, self.model)
+        self._gradient = None if self.discrete else shared_jit(greedy_gradient, self.model)
+        self._values = shared_jit(sampled_action_values, self.model) if self.discrete else None
 
-    def decide(self, robot, belief, t) -> tuple[np.ndarray, dict[str, Any]]:
+    def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
+        if self.discrete:
+            space = self.action_space
+            z = self._rng.standard_normal((space.n, self.settings.samples_per_action,
+                                           *self.model.observation_noise_shape)).astype(np.float32)
+            values = np.asarray(self._values(robot, belief, np.arange(space.start, space.start + space.n), z))
+            if not np.all(np.isfinite(values)):
+                return np.nan, {"best_value": float("nan")}
+            best = self._rng.choice(np.flatnonzero(values >= values.max() - 1e-9))
+            return np.int64(space.start + best), {"best_value": float(values[best])}
         g = np.asarray(self._gradient(robot, belief), np.float64)
         return -self.settings.speed * g / (np.linalg.norm(g) + 1e-10), {}

@@ -8,9 +8,10 @@ reward)``. Parameter names are MCTS.jl's: ``depth``, ``n_iterations``, ``explora
 ``rollout_value(state, depth, rng)`` where a model computes the same return faster. The chosen action
 maximises the root's Q.
 
-``MCTSDPW`` plans on a ``cagefree.protocols.BeliefModel`` through ``BeliefMDP``: the scenario's own
+``MCTSDPW`` plans on a ``cagefree.protocols.BeliefTransitionModel`` through ``BeliefMDP``: the scenario's own
 ``belief_transition`` with observation noise drawn from the agent's seeded generator; ``rollout="model"``
-expands a node and rolls out the model's ``nominal_policy`` from it in one compiled call.
+expands a node and rolls out the model's ``nominal_policy`` from it in one compiled call (clipped to the
+model's ``action_low``/``action_high``).
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ import numpy as np
 from cagefree.agents.base import BeliefAgent
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
+from cagefree.protocols import BeliefTransitionModel
 
 
 @dataclass(frozen=True)
@@ -174,7 +176,7 @@ def step_and_nominal_rollout(model, discount: float, robot, belief, u, z, depth)
 
 
 class BeliefMDP:
-    """The generative belief MDP of a ``BeliefModel``; states are (robot, belief) pairs."""
+    """The generative belief MDP of a ``BeliefTransitionModel``; states are (robot, belief) pairs."""
 
     def __init__(self, model, actions: Sequence[Any], settings: DPWSettings):
         self.model = model
@@ -203,6 +205,7 @@ class MCTSDPW(BeliefAgent):
     """MCTS-DPW in the belief space of a belief env; Box actions become a ``grid_points``-per-axis grid."""
 
     Settings = DPWSettings
+    Model = BeliefTransitionModel
     _compiled_attributes = ("mdp",)
 
     def __init__(self, model, action_space, observation_space, settings: DPWSettings | None = None):

@@ -23,6 +23,7 @@ class CagefreeEnv(gym.Env):
     config_name: str = ""
     episode_metrics: dict[str, tuple[str, str]] = {}
     world: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)  # rendered area (xmin, xmax, ymin, ymax), m
+    render_size: tuple[int, int] = (600, 600)  # frame (width, height), px
     _renderer = None
     _status = "new"  # "new" (never reset), "running", "ended"
 
@@ -66,7 +67,7 @@ class CagefreeEnv(gym.Env):
         from cagefree.envs.rendering import TopDownRenderer
 
         if self._renderer is None:
-            self._renderer = TopDownRenderer(world=self.world, human=self.render_mode == "human",
+            self._renderer = TopDownRenderer(world=self.world, size=self.render_size, human=self.render_mode == "human",
                                              fps=self.metadata["render_fps"])
         self._renderer.clear()
         self._draw(self._renderer, belief)

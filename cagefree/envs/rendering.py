@@ -62,6 +62,14 @@ class TopDownRenderer:
         points = covariance_ellipse(centre, cov, chi2, 40)
         self._pg.draw.lines(self.canvas, colour, True, [self._px(q) for q in points], width)
 
+    def screen_rect(self, rect: tuple[int, int, int, int], colour, width: int = 0) -> None:
+        """A rectangle (left, top, width, height) in canvas pixels; ``width`` 0 fills it."""
+        self._pg.draw.rect(self.canvas, colour, self._pg.Rect(*(int(round(v)) for v in rect)), width)
+
+    def screen_disc(self, centre, radius: int, colour, width: int = 0) -> None:
+        """A disc (``width`` 0) or circle of ``radius`` px at canvas pixel ``centre``."""
+        self._pg.draw.circle(self.canvas, colour, (int(round(centre[0])), int(round(centre[1]))), radius, width)
+
     def show(self) -> np.ndarray | None:
         """Return the frame (H, W, 3) uint8, or draw it to the window in human mode."""
         if self.human:

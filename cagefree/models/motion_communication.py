@@ -19,13 +19,19 @@ Frames and conventions (all lengths in m, angles in rad unless the name says ``_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.stats import norm
 
 from cagefree.config import Validated, param
+from cagefree.filters import pose_init
+from cagefree.filters.gaussian import GaussianBelief, flat_size, flatten, unflatten
+from cagefree.filters.mhekf import (MultiHypothesisBelief, class_probabilities, entropy, init_belief,
+                                    mhekf_predict, mhekf_update)
+from cagefree.jax_setup import shared_jit
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,9 @@ class MotionCommunicationParams(Validated):
     weight_sigma: float = param(100.0, gt=0)              # σ of φ_0 ∝ exp(-residual / (2σ²))
     lateral_actions: tuple[float, ...] = param((-1.0, -0.5, 0.0, 0.5, 1.0))          # m, along body y (left)
     yaw_actions_deg: tuple[float, ...] = param((-45.0, -25.0, -10.0, 0.0, 10.0, 25.0, 45.0))  # about body z
+    step_duration: float = param(7.0, gt=0)               # s per sender transition = env step (thesis)
+    entropy_floor: float = param(1e-6, gt=0)              # nats; H is floored here in the reward log H(b) - log H(b')
+    class_sampling: str = param("random", choices=("random", "seed"))  # "seed": true class = reset seed mod M
 
     def check(self) -> None:
         if len(self.codebook_semi_axes) < 2:
@@ -148,9 +157,7 @@ def hat(w, xp: Any = jnp):
     """Skew-symmetric matrix [w]× of w (3,), shape (3, 3), with [w]× v = w × v."""
     w = xp.asarray(w)
     z = xp.zeros_like(w[0])
-    return xp.stack([xp.stack([z, -w[2], w[1]]),
-                     xp.stack([w[2], z, -w[0]]),
-                     xp.stack([-w[1], w[0], z])])
+    return xp.asarray([[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]])
 
 
 def vee(S, xp: Any = jnp):
@@ -190,8 +197,8 @@ def so3_log(R, xp: Any = jnp):
     w_generic = scale * v
     # near π: axis from the symmetric part, column of the largest diagonal entry
     S = 0.5 * (R + R.T) - c * xp.eye(3, dtype=R.dtype)   # (1 - c) n nᵀ
-    k = xp.argmax(xp.stack([S[0, 0], S[1, 1], S[2, 2]]))
-    col = S[:, k]
+    diagonal = xp.stack([S[0, 0], S[1, 1], S[2, 2]])
+    col = S @ (xp.arange(3) == xp.argmax(diagonal)).astype(S.dtype)   # S[:, argmax]: a gather-free column pick
     n = col / xp.sqrt(xp.maximum(xp.sum(col * col), 1e-30))
     n = xp.where(xp.sum(n * v) < 0, -n, n)
     near_pi = th > 2.5                               # sin θ < 0.6: the generic formula loses accuracy
@@ -281,3 +288,264 @@ def initial_pose(rng: np.random.Generator, params: MotionCommunicationParams) ->
     err = rng.uniform(-1.0, 1.0) * math.radians(params.yaw_error_deg)
     d = params.initial_distance
     return np.array([0.0, 0.0, math.pi / 2 + psi + err, d * math.sin(psi), -d * math.cos(psi), 0.0])
+
+
+# ----------------------------------------------------------------------------------------------
+# Joint state s = (ω, t, x) ∈ R⁹ (receiver attitude, receiver position, sender position).
+# ----------------------------------------------------------------------------------------------
+
+STATE_DIM = 9
+BODY_TO_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+"""C of ``cagefree.filters.pose_init``: forward-left-up body axes -> camera axes (x right, y down, z forward)."""
+
+
+def joint_step(s, a, k, m, params: MotionCommunicationParams, xp: Any = jnp):
+    """Noiseless joint transition: the receiver applies action ``a`` (eqs. 2.1–2.5) while the sender of class
+    ``m`` moves from waypoint ``k`` to ``k + 1``. s (9,), a and k ints (may be traced) -> s⁺ (9,)."""
+    s = xp.asarray(s)
+    u_trans, u_rot = action_to_controls(a, params, xp)
+    return xp.concatenate([receiver_step(s[:6], u_trans, u_rot, xp), sender_step(s[6:], k, m, params, xp)])
+
+
+def measure(s, params: MotionCommunicationParams, xp: Any = jnp):
+    """h(s): the sender's pixel seen by the receiver, (pixel (2,) px, visible bool); see ``project``."""
+    s = xp.asarray(s)
+    return project(s[:6], s[6:], params, xp)
+
+
+def true_step(params: MotionCommunicationParams, s, a, k, m, noise, pixel_noise):
+    """The env's step in one compiled call (float32): s⁺ = ``joint_step`` + noise (9,), then its measurement.
+    Returns (12,): s⁺ (9,), the pixel plus ``pixel_noise`` (2,) (unclipped), and visibility (1.0 or 0.0)."""
+    s_next = joint_step(s, a, k, m, params) + noise
+    pixel, visible = measure(s_next, params)
+    return jnp.concatenate([s_next, pixel + pixel_noise, visible[None].astype(s_next.dtype)])
+
+
+# ----------------------------------------------------------------------------------------------
+# Belief initialisation (§2.4): per class, DLT then Levenberg–Marquardt on the first lap.
+# ----------------------------------------------------------------------------------------------
+
+def camera_matrix(params: MotionCommunicationParams) -> np.ndarray:
+    """Pinhole intrinsics K (3, 3) of the receiver's camera."""
+    return pose_init.intrinsics(params.image_width, params.image_height, math.radians(params.hfov_deg),
+                                math.radians(params.vfov_deg))
+
+
+def nominal_pose(params: MotionCommunicationParams) -> np.ndarray:
+    """The receiver pose at azimuth 0 facing the centre, (6,): the fallback start of the pose fit."""
+    return np.array([0.0, 0.0, math.pi / 2, 0.0, -params.initial_distance, 0.0])
+
+
+def fit_class_poses(pixels, visible, params: MotionCommunicationParams) -> tuple[np.ndarray, np.ndarray]:
+    """Receiver pose per class from the first lap, seen from a stationary receiver (NumPy + SciPy).
+
+    Args:
+        pixels: (n, 2) measured pixels of waypoints 0 … n−1 (px); rows where ``visible`` is False are ignored.
+        visible: (n,) bool.
+    Returns:
+        poses (M, 6) and residuals (M,): the sum of squared reprojection errors (px²). For each class the
+        waypoints' DLT (a homography: the codebook is planar) starts ``scipy.optimize.least_squares``
+        (Levenberg–Marquardt, at most 200 evaluations). With fewer than 4 visible points the fit starts from
+        ``nominal_pose``; with fewer than 3 there is no fit: the nominal pose and residual 0 for every class.
+    """
+    pixels, seen = np.asarray(pixels, np.float64), np.asarray(visible, bool)
+    K, waypoints = camera_matrix(params), codebook_waypoints(params)
+    sigma = math.sqrt(float(np.mean(params.measurement_noise_var)))
+    poses, residuals = [], []
+    for points in waypoints:
+        start = nominal_pose(params)
+        if seen.sum() >= 4:
+            try:
+                start = pose_init.dlt_pose(points[seen], pixels[seen], K, BODY_TO_CAMERA)
+            except ValueError:  # degenerate view: keep the nominal start
+                pass
+        pose, residual = start, 0.0
+        if seen.sum() >= 3:
+            fitted, residual, _ = pose_init.refine_pose(points[seen], pixels[seen], start, K, BODY_TO_CAMERA,
+                                                        sigma=sigma)
+            pose = fitted if np.all(np.isfinite(fitted)) and np.isfinite(residual) else start
+            residual = residual if np.isfinite(residual) else 0.0
+        poses.append(pose)
+        residuals.append(residual)
+    return np.asarray(poses), np.asarray(residuals)
+
+
+def initial_belief(pixels, visible, params: MotionCommunicationParams) -> MultiHypothesisBelief:
+    """The MHEKF prior after the first lap: per class the fitted pose with the sender at its last waypoint,
+    covariance ``diag(prior_cov_diag)``, weights φ_0 ∝ exp(−residual / (2σ²)), σ = ``weight_sigma``."""
+    poses, residuals = fit_class_poses(pixels, visible, params)
+    mean = np.concatenate([poses, codebook_waypoints(params)[:, -1]], axis=1).astype(np.float32)
+    cov = np.broadcast_to(np.diag(params.prior_cov_diag), (params.num_classes, STATE_DIM, STATE_DIM))
+    return init_belief(mean, cov.astype(np.float32), -residuals / (2 * params.weight_sigma ** 2))
+
+
+# ----------------------------------------------------------------------------------------------
+# MHEKF steps, the entropy reward (2.27) and the generative model (Algorithm 2.2), pure JAX.
+# ----------------------------------------------------------------------------------------------
+
+def belief_predict(belief: MultiHypothesisBelief, a, k, params: MotionCommunicationParams) -> MultiHypothesisBelief:
+    """MHEKF prediction over one step: action ``a``, the sender moving from waypoint ``k`` under each class."""
+    Q = jnp.diag(jnp.asarray(params.process_noise_diag, belief.mean.dtype))
+    return mhekf_predict(belief, lambda s, u, m: joint_step(s, u[0], u[1], m, params), Q, (a, k))
+
+
+def belief_update(belief: MultiHypothesisBelief, pixel, visible, params: MotionCommunicationParams
+                  ) -> MultiHypothesisBelief:
+    """MHEKF measurement update with a pixel (2,); skipped (nothing changes) where ``visible`` is False."""
+    R = jnp.asarray(params.measurement_noise_cov, belief.mean.dtype)
+    return mhekf_update(belief, lambda s: measure(s, params)[0], R, pixel, visible)
+
+
+def entropy_reward(before: MultiHypothesisBelief, after: MultiHypothesisBelief,
+                   params: MotionCommunicationParams):
+    """(2.27): log H(b) − log H(b′), the entropies of the class distributions floored at ``entropy_floor``."""
+    floor = params.entropy_floor
+    return jnp.log(jnp.maximum(entropy(before), floor)) - jnp.log(jnp.maximum(entropy(after), floor))
+
+
+def sample_measurement(predicted: MultiHypothesisBelief, z, params: MotionCommunicationParams):
+    """A measurement drawn from the predicted mixture (Algorithm 2.2): a class m ~ φ, a state s ~ N(μ_m, Σ_m),
+    the pixel h(s) + n clipped to the image, and its visibility. z (12,) ~ N(0, I): z[0] picks the class
+    (through the normal CDF), z[1:10] the state, z[10:12] the pixel noise."""
+    p = class_probabilities(predicted)
+    m = jnp.minimum(jnp.sum(jnp.cumsum(p) < norm.cdf(z[0])), params.num_classes - 1)
+    cov = predicted.cov[m]
+    L = jnp.linalg.cholesky(cov)
+    L = jnp.where(jnp.all(jnp.isfinite(L)), L, jnp.diag(jnp.sqrt(jnp.maximum(jnp.diagonal(cov), 0.0))))
+    pixel, visible = measure(predicted.mean[m] + L @ z[1:1 + STATE_DIM], params)
+    noise = jnp.sqrt(jnp.asarray(params.measurement_noise_var, pixel.dtype)) * z[1 + STATE_DIM:]
+    return jnp.clip(pixel + noise, 0.0, jnp.array([params.image_width, params.image_height], pixel.dtype)), visible
+
+
+def flatten_belief(belief: MultiHypothesisBelief, controlled_step) -> jnp.ndarray:
+    """The belief env's observation (M (1 + 54) + 1,): class probabilities (M), each hypothesis' mean and
+    covariance upper triangle (M × 54), then the number of controlled steps taken."""
+    parts = [class_probabilities(belief), flatten(GaussianBelief(belief.mean, belief.cov)).ravel()]
+    return jnp.concatenate(parts + [jnp.reshape(jnp.asarray(controlled_step, belief.mean.dtype), (1,))])
+
+
+def belief_observation_size(params: MotionCommunicationParams) -> int:
+    return params.num_classes * (1 + flat_size(STATE_DIM)) + 1
+
+
+def waypoint_index(controlled_step, params: MotionCommunicationParams):
+    """The sender's waypoint index after ``controlled_step`` controlled steps (the first lap ends at n − 1)."""
+    n = params.waypoints_per_lap
+    return (n - 1 + controlled_step) % n
+
+
+@dataclass(frozen=True)
+class MotionCommunicationModel:
+    """The ``cagefree.protocols.BeliefTransitionModel`` MCTS-DPW and the sampled greedy plan on. The known
+    part of the state is the sender's waypoint index k (an int); the belief is the MHEKF's
+    ``MultiHypothesisBelief`` over (receiver pose, sender position) per class."""
+
+    params: MotionCommunicationParams = field(default_factory=MotionCommunicationParams)
+
+    @property
+    def observation_noise_shape(self) -> tuple[int]:
+        return (1 + STATE_DIM + 2,)
+
+    def split_belief_observation(self, observation) -> tuple[np.ndarray, MultiHypothesisBelief, float]:
+        """Belief-env observation -> (waypoint index k, belief (NumPy leaves), time in s)."""
+        p = self.params
+        obs = np.asarray(observation, np.float32)
+        size = belief_observation_size(p)
+        if obs.shape != (size,):
+            raise ValueError(f"belief observation must have shape ({size},), got {obs.shape}")
+        M = p.num_classes
+        gaussian = unflatten(obs[M:-1].reshape(M, flat_size(STATE_DIM)), STATE_DIM)
+        with np.errstate(divide="ignore"):
+            log_weights = np.log(np.maximum(obs[:M], 0.0)).astype(np.float32)
+        log_weights = np.maximum(log_weights, np.float32(-1e30))
+        step = int(round(float(obs[-1])))
+        belief = MultiHypothesisBelief(log_weights - np.log(np.sum(np.exp(log_weights))), gaussian.mean, gaussian.cov)
+        return np.int32(waypoint_index(step, p)), belief, step * p.step_duration
+
+    def belief_transition(self, k, belief: MultiHypothesisBelief, a, z):
+        """Algorithm 2.2: predict under action ``a``, update with a measurement sampled from z (12,);
+        returns (k + 1 mod n, belief′, the entropy reward (2.27))."""
+        predicted = belief_predict(belief, a, k, self.params)
+        pixel, visible = sample_measurement(predicted, z, self.params)
+        nxt = belief_update(predicted, pixel, visible, self.params)
+        return (k + 1) % self.params.waypoints_per_lap, nxt, entropy_reward(belief, nxt, self.params)
+
+
+# ----------------------------------------------------------------------------------------------
+# The belief env's filter.
+# ----------------------------------------------------------------------------------------------
+
+def _filter_step(model: MotionCommunicationModel, belief, a, k, pixel, visible, controlled_step):
+    predicted = belief_predict(belief, a, k, model.params)
+    nxt = belief_update(predicted, pixel, visible, model.params)
+    return nxt, flatten_belief(nxt, controlled_step), entropy_reward(belief, nxt, model.params), entropy(nxt)
+
+
+def _filter_initial(model: MotionCommunicationModel, belief):
+    return flatten_belief(belief, 0), entropy(belief)
+
+
+def split_raw_observation(observation, params: MotionCommunicationParams):
+    """Raw env observation (3n + 1,) -> (pixels (n, 2), visible (n,) bool, controlled steps taken int)."""
+    obs = np.asarray(observation, np.float64)
+    n = params.waypoints_per_lap
+    if obs.shape != (3 * n + 1,):
+        raise ValueError(f"observation must have shape ({3 * n + 1},), got {obs.shape}")
+    rows = obs[:-1].reshape(n, 3)
+    return rows[:, :2], rows[:, 2] > 0.5, int(round(obs[-1]))
+
+
+@dataclass(frozen=True)
+class MotionCommunicationFilter:
+    """The ``cagefree.protocols.BeliefFilter`` of ``MotionCommunication-v0``: the MHEKF (Algorithm 2.1)
+    initialised from the first lap (§2.4). Metric ``entropy`` (nats); ``evaluate`` adds
+    ``classification_error`` = 1 − P(true class), ``attitude_error`` (rad) and ``position_error`` (÷ the
+    initial distance) of the true class' hypothesis, and ``is_success`` (the most probable class is true)."""
+
+    model: MotionCommunicationModel
+
+    @property
+    def observation_low(self) -> np.ndarray:
+        p = self.model.params
+        low = np.full(belief_observation_size(p), -np.inf, np.float32)
+        low[:p.num_classes] = 0.0
+        low[-1] = 0.0
+        return low
+
+    @property
+    def observation_high(self) -> np.ndarray:
+        p = self.model.params
+        high = np.full(belief_observation_size(p), np.inf, np.float32)
+        high[:p.num_classes] = 1.0
+        high[-1] = p.controlled_steps
+        return high
+
+    def initial(self, observation):
+        pixels, visible, _ = split_raw_observation(observation, self.model.params)
+        belief = initial_belief(pixels, visible, self.model.params)
+        flat, H = shared_jit(_filter_initial, self.model)(belief)
+        return belief, np.asarray(flat), {"entropy": float(H)}
+
+    def step(self, belief, action, observation):
+        p = self.model.params
+        pixels, visible, step = split_raw_observation(observation, p)
+        k = waypoint_index(step - 1, p)  # the sender moved from waypoint k to k + 1 during this step
+        nxt, flat, reward, H = shared_jit(_filter_step, self.model)(
+            belief, np.int32(action), np.int32(k), pixels[-1].astype(np.float32), bool(visible[-1]), step)
+        return nxt, np.asarray(flat), float(reward), {"entropy": float(H)}
+
+    def evaluate(self, belief, info) -> dict[str, float]:
+        state, m = np.asarray(info["state"], np.float64), int(info["true_class"])
+        log_weights = np.asarray(belief.log_weights, np.float64)
+        p = np.exp(log_weights - log_weights.max())
+        p /= p.sum()
+        mean = np.asarray(belief.mean[m], np.float64)
+        attitude = rotation_angle(so3_exp(state[:3], np), so3_exp(mean[:3], np), np)
+        return {"classification_error": float(1.0 - p[m]), "attitude_error": float(attitude),
+                "position_error": float(np.linalg.norm(state[3:6] - mean[3:6]) / self.model.params.initial_distance),
+                "is_success": bool(np.argmax(p) == m)}
+
+
+def make_filter(model: MotionCommunicationModel) -> MotionCommunicationFilter:
+    """The filter ``BeliefWrapper`` uses for this scenario (named in the belief id's registration)."""
+    return MotionCommunicationFilter(model)

@@ -1,0 +1,25 @@
+# Motion-based communication through a monocular camera (thesis chapter 2). Spec: shared/spec/motion_communication.md.
+# env: keys of cagefree.models.motion_communication.MotionCommunicationParams; agents run on the belief id.
+# class_sampling: seed makes the true class the episode seed mod 3, so 30 seeds give 10 episodes per class.
+env_id: cagefree/MotionCommunicationBelief-v0
+reports: cagefree.reports.motion_communication   # FIGURES: the experiments' `figure:`
+env: {class_sampling: seed}
+agents:   # Table 2.1 and §2.6.1
+  mcts_dpw: {depth: 3, n_iterations: 400, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
+             k_state: 3.0, alpha_state: 0.1, discount: 1.0, rollout: random}
+  greedy: {samples_per_action: 10}
+summary_columns:  # {key: episode row key, title, format: mean_std | count | median}
+  - {key: classification_error_final, title: "classification error (final)", format: mean_std}
+  - {key: entropy_final, title: "entropy (final, nats)", format: mean_std}
+  - {key: attitude_error_final, title: "attitude error (final, rad)", format: mean_std}
+  - {key: position_error_final, title: "position error / 4.2 m (final)", format: mean_std}
+  - {key: is_success, title: "most probable class correct", format: count}
+  - {key: step_time_median, title: "step time median (s)", format: median}
+  - {key: step_time_p95, title: "step time p95 (s)", format: median}
+experiments:
+  fig2_6:     # classification error and entropy vs step (mean over episodes); Fig 2.7 reads the same runs
+    figure: fig2_6
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw}
+      - {label: "Greedy", agent: greedy}
+      - {label: "Random", agent: random}
