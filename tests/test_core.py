@@ -343,17 +343,21 @@ def test_importing_the_package_sets_no_xla_flags():
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
 
 
-def test_nominal_rollout_scan_equals_stepping_the_policy():
-    from cagefree.agents.mcts_dpw import nominal_rollout_return
+def test_rollout_loop_equals_stepping_the_policy_or_the_given_actions():
+    from cagefree.agents.mcts_dpw import rollout_return
 
     model = LineSearch()
     r, b = jnp.zeros(1), GaussianBelief(jnp.array([5.0]), jnp.array([[4.0]]))
     z = jnp.asarray(np.random.default_rng(0).standard_normal((6, 1)), jnp.float32)
-    total, r_, b_ = 0.0, r, b
-    for k in range(4):  # depth 4 of the 6 draws
-        r_, b_, reward = model.belief_transition(r_, b_, model.nominal_policy(r_, b_), z[k])
-        total += 0.9**k * float(reward)
-    assert float(nominal_rollout_return(model, 0.9, r, b, z, 4)) == pytest.approx(total, rel=1e-5)
+    actions = jnp.asarray(np.random.default_rng(1).uniform(-5, 5, (6, 1)), jnp.float32)
+    for given in (None, actions):
+        total, r_, b_ = 0.0, r, b
+        for k in range(4):  # depth 4 of the 6 draws
+            u = model.nominal_policy(r_, b_) if given is None else given[k]
+            r_, b_, reward = model.belief_transition(r_, b_, u, z[k])
+            total += 0.9**k * float(reward)
+        assert float(rollout_return(model, 0.9, r, b, z, 4, given)) == pytest.approx(total, rel=1e-5)
+    assert float(rollout_return(model, 0.9, r, b, z, 0, actions)) == 0.0
 
 
 def test_position_controller_and_model_rollouts_on_a_user_model():

@@ -23,7 +23,7 @@ def test_params_defaults_and_validation():
     np.testing.assert_allclose(P.measurement_noise_cov, np.diag([10.0, 10.0]))
     np.testing.assert_allclose(P.process_noise_diag, [1e-3, 1e-3, 1e-2, 5e-2, 5e-2, 1e-3, 1e-4, 1e-3, 1e-3])
     np.testing.assert_allclose(P.prior_cov_diag, [0.05**2] * 3 + [0.3**2] * 3 + [0.1**2] * 3)
-    assert P.weight_sigma == 100.0 and P.controlled_steps == 30 and P.initial_distance == 4.2
+    assert P.weight_sigma == 100.0 and P.max_steps == 30 and P.initial_distance == 4.2
     with pytest.raises(ValueError, match="codebook_semi_axes"):
         mc.MotionCommunicationParams(codebook_semi_axes=((1.0, -1.0), (0.5, 1.0)))
     with pytest.raises(ValueError, match="hfov_deg"):

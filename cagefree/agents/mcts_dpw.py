@@ -9,9 +9,9 @@ reward)``. Parameter names are MCTS.jl's: ``depth``, ``n_iterations``, ``explora
 maximises the root's Q.
 
 ``MCTSDPW`` plans on a ``cagefree.protocols.BeliefTransitionModel`` through ``BeliefMDP``: the scenario's own
-``belief_transition`` with observation noise drawn from the agent's seeded generator; ``rollout="model"``
-expands a node and rolls out the model's ``nominal_policy`` from it in one compiled call (clipped to the
-model's ``action_low``/``action_high``).
+``belief_transition`` with observation noise drawn from the agent's seeded generator; a new node and its
+rollout (uniformly random actions, or with ``rollout="model"`` the model's ``nominal_policy`` clipped to its
+``action_low``/``action_high``) are one compiled call.
 """
 from __future__ import annotations
 
@@ -149,30 +149,27 @@ def action_set(space: gym.Space, grid_points: int) -> list:
     raise ValueError(f"MCTS-DPW needs a Discrete or a bounded Box action space, got {space}")
 
 
-def nominal_rollout_return(model, discount: float, robot, belief, z, depth):
-    """Discounted return of ``depth`` (<= len(z)) steps of ``model.nominal_policy`` in the belief MDP, with
-    observation noise z (max_depth, ...); one scan over the maximal depth, masked beyond ``depth``."""
+def rollout_return(model, discount: float, robot, belief, z, depth, actions=None):
+    """Discounted return of ``depth`` (<= len(z)) steps in the belief MDP with observation noise z
+    (max_depth, ...): the given ``actions`` (max_depth, ...) (a random rollout's draws) or, where None,
+    ``model.nominal_policy`` clipped to the model's bounds. A while loop runs exactly ``depth`` steps."""
 
-    def step(carry, inp):
+    def step(k, carry):
         r, b, total, scale = carry
-        k, zk = inp
-        u = jnp.clip(model.nominal_policy(r, b), model.action_low, model.action_high)
-        r2, b2, reward = model.belief_transition(r, b, u, zk)
-        live = k < depth
-        keep = lambda new, old: jnp.where(live, new, old)
-        r, b = jax.tree_util.tree_map(keep, r2, r), jax.tree_util.tree_map(keep, b2, b)
-        return (r, b, total + jnp.where(live, scale * reward, 0.0), scale * discount), None
+        u = actions[k] if actions is not None else jnp.clip(model.nominal_policy(r, b), model.action_low,
+                                                              model.action_high)
+        r, b, reward = model.belief_transition(r, b, u, z[k])
+        return r, b, total + scale * reward, scale * discount
 
-    init = (robot, belief, jnp.zeros(()), jnp.ones(()))
-    (_, _, total, _), _ = jax.lax.scan(step, init, (jnp.arange(z.shape[0]), z))
-    return total
+    init = (robot, belief, jnp.zeros((), jnp.float32), jnp.ones((), jnp.float32))
+    return jax.lax.fori_loop(0, depth, step, init)[2]
 
 
-def step_and_nominal_rollout(model, discount: float, robot, belief, u, z, depth):
-    """``belief_transition`` with z[0], then ``nominal_rollout_return`` over ``depth`` steps with z[1:]:
-    (robot', belief', reward, rollout value) in one compiled call."""
+def step_and_rollout(model, discount: float, robot, belief, u, z, depth, actions=None):
+    """``belief_transition`` with z[0], then ``rollout_return`` over ``depth`` steps with z[1:]: (robot',
+    belief', reward, rollout value) in one compiled call."""
     robot, belief, reward = model.belief_transition(robot, belief, u, z[0])
-    return robot, belief, reward, nominal_rollout_return(model, discount, robot, belief, z[1:], depth)
+    return robot, belief, reward, rollout_return(model, discount, robot, belief, z[1:], depth, actions)
 
 
 class BeliefMDP:
@@ -182,9 +179,9 @@ class BeliefMDP:
         self.model = model
         self.actions = list(actions)
         self.max_depth = settings.depth
+        self._action_array = np.stack([np.asarray(a) for a in self.actions])
         self._step = shared_jit(type(model).belief_transition, model)
-        self._expand = (shared_jit(step_and_nominal_rollout, model, settings.discount)
-                        if hasattr(model, "nominal_policy") else None)
+        self._expand = shared_jit(step_and_rollout, model, settings.discount)
 
     def step(self, state, action, rng):
         robot, belief = state
@@ -192,11 +189,12 @@ class BeliefMDP:
         robot, belief, reward = self._step(robot, belief, np.asarray(action), z)
         return (robot, belief), float(reward)
 
-    def expand_with_nominal_rollout(self, state, action, depth: int, rng):
-        """``step``, then the return of ``depth`` steps of the model's nominal policy from the next state, in one
-        compiled call (``expand`` of dpw_search)."""
+    def expand(self, state, action, depth: int, rng, nominal: bool = False):
+        """``step``, then the return of ``depth`` steps from the next state, uniformly random actions (or the
+        model's nominal policy with ``nominal``), in one compiled call (``expand`` of dpw_search)."""
         z = rng.standard_normal((1 + self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
-        robot, belief, reward, value = self._expand(*state, np.asarray(action), z, max(depth, 0))
+        actions = None if nominal else self._action_array[rng.integers(len(self.actions), size=self.max_depth)]
+        robot, belief, reward, value = self._expand(*state, np.asarray(action), z, max(depth, 0), actions)
         reward, value = jax.device_get((reward, value))
         return (robot, belief), float(reward), float(value)
 
@@ -219,6 +217,7 @@ class MCTSDPW(BeliefAgent):
         self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points), self.settings)
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
-        expand = self.mdp.expand_with_nominal_rollout if self.settings.rollout == "model" else None
+        nominal = self.settings.rollout == "model"
+        expand = lambda state, action, depth, rng: self.mdp.expand(state, action, depth, rng, nominal)
         index, stats = dpw_search(self.mdp, jax.device_put((robot, belief)), self.settings, self._rng, expand=expand)
         return self.mdp.actions[index], {"tree_size": stats["tree_size"], "best_q": stats["best_q"]}

@@ -4,7 +4,7 @@ trajectories a sender flies, while it is unsure of its own pose (thesis chapter 
 One step is one sender transition to its next waypoint (``step_duration`` = 7 s). ``reset`` draws the true
 class (uniformly, or the reset seed mod M with ``class_sampling: seed``, or ``options={"true_class": m}``) and
 the receiver's pose (4.2 m from the centre, azimuth ψ ~ U[−60°, 60°], yaw error ~ U[−10°, 10°]), then plays
-the first lap with the receiver stationary: its n = 6 measurements initialise the belief. ``controlled_steps``
+the first lap with the receiver stationary: its n = 6 measurements initialise the belief. ``max_steps``
 (30) actions follow; the episode is then truncated.
 
 Action ``Discrete(35)``: ``a = 7 i_y + i_yaw``, lateral translation ``lateral_actions[i_y]`` (m, positive to
@@ -51,7 +51,7 @@ class MotionCommunicationEnv(CagefreeEnv):
         self.model = mc.MotionCommunicationModel(p)
         n = p.waypoints_per_lap
         self.action_space = spaces.Discrete(p.num_actions)
-        high = np.append(np.tile([p.image_width, p.image_height, 1.0], n), p.controlled_steps)
+        high = np.append(np.tile([p.image_width, p.image_height, 1.0], n), p.max_steps)
         self.observation_space = spaces.Box(np.zeros_like(high, np.float32), high.astype(np.float32),
                                             dtype=np.float32)
         self._waypoints = mc.codebook_waypoints(p)
@@ -110,7 +110,7 @@ class MotionCommunicationEnv(CagefreeEnv):
         self._step += 1
         self._record(out[9:11], out[11] > 0.5)
         self._path.append(self._receiver[3:].copy())
-        truncated = self._step >= p.controlled_steps
+        truncated = self._step >= p.max_steps
         if truncated:
             self._end_episode()
         if self.render_mode == "human":

@@ -41,7 +41,7 @@ class MotionCommunicationParams(Validated):
     codebook_semi_axes: tuple[tuple[float, float], ...] = param(
         ((1.0, 1.0), (0.7, 1.0), (0.5, 1.0)), gt=0)      # m, (a_x, a_z) per class
     waypoints_per_lap: int = param(6, ge=3)               # waypoints per ellipse = sender steps per lap
-    controlled_steps: int = param(30, ge=1)               # receiver actions after the first (stationary) lap
+    max_steps: int = param(30, ge=1)                      # controlled steps: receiver actions after the first lap
     image_width: int = param(640, ge=1)                   # px
     image_height: int = param(480, ge=1)                  # px
     hfov_deg: float = param(80.1, gt=0, lt=180)           # horizontal field of view
@@ -517,7 +517,7 @@ class MotionCommunicationFilter:
         p = self.model.params
         high = np.full(belief_observation_size(p), np.inf, np.float32)
         high[:p.num_classes] = 1.0
-        high[-1] = p.controlled_steps
+        high[-1] = p.max_steps
         return high
 
     def initial(self, observation):

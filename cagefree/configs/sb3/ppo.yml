@@ -42,3 +42,16 @@ cagefree/CrowdNavigation-v0:   # the synthetic crowd (default scene); about 10 m
   clip_range: 0.2
   ent_coef: 0.0
   policy_kwargs: "dict(net_arch=[128, 128])"
+cagefree/MotionCommunicationBelief-v0:   # about 10 minutes on 2 CPU cores (~290 env steps/s: the MHEKF step and the LM reset)
+  n_timesteps: !!float 1.5e5
+  policy: MlpPolicy
+  n_envs: 8
+  n_steps: 128
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.01
+  policy_kwargs: "dict(net_arch=[128, 128])"
