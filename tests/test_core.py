@@ -47,7 +47,7 @@ def test_agent_that_does_not_fit_the_env_model_says_what_it_needs():
         agents.make("sacbp", gym.make(PC))
     with pytest.raises(ValueError, match=r"ILEQGAgent needs a TrajectoryModel.*provides BeliefModel"):
         agents.make("ilqg", gym.make(BELIEF))
-    with pytest.raises(ValueError, match=r"needs a BeliefModel.*no `model`"):
+    with pytest.raises(ValueError, match=r"needs a BeliefTransitionModel.*no `model`"):
         agents.make("mcts_dpw", gym.make("CartPole-v1"))
 
 
