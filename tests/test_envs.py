@@ -66,6 +66,14 @@ def test_bad_actions_raise_and_env_stays_usable(env_id):
     with pytest.raises(RuntimeError, match="reset"):
         env.unwrapped.step(env.action_space.sample())
     env.reset(seed=0)
+    if isinstance(env.action_space, gym.spaces.Discrete):
+        n = env.action_space.n
+        for bad in (np.zeros(2), np.nan, np.inf, 1.5, -1, n, "3"):
+            with pytest.raises(ValueError, match="integer|must be in"):
+                env.step(bad)
+        obs, *_ = env.step(np.int64(n - 1))
+        assert env.observation_space.contains(obs)
+        return
     shape = env.action_space.shape
     with pytest.raises(ValueError, match=r"shape"):
         env.step(np.zeros(shape[0] + 1))

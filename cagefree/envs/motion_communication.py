@@ -131,6 +131,13 @@ class MotionCommunicationEnv(CagefreeEnv):
     def _info(self) -> dict[str, Any]:
         return {"state": self._state(), "true_class": self._class}
 
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in super().__getstate__().items() if k != "_true_step"}  # compiled: rebuilt
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._true_step = shared_jit(mc.true_step, self.params)
+
     # -- rendering -------------------------------------------------------------------------------
     def _draw(self, r, belief) -> None:
         """Left: top view (x right, y away from the receiver's start) of the receiver, its path and field of
