@@ -17,9 +17,21 @@ summary_columns:  # {key: episode row key, title, format: mean_std | count | med
   - {key: step_time_median, title: "step time median (s)", format: median}
   - {key: step_time_p95, title: "step time p95 (s)", format: median}
 experiments:
-  fig2_6:     # classification error and entropy vs step (mean over episodes); Fig 2.7 reads the same runs
+  fig2_6:     # classification error and entropy vs step, mean over episodes (10 per class with 30 episodes)
     figure: fig2_6
-    runs:
+    runs: &comparison
       - {label: "MCTS-DPW", agent: mcts_dpw}
       - {label: "Greedy", agent: greedy}
       - {label: "Random", agent: random}
+  fig2_7:     # attitude and normalised position error vs step: the same runs (cached)
+    figure: fig2_7
+    runs: *comparison
+  fig2_8:     # one 100-step MCTS-DPW episode: both pose errors over time
+    figure: fig2_8
+    env: {max_steps: 100}
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
+  fig2_5:     # the first lap's measurements per true class and the prior they give (the envs are reset afresh)
+    figure: fig2_5
+    runs:
+      - {label: "Random", agent: random, max_episodes: 1}
