@@ -3,7 +3,8 @@
     python scripts/bench_latency.py [--steps 200] [--out results/latency.md] [--sections crowd ...]
 
 ``--sections`` picks the tables (default: all): ``planners``, ``sacbp``, ``envs`` (the earlier scenarios),
-``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three). The crowd
+``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three),
+``communication`` (motion communication: planners, the first-lap initialisation, envs). The crowd
 ETH/HOTEL/UNIV rows replay the ETH/UCY files under ``--data-dir`` (relative paths from the repo root) and are
 skipped with a note where those files are missing.
 
@@ -56,7 +57,10 @@ CROWD_ENV_TARGETS = [(CROWD_ID, "eth", 5_000), (CROWD_ID, "hotel", 5_000), (CROW
                      (CROWD_ID, "synthetic", None), (INTERSECTION_ID, "intersection", None)]
 SCALING_PEDESTRIANS = (8, 16, 32, 64)
 SCALING_SAMPLES = (10, 30, 100)
-SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs")
+COMM_ID, COMM_BELIEF_ID = "cagefree/MotionCommunication-v0", "cagefree/MotionCommunicationBelief-v0"
+COMM_PLANNERS = [("mcts_dpw", {}, 0.25), ("greedy", {}, 0.1)]  # the config's Table 2.1 settings; target s per action
+COMM_ENV_TARGETS = [(COMM_ID, 10_000), (COMM_BELIEF_ID, None)]
+SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication")
 CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
 
 
@@ -225,6 +229,32 @@ def crowd_env_rows(data_dir: Path, steps: int) -> list[str]:
     return lines + ([""] + notes if notes else [])
 
 
+def communication_rows(steps: int, env_steps: int, resets: int = 50) -> list[str]:
+    """Motion communication: MCTS-DPW and greedy per action, the first-lap initialisation (a belief-env
+    reset: the lap, one DLT + LM fit per class, the MHEKF prior) and env throughput."""
+    rows = ["", "Motion communication (`MotionCommunicationBelief-v0`, Table 2.1 settings):", "",
+            "| planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|"]
+    for name, overrides, target in COMM_PLANNERS:
+        r = planner_latency(COMM_BELIEF_ID, name, overrides, steps)
+        rows.append(f"| {name} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | ≤ {target} |")
+        print(rows[-1], flush=True)
+    env = gym.make(COMM_BELIEF_ID)
+    env.reset(seed=0)
+    times = []
+    for seed in range(1, resets + 1):
+        start = time.perf_counter()
+        env.reset(seed=seed)
+        times.append(time.perf_counter() - start)
+    rows += ["", f"First-lap initialisation (belief-env reset, {resets} seeds): median {np.median(times):.4f} s, "
+             f"p95 {np.percentile(times, 95):.4f} s.", "", "| env | steps/s (resets included) | target |",
+             "|---|---|---|"]
+    for env_id, target in COMM_ENV_TARGETS:
+        rows.append(f"| {env_id} | {env_throughput(env_id, env_steps):,.0f} | "
+                    f"{'—' if target is None else f'≥ {target:,}'} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=200, help="timed act calls per planner")
@@ -239,6 +269,7 @@ def main() -> None:
     parser.add_argument("--crowd-steps", type=int, default=100, help="timed act calls per crowd planner")
     parser.add_argument("--crowd-replans", type=int, default=20,
                         help="timed replanning calls of exhaustive search (every 4th env step)")
+    parser.add_argument("--comm-steps", type=int, default=100, help="timed act calls per motion-communication planner")
     parser.add_argument("--scaling-calls", type=int, default=20, help="timed RSSAC calls per (P, M) of the scaling table")
     args = parser.parse_args()
     sections = set()
@@ -277,6 +308,8 @@ def main() -> None:
         lines += crowd_scaling_rows(args.scaling_calls)
     if "crowd-envs" in sections:
         lines += crowd_env_rows(data_dir, args.env_steps)
+    if "communication" in sections:
+        lines += communication_rows(args.comm_steps, args.env_steps)
     text = "\n".join(lines)
     print(text)
     if args.out:
