@@ -171,3 +171,26 @@ def test_greedy_takes_the_best_sampled_action_and_mcts_dpw_plans_on_the_belief_e
     obs, info = env.reset(seed=1)
     assert int(mcts.act(obs, info)) == actions[0]  # seeded: the same decision
     assert mcts.last_info["tree_size"] > 1
+
+
+def test_report_figures_draw_from_episode_rows(tmp_path):
+    import dataclasses
+
+    import matplotlib.pyplot as plt
+
+    from cagefree.reports import RunResult
+    from cagefree.reports import motion_communication as report
+
+    keys = ("classification_error", "entropy", "attitude_error", "position_error")
+    rng = np.random.default_rng(0)
+    rows = [{"seed": s, "classification_error_final": 0.1, "entropy_final": 0.2,
+             **{f"{k}_curve": list(rng.uniform(0, 1, 4)) for k in keys}} for s in range(3)]
+    params = dataclasses.asdict(mc.MotionCommunicationParams(max_steps=4))
+    runs = {label: RunResult(label, "random", {}, BELIEF, params, 7.0, rows) for label in ("A", "B")}
+    for name in ("fig2_5", "fig2_6", "fig2_7", "fig2_8"):
+        fig = report.FIGURES[name](runs)
+        fig.savefig(tmp_path / f"{name}.png")
+        plt.close(fig)
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000
+    ax = report.FIGURES["fig2_6"](runs).axes[0]
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), np.mean([r["classification_error_curve"] for r in rows], 0))
