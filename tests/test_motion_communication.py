@@ -194,3 +194,13 @@ def test_report_figures_draw_from_episode_rows(tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 1000
     ax = report.FIGURES["fig2_6"](runs).axes[0]
     np.testing.assert_allclose(ax.lines[0].get_ydata(), np.mean([r["classification_error_curve"] for r in rows], 0))
+
+
+def test_vector_envs_step_both_ids():
+    for env_id in (RAW, BELIEF):
+        envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="sync")
+        obs, info = envs.reset(seed=[0, 1])
+        obs, reward, terminated, truncated, info = envs.step(np.array([0, 34]))
+        assert obs.shape == (2,) + envs.single_observation_space.shape and np.all(np.isfinite(obs))
+        assert info["true_class"].shape == (2,)
+        envs.close()
