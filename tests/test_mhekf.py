@@ -117,3 +117,38 @@ def test_weights_stay_normalised_and_finite_for_an_extremely_unlikely_measuremen
         out = mhekf_update(out, g, R, jnp.array([1e7, -1e7]), True)
         assert np.all(np.isfinite(out.log_weights))
         np.testing.assert_allclose(float(jnp.sum(class_probabilities(out))), 1.0, atol=1e-6)
+
+
+def _pendulum_jacobian(x, u, h):
+    return jnp.array([[1.0, DT], [-DT * (9.81 + h) * jnp.cos(x[0]), 1.0]])
+
+
+def _range_bearing_jacobian(x):
+    dx, dy = x[0] - 2.0, x[1] + 1.0
+    r2 = dx ** 2 + dy ** 2
+    return jnp.array([[dx / jnp.sqrt(r2), dy / jnp.sqrt(r2)], [-dy / r2, dx / r2]])
+
+
+def test_closed_form_jacobians_give_the_jacfwd_belief():
+    f = lambda x, u, h: jnp.array([x[0] + DT * x[1], x[1] + DT * (-(9.81 + h) * jnp.sin(x[0]) + u[0])])
+    Q, R = 0.01 * jnp.eye(2), jnp.diag(jnp.array([0.05, 0.02]))
+    x = jnp.array([0.3, -0.2])
+    np.testing.assert_allclose(_pendulum_jacobian(x, None, 1), jax.jacfwd(f)(x, jnp.zeros(1), 1), atol=1e-6)
+    np.testing.assert_allclose(_range_bearing_jacobian(x), jax.jacfwd(_range_bearing)(x), atol=1e-6)
+
+    def step(b, u, y, exact):
+        b = mhekf_predict(b, f, Q, u, jacobian=_pendulum_jacobian if exact else None)
+        return mhekf_update(b, _range_bearing, R, y, True, jacobian=_range_bearing_jacobian if exact else None)
+
+    auto, exact = jax.jit(lambda b, u, y: step(b, u, y, False)), jax.jit(lambda b, u, y: step(b, u, y, True))
+    a = e = _two_hypothesis_belief()
+    rng = np.random.default_rng(2)
+    for t in range(8):
+        u = jnp.array([0.5 * np.sin(t)])
+        y = jnp.asarray(rng.normal(size=2) * 0.2 + np.array([2.0, -2.5]), jnp.float32)
+        a, e = auto(a, u, y), exact(e, u, y)
+        assert jax.tree.structure(a) == jax.tree.structure(e)
+        for x_auto, x_exact in zip(a, e):
+            assert x_auto.shape == x_exact.shape and x_auto.dtype == x_exact.dtype
+            np.testing.assert_allclose(x_exact, x_auto, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(a.log_weights, _two_hypothesis_belief().log_weights, atol=1e-2)  # weights moved

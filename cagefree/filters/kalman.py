@@ -30,14 +30,16 @@ def kf_update(belief: GaussianBelief, y, H, R) -> GaussianBelief:
     return gain_update(belief, y - H @ belief.mean, H, R)
 
 
-def ekf_predict(belief: GaussianBelief, u, f: Callable, Q) -> GaussianBelief:
-    """x⁺ = f(x, u) + w, w ~ N(0, Q), linearised at the mean."""
-    F = jax.jacfwd(f)(belief.mean, u)
+def ekf_predict(belief: GaussianBelief, u, f: Callable, Q, jacobian: Callable | None = None) -> GaussianBelief:
+    """x⁺ = f(x, u) + w, w ~ N(0, Q), linearised at the mean with F = ``jacobian(x, u)`` (n, n), the closed-form
+    ∂f/∂x if given, else ``jax.jacfwd(f)``."""
+    F = (jax.jacfwd(f) if jacobian is None else jacobian)(belief.mean, u)
     return GaussianBelief(f(belief.mean, u), symmetrize(F @ belief.cov @ F.T + Q))
 
 
-def ekf_update(belief: GaussianBelief, y, h: Callable, R) -> GaussianBelief:
-    """y = h(x) + v, v ~ N(0, R); R may be a callable R(x), evaluated at the mean (state-dependent noise)."""
-    H = jax.jacfwd(h)(belief.mean)
+def ekf_update(belief: GaussianBelief, y, h: Callable, R, jacobian: Callable | None = None) -> GaussianBelief:
+    """y = h(x) + v, v ~ N(0, R); R may be a callable R(x), evaluated at the mean (state-dependent noise).
+    H = ``jacobian(x)`` (m, n), the closed-form ∂h/∂x if given, else ``jax.jacfwd(h)``."""
+    H = (jax.jacfwd(h) if jacobian is None else jacobian)(belief.mean)
     R_ = R(belief.mean) if callable(R) else R
     return gain_update(belief, y - h(belief.mean), H, R_)

@@ -49,14 +49,18 @@ def _per_hypothesis(value, num: int, matrix_ndim: int = 2):
     return value if value.ndim == matrix_ndim + 1 else jnp.broadcast_to(value, (num,) + value.shape)
 
 
-def mhekf_predict(belief: MultiHypothesisBelief, f: Callable, Q, u) -> MultiHypothesisBelief:
+def mhekf_predict(belief: MultiHypothesisBelief, f: Callable, Q, u,
+                  jacobian: Callable | None = None) -> MultiHypothesisBelief:
     """Hypothesis h propagates with x⁺ = f(x, u, h) + w, w ~ N(0, Q) (Q shared (n, n) or per hypothesis
-    (H, n, n)), linearised at its mean; weights are unchanged (the class does not switch)."""
+    (H, n, n)), linearised at its mean; weights are unchanged (the class does not switch).
+
+    ``jacobian(x, u, h)`` -> F (n, n), the closed-form ∂f/∂x, saves ``jax.jacfwd(f)`` (the default)."""
     num = belief.mean.shape[0]
     Qs = _per_hypothesis(Q, num)
 
     def one(mean, cov, Qh, h):
-        out = ekf_predict(GaussianBelief(mean, cov), u, lambda x, u_: f(x, u_, h), Qh)
+        jac = None if jacobian is None else (lambda x, u_: jacobian(x, u_, h))
+        out = ekf_predict(GaussianBelief(mean, cov), u, lambda x, u_: f(x, u_, h), Qh, jac)
         return out.mean, out.cov
 
     mean, cov = jax.vmap(one)(belief.mean, belief.cov, Qs, jnp.arange(num))
@@ -72,16 +76,19 @@ def _log_predictive(cov, G, R, innovation):
     return -0.5 * (r @ r) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * m * jnp.log(2 * jnp.pi)
 
 
-def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True) -> MultiHypothesisBelief:
+def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True,
+                 jacobian: Callable | None = None) -> MultiHypothesisBelief:
     """Per-hypothesis EKF update with y = g(x) + v, v ~ N(0, R) (R may be callable R(x), evaluated at each
     hypothesis' mean), and log w_h += log N(y; g(mean_h), G cov_h Gᵀ + R), then normalised.
 
-    ``visible`` may be a traced bool: when False nothing changes (means, covariances and weights)."""
+    ``visible`` may be a traced bool: when False nothing changes (means, covariances and weights).
+    ``jacobian(x)`` -> G (m, n), the closed-form ∂g/∂x, saves ``jax.jacfwd(g)`` (the default)."""
     y = jnp.asarray(y, dtype=belief.mean.dtype)
+    jac = jax.jacfwd(g) if jacobian is None else jacobian
 
     def one(mean, cov):
         R_ = R(mean) if callable(R) else jnp.asarray(R, dtype=mean.dtype)
-        G, innovation = jax.jacfwd(g)(mean), y - g(mean)
+        G, innovation = jac(mean), y - g(mean)
         out = gain_update(GaussianBelief(mean, cov), innovation, G, R_)
         return out.mean, out.cov, _log_predictive(cov, G, R_, innovation)
 
