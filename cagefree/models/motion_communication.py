@@ -205,6 +205,44 @@ def so3_log(R, xp: Any = jnp):
     return xp.where(near_pi, th * n, w_generic)
 
 
+_SMALL2_JACOBIAN = 1e-4   # θ² below which Taylor series (to θ⁴) replace the right Jacobians' coefficients
+
+
+def _half_angle(w, xp: Any):
+    """(θ², small, θ/2, sin(θ/2), cos(θ/2)) of w (3,), with a dummy θ = 1 where θ² < ``_SMALL2_JACOBIAN``."""
+    th2 = xp.sum(w * w)
+    small = th2 < _SMALL2_JACOBIAN
+    half = 0.5 * xp.sqrt(xp.where(small, 1.0, th2))
+    return th2, small, half, xp.sin(half), xp.cos(half)
+
+
+def so3_right_jacobian(w, xp: Any = jnp):
+    """Right Jacobian of SO(3) at w (3,), shape (3, 3): exp([w + δ]×) ≈ exp([w]×) exp([J_r(w) δ]×).
+
+    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (Sola et al., "A micro Lie theory", 2018, eq. 143),
+    with (1 − cos θ)/θ² = ½ (sin(θ/2) / (θ/2))² (no cancellation); Taylor series near θ = 0 (jit-able, finite
+    derivatives)."""
+    w = xp.asarray(w)
+    th2, small, half, sh, _ = _half_angle(w, xp)
+    th = 2.0 * half
+    a = xp.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, 0.5 * (sh / half) ** 2)
+    b = xp.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (th - xp.sin(th)) / (th * th * th))
+    K = hat(w, xp)
+    return xp.eye(3, dtype=K.dtype) - a * K + b * (K @ K)
+
+
+def so3_right_jacobian_inv(w, xp: Any = jnp):
+    """Inverse right Jacobian of SO(3) at w (3,) with |w| < 2π, shape (3, 3): log(exp([w]×) exp([ε]×)) ≈
+    w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al. 2018,
+    eq. 144); Taylor series near θ = 0."""
+    w = xp.asarray(w)
+    th2, small, half, sh, ch = _half_angle(w, xp)
+    c = xp.where(small, 1.0 / 12.0 + th2 / 720.0 + th2 * th2 / 30240.0,
+                 1.0 / (4.0 * half * half) - ch / (4.0 * half * sh))
+    K = hat(w, xp)
+    return xp.eye(3, dtype=K.dtype) + 0.5 * K + c * (K @ K)
+
+
 def rotation_angle(R1, R2, xp: Any = jnp):
     """Geodesic distance between two rotations (3, 3): the angle of R1ᵀ R2 (rad, in [0, π])."""
     R = xp.asarray(R1).T @ xp.asarray(R2)
@@ -313,6 +351,42 @@ def measure(s, params: MotionCommunicationParams, xp: Any = jnp):
     return project(s[:6], s[6:], params, xp)
 
 
+def joint_step_jacobian(s, a, k, m, params: MotionCommunicationParams, xp: Any = jnp):
+    """∂ joint_step / ∂s at s (9,), shape (9, 9), in closed form (rows and columns ordered (ω, t, x)).
+
+    ``∂ω⁺/∂ω = J_r⁻¹(ω⁺) exp([u_rot]×)ᵀ J_r(ω)`` and ``∂t⁺/∂ω = −R(ω) [u_trans]× J_r(ω)``, ``∂t⁺/∂t = I``; the
+    receiver does not depend on x and the sender's step (a waypoint) on nothing, so the other blocks are zero.
+    ``k`` and ``m`` are unused (kept for the signature of ``joint_step``)."""
+    s = xp.asarray(s)
+    u_trans, u_rot = action_to_controls(a, params, xp)
+    u_trans, U = xp.asarray(u_trans, dtype=s.dtype), so3_exp(xp.asarray(u_rot, dtype=s.dtype), xp)
+    R, Jr = so3_exp(s[:3], xp), so3_right_jacobian(s[:3], xp)
+    w_next = so3_log(R @ U, xp)
+    Z, I = xp.zeros((3, 3), dtype=s.dtype), xp.eye(3, dtype=s.dtype)
+    return xp.block([[so3_right_jacobian_inv(w_next, xp) @ U.T @ Jr, Z, Z],
+                     [-R @ hat(u_trans, xp) @ Jr, I, Z],
+                     [Z, Z, Z]])
+
+
+def measure_jacobian(s, params: MotionCommunicationParams, xp: Any = jnp):
+    """∂ pixel / ∂s of ``measure`` at s (9,), shape (2, 9), in closed form.
+
+    With p_b = Rᵀ(x − t): ``∂p_b/∂ω = [p_b]× J_r(ω)``, ``∂p_b/∂t = −Rᵀ``, ``∂p_b/∂x = Rᵀ``, then the pinhole's
+    ``∂(u, v)/∂p_b``; like ``project`` the depth is clamped to 1e-9 (with zero derivative) where |d| < 1e-9."""
+    s = xp.asarray(s)
+    R = so3_exp(s[:3], xp)
+    pb = R.T @ (s[6:] - s[3:6])
+    d = pb[0]
+    tiny = xp.abs(d) < 1e-9
+    d_safe = xp.where(tiny, 1e-9, d)
+    fx, fy = params.fx, params.fy
+    z = xp.zeros_like(d)
+    dd = xp.where(tiny, 0.0, 1.0 / (d_safe * d_safe))
+    dpix = xp.stack([xp.stack([fx * pb[1] * dd, -fx / d_safe, z]),
+                     xp.stack([fy * pb[2] * dd, z, -fy / d_safe])])
+    return dpix @ xp.concatenate([hat(pb, xp) @ so3_right_jacobian(s[:3], xp), -R.T, R.T], axis=1)
+
+
 def true_step(params: MotionCommunicationParams, s, a, k, m, noise, pixel_noise):
     """The env's step in one compiled call (float32): s⁺ = ``joint_step`` + noise (9,), then its measurement.
     Returns (12,): s⁺ (9,), the pixel plus ``pixel_noise`` (2,) (unclipped), and visibility (1.0 or 0.0)."""
@@ -386,14 +460,16 @@ def initial_belief(pixels, visible, params: MotionCommunicationParams) -> MultiH
 def belief_predict(belief: MultiHypothesisBelief, a, k, params: MotionCommunicationParams) -> MultiHypothesisBelief:
     """MHEKF prediction over one step: action ``a``, the sender moving from waypoint ``k`` under each class."""
     Q = jnp.diag(jnp.asarray(params.process_noise_diag, belief.mean.dtype))
-    return mhekf_predict(belief, lambda s, u, m: joint_step(s, u[0], u[1], m, params), Q, (a, k))
+    return mhekf_predict(belief, lambda s, u, m: joint_step(s, u[0], u[1], m, params), Q, (a, k),
+                         jacobian=lambda s, u, m: joint_step_jacobian(s, u[0], u[1], m, params))
 
 
 def belief_update(belief: MultiHypothesisBelief, pixel, visible, params: MotionCommunicationParams
                   ) -> MultiHypothesisBelief:
     """MHEKF measurement update with a pixel (2,); skipped (nothing changes) where ``visible`` is False."""
     R = jnp.asarray(params.measurement_noise_cov, belief.mean.dtype)
-    return mhekf_update(belief, lambda s: measure(s, params)[0], R, pixel, visible)
+    return mhekf_update(belief, lambda s: measure(s, params)[0], R, pixel, visible,
+                        jacobian=lambda s: measure_jacobian(s, params))
 
 
 def entropy_reward(before: MultiHypothesisBelief, after: MultiHypothesisBelief,
