@@ -205,15 +205,17 @@ def so3_log(R, xp: Any = jnp):
     return xp.where(near_pi, th * n, w_generic)
 
 
-_SMALL2_JACOBIAN = 1e-4   # θ² below which Taylor series (to θ⁴) replace the right Jacobians' coefficients
-
-
-def _half_angle(w, xp: Any):
-    """(θ², small, θ/2, sin(θ/2), cos(θ/2)) of w (3,), with a dummy θ = 1 where θ² < ``_SMALL2_JACOBIAN``."""
+def _angle(w, xp: Any):
+    """(θ², small, θ) of w (3,) exactly as ``so3_exp`` computes them (so that jit shares them), θ = 1 where
+    θ² < ``_SMALL2``."""
     th2 = xp.sum(w * w)
-    small = th2 < _SMALL2_JACOBIAN
-    half = 0.5 * xp.sqrt(xp.where(small, 1.0, th2))
-    return th2, small, half, xp.sin(half), xp.cos(half)
+    small = th2 < _SMALL2
+    return th2, small, xp.sqrt(xp.where(small, 1.0, th2))
+
+
+def _hat_squared(w, th2, xp: Any):
+    """[w]×² = w wᵀ − |w|² I (3, 3), without a matrix product."""
+    return w[:, None] * w[None, :] - th2 * xp.eye(3, dtype=w.dtype)
 
 
 def so3_right_jacobian(w, xp: Any = jnp):
@@ -223,12 +225,11 @@ def so3_right_jacobian(w, xp: Any = jnp):
     with (1 − cos θ)/θ² = ½ (sin(θ/2) / (θ/2))² (no cancellation); Taylor series near θ = 0 (jit-able, finite
     derivatives)."""
     w = xp.asarray(w)
-    th2, small, half, sh, _ = _half_angle(w, xp)
-    th = 2.0 * half
-    a = xp.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, 0.5 * (sh / half) ** 2)
-    b = xp.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (th - xp.sin(th)) / (th * th * th))
-    K = hat(w, xp)
-    return xp.eye(3, dtype=K.dtype) - a * K + b * (K @ K)
+    th2, small, th = _angle(w, xp)
+    half = 0.5 * th
+    a = xp.where(small, 0.5 - th2 / 24.0, 0.5 * (xp.sin(half) / half) ** 2)
+    b = xp.where(small, 1.0 / 6.0 - th2 / 120.0, (th - xp.sin(th)) / (th * th * th))
+    return xp.eye(3, dtype=w.dtype) - a * hat(w, xp) + b * _hat_squared(w, th2, xp)
 
 
 def so3_right_jacobian_inv(w, xp: Any = jnp):
@@ -236,11 +237,10 @@ def so3_right_jacobian_inv(w, xp: Any = jnp):
     w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al. 2018,
     eq. 144); Taylor series near θ = 0."""
     w = xp.asarray(w)
-    th2, small, half, sh, ch = _half_angle(w, xp)
-    c = xp.where(small, 1.0 / 12.0 + th2 / 720.0 + th2 * th2 / 30240.0,
-                 1.0 / (4.0 * half * half) - ch / (4.0 * half * sh))
-    K = hat(w, xp)
-    return xp.eye(3, dtype=K.dtype) + 0.5 * K + c * (K @ K)
+    th2, small, th = _angle(w, xp)
+    half = 0.5 * th
+    c = xp.where(small, 1.0 / 12.0 + th2 / 720.0, 1.0 / (th * th) - xp.cos(half) / (2.0 * th * xp.sin(half)))
+    return xp.eye(3, dtype=w.dtype) + 0.5 * hat(w, xp) + c * _hat_squared(w, th2, xp)
 
 
 def rotation_angle(R1, R2, xp: Any = jnp):
