@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from cagefree import filters as F
+from cagefree.filters.kalman import gain_update
 
 
 def _linear(seed=0, n=4, m=2):
@@ -76,3 +77,12 @@ def test_augmented_ukf_equals_additive_ukf_for_additive_noise():
     b = F.ukf_update(prior, jnp.array([3.3]), g, R, p)
     np.testing.assert_allclose(a.mean, b.mean, atol=1e-3)
     np.testing.assert_allclose(a.cov, b.cov, atol=1e-3)
+
+
+def test_gain_update_from_the_innovation_cholesky_equals_the_lu_solve():
+    _, _, H, _, R, P0, rng = _linear(seed=3)
+    belief, innovation = F.GaussianBelief(jnp.asarray(rng.standard_normal(4)), P0), jnp.asarray([0.3, -1.2])
+    L = jnp.linalg.cholesky(H @ P0 @ H.T + R)
+    lu, chol = gain_update(belief, innovation, H, R), gain_update(belief, innovation, H, R, L)
+    np.testing.assert_allclose(chol.mean, lu.mean, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(chol.cov, lu.cov, rtol=1e-5, atol=1e-5)

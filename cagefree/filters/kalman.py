@@ -15,11 +15,16 @@ def kf_predict(belief: GaussianBelief, u, A, B, Q) -> GaussianBelief:
     return GaussianBelief(mean, symmetrize(A @ belief.cov @ A.T + Q))
 
 
-def gain_update(belief: GaussianBelief, innovation, H, R) -> GaussianBelief:
-    """Joseph-form measurement update with observation Jacobian H (m, n) and noise R (m, m)."""
+def gain_update(belief: GaussianBelief, innovation, H, R, S_cholesky=None) -> GaussianBelief:
+    """Joseph-form measurement update with observation Jacobian H (m, n) and noise R (m, m).
+
+    ``S_cholesky``: the lower Cholesky factor (m, m) of the innovation covariance S = H P Hᵀ + R if the caller
+    has it; the gain then comes from two triangular solves instead of an LU solve of S."""
     P = belief.cov
-    S = symmetrize(H @ P @ H.T + R)
-    K = jnp.linalg.solve(S, H @ P).T                      # P Hᵀ S⁻¹ (S, P symmetric)
+    if S_cholesky is None:
+        K = jnp.linalg.solve(symmetrize(H @ P @ H.T + R), H @ P).T   # P Hᵀ S⁻¹ (S, P symmetric)
+    else:
+        K = jax.scipy.linalg.cho_solve((S_cholesky, True), H @ P).T
     I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
     cov = I_KH @ P @ I_KH.T + K @ R @ K.T
     return GaussianBelief(belief.mean + K @ innovation, symmetrize(cov))

@@ -67,10 +67,8 @@ def mhekf_predict(belief: MultiHypothesisBelief, f: Callable, Q, u,
     return MultiHypothesisBelief(belief.log_weights, mean, cov)
 
 
-def _log_predictive(cov, G, R, innovation):
-    """log N(innovation; 0, G cov Gᵀ + R)."""
-    S = symmetrize(G @ cov @ G.T + R)
-    L = jnp.linalg.cholesky(S)
+def _log_predictive(L, innovation):
+    """log N(innovation; 0, S) from the lower Cholesky factor L of S."""
     r = jax.scipy.linalg.solve_triangular(L, innovation, lower=True)
     m = innovation.shape[-1]
     return -0.5 * (r @ r) - jnp.sum(jnp.log(jnp.diagonal(L))) - 0.5 * m * jnp.log(2 * jnp.pi)
@@ -89,8 +87,9 @@ def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True,
     def one(mean, cov):
         R_ = R(mean) if callable(R) else jnp.asarray(R, dtype=mean.dtype)
         G, innovation = jac(mean), y - g(mean)
-        out = gain_update(GaussianBelief(mean, cov), innovation, G, R_)
-        return out.mean, out.cov, _log_predictive(cov, G, R_, innovation)
+        L = jnp.linalg.cholesky(symmetrize(G @ cov @ G.T + R_))   # S = G cov Gᵀ + R = L Lᵀ
+        out = gain_update(GaussianBelief(mean, cov), innovation, G, R_, L)
+        return out.mean, out.cov, _log_predictive(L, innovation)
 
     mean, cov, loglik = jax.vmap(one)(belief.mean, belief.cov)
     updated = MultiHypothesisBelief(normalize_log_weights(belief.log_weights + loglik), mean, cov)
