@@ -119,5 +119,4 @@ def test_transition_with_closed_form_jacobians_equals_jacfwd(env_belief):
             for x, y in zip(jax.tree.leaves(out), jax.tree.leaves(expected)):
                 assert x.shape == y.shape and x.dtype == y.dtype
                 np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5 * (1.0 + float(jnp.max(jnp.abs(y)))))
-            belief_moved = not np.allclose(out[1].mean, belief.mean)
-            assert belief_moved
+            assert not np.allclose(out[1].mean, belief.mean)

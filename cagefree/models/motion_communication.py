@@ -221,7 +221,7 @@ def _hat_squared(w, th2, xp: Any):
 def so3_right_jacobian(w, xp: Any = jnp):
     """Right Jacobian of SO(3) at w (3,), shape (3, 3): exp([w + δ]×) ≈ exp([w]×) exp([J_r(w) δ]×).
 
-    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (Sola et al., "A micro Lie theory", 2018, eq. 143),
+    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (Sola et al., "A micro Lie theory", 2018),
     with (1 − cos θ)/θ² = ½ (sin(θ/2) / (θ/2))² (no cancellation); Taylor series near θ = 0 (jit-able, finite
     derivatives)."""
     w = xp.asarray(w)
@@ -234,8 +234,8 @@ def so3_right_jacobian(w, xp: Any = jnp):
 
 def so3_right_jacobian_inv(w, xp: Any = jnp):
     """Inverse right Jacobian of SO(3) at w (3,) with |w| < 2π, shape (3, 3): log(exp([w]×) exp([ε]×)) ≈
-    w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al. 2018,
-    eq. 144); Taylor series near θ = 0."""
+    w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al.
+    2018); Taylor series near θ = 0."""
     w = xp.asarray(w)
     th2, small, th = _angle(w, xp)
     half = 0.5 * th
