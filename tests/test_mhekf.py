@@ -85,7 +85,7 @@ def test_linear_gaussian_class_posterior_is_exact_bayes():
 
 
 def _two_hypothesis_belief():
-    return MultiHypothesisBelief(jnp.log(jnp.array([0.3, 0.7])), jnp.array([[0.0, 1.0], [2.0, -1.0]]),
+    return MultiHypothesisBelief(jnp.log(jnp.array([0.3, 0.7])), jnp.array([[0.0, 1.0], [3.0, -1.0]]),
                                  jnp.stack([0.5 * jnp.eye(2), jnp.diag(jnp.array([0.2, 0.4]))]))
 
 
@@ -152,3 +152,17 @@ def test_closed_form_jacobians_give_the_jacfwd_belief():
             assert x_auto.shape == x_exact.shape and x_auto.dtype == x_exact.dtype
             np.testing.assert_allclose(x_exact, x_auto, rtol=1e-5, atol=1e-5)
     assert not np.allclose(a.log_weights, _two_hypothesis_belief().log_weights, atol=1e-2)  # weights moved
+
+
+def test_a_hypothesis_whose_update_breaks_down_keeps_its_prediction():
+    """A non-positive-definite innovation covariance (negative R here) gives NaN for that hypothesis only:
+    it keeps its prediction and the least likelihood of the others; the belief stays finite."""
+    belief = MultiHypothesisBelief(jnp.log(jnp.array([0.5, 0.5])), jnp.array([[0.0, 0.0], [1.0, 0.0]]),
+                                   jnp.stack([jnp.eye(2), 1e-3 * jnp.eye(2)]))
+    R = lambda x: jnp.where(x[0] > 0.5, -1.0, 1.0) * 0.1 * jnp.eye(2)  # breaks hypothesis 1 only
+    out = mhekf_update(belief, lambda x: x, R, jnp.array([0.2, 0.1]), True)
+    assert np.all(np.isfinite(out.mean)) and np.all(np.isfinite(out.cov)) and np.all(np.isfinite(out.log_weights))
+    np.testing.assert_allclose(out.mean[1], belief.mean[1])
+    np.testing.assert_allclose(out.cov[1], belief.cov[1])
+    np.testing.assert_allclose(np.exp(out.log_weights), [0.5, 0.5], atol=1e-6)  # equal likelihoods
+    assert not np.allclose(out.mean[0], belief.mean[0])

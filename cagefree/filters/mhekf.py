@@ -92,6 +92,12 @@ def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True,
         return out.mean, out.cov, _log_predictive(L, innovation)
 
     mean, cov, loglik = jax.vmap(one)(belief.mean, belief.cov)
+    # a hypothesis whose update broke down numerically (non-finite) keeps its prediction and the least
+    # likelihood of the others (or 0 if all broke down), so one failure never turns the belief into NaN
+    ok = jnp.isfinite(loglik) & jnp.all(jnp.isfinite(mean), -1) & jnp.all(jnp.isfinite(cov), (-2, -1))
+    mean = jnp.where(ok[:, None], mean, belief.mean)
+    cov = jnp.where(ok[:, None, None], cov, belief.cov)
+    loglik = jnp.where(ok, loglik, jnp.min(jnp.where(ok, loglik, jnp.inf), initial=0.0))
     updated = MultiHypothesisBelief(normalize_log_weights(belief.log_weights + loglik), mean, cov)
     visible = jnp.asarray(visible, dtype=bool)
     return jax.tree.map(lambda new, old: jnp.where(visible, new, old), updated, belief)
