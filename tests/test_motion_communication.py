@@ -3,6 +3,7 @@ agents."""
 import math
 
 import gymnasium as gym
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import cagefree  # noqa: F401  (registers the ids)
 from cagefree import agents
 from cagefree.agents.greedy import sampled_action_values
 from cagefree.filters.mhekf import entropy, init_belief
+from cagefree.jax_setup import shared_jit
 from cagefree.models import motion_communication as mc
 
 RAW, BELIEF = "cagefree/MotionCommunication-v0", "cagefree/MotionCommunicationBelief-v0"
@@ -53,8 +55,8 @@ def test_env_step_is_the_model_step_plus_noise():
     """The compiled float32 env step equals joint_step (NumPy, float64) plus the drawn noise."""
     s = np.concatenate([mc.initial_pose(np.random.default_rng(1), P), mc.codebook_waypoints(P)[1, 2]])
     noise, pixel_noise = np.full(9, 0.01), np.array([1.0, -2.0])
-    out = np.asarray(mc.true_step(P, jnp.asarray(s, jnp.float32), 23, 2, 1, jnp.asarray(noise, jnp.float32),
-                                  jnp.asarray(pixel_noise, jnp.float32)))
+    out = np.asarray(shared_jit(mc.true_step, P)(s.astype(np.float32), 23, 2, 1, noise.astype(np.float32),
+                                                 pixel_noise.astype(np.float32)))  # what the env calls
     nxt = mc.joint_step(s, 23, 2, 1, P, np) + noise
     pixel, visible = mc.measure(nxt, P, np)
     np.testing.assert_allclose(out[:9], nxt, atol=1e-5)
@@ -135,14 +137,15 @@ def test_generative_step_samples_the_class_by_its_weight_and_rewards_entropy_red
     mean = np.stack([np.concatenate([pose, w]) for w in mc.codebook_waypoints(P)[:, -1]]).astype(np.float32)
     cov = np.broadcast_to(np.diag(P.prior_cov_diag), (3, 9, 9)).astype(np.float32)
     certain = init_belief(mean, cov, np.log(np.array([1.0, 1e-30, 1e-30])))
-    predicted = mc.belief_predict(certain, 17, 5, P)
+    predicted = jax.jit(lambda b: mc.belief_predict(b, 17, 5, P))(certain)
+    sample = jax.jit(lambda b, z: mc.sample_measurement(b, z, P))
     z = np.zeros(12, np.float32)
     for z0 in (-3.0, 0.0, 3.0):  # whatever the class draw, the weight-1 class is sampled
-        pixel, visible = mc.sample_measurement(predicted, jnp.asarray(z).at[0].set(z0), P)
+        pixel, visible = sample(predicted, jnp.asarray(z).at[0].set(z0))
         expected, _ = mc.measure(np.asarray(predicted.mean[0], float), P, np)
         np.testing.assert_allclose(pixel, expected, atol=1e-2)
     uniform = init_belief(mean, cov)
-    k, nxt, reward = model.belief_transition(np.int32(5), uniform, 17, z)
+    k, nxt, reward = shared_jit(type(model).belief_transition, model)(np.int32(5), uniform, 17, z)
     assert int(k) == 0
     assert float(reward) == pytest.approx(math.log(float(entropy(uniform))) - math.log(float(entropy(nxt))), rel=1e-4)
 
