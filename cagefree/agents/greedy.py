@@ -74,7 +74,8 @@ class Greedy(BeliefAgent):
             space = self.action_space
             z = self._rng.standard_normal((space.n, self.settings.samples_per_action,
                                            *self.model.observation_noise_shape)).astype(np.float32)
-            values = np.asarray(self._values(robot, belief, np.arange(space.start, space.start + space.n), z))
+            actions = np.arange(space.start, space.start + space.n, dtype=np.int32)
+            values = np.asarray(self._values(robot, belief, actions, z))
             if not np.all(np.isfinite(values)):
                 return np.nan, {"best_value": float("nan")}
             best = self._rng.choice(np.flatnonzero(values >= values.max() - 1e-9))

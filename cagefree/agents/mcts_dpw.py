@@ -177,16 +177,18 @@ class BeliefMDP:
 
     def __init__(self, model, actions: Sequence[Any], settings: DPWSettings):
         self.model = model
-        self.actions = list(actions)
+        # JAX's own dtypes (int32/float32 unless x64 is on): an int64 argument costs ~0.25 ms per call to convert
+        self._action_array = np.stack([np.asarray(a) for a in actions])
+        self._action_array = self._action_array.astype(jax.dtypes.canonicalize_dtype(self._action_array.dtype))
+        self.actions = list(self._action_array)
         self.max_depth = settings.depth
-        self._action_array = np.stack([np.asarray(a) for a in self.actions])
         self._step = shared_jit(type(model).belief_transition, model)
         self._expand = shared_jit(step_and_rollout, model, settings.discount)
 
     def step(self, state, action, rng):
         robot, belief = state
         z = rng.standard_normal(self.model.observation_noise_shape).astype(np.float32)
-        robot, belief, reward = self._step(robot, belief, np.asarray(action), z)
+        robot, belief, reward = self._step(robot, belief, action, z)
         return (robot, belief), float(reward)
 
     def expand(self, state, action, depth: int, rng, nominal: bool = False):
@@ -194,7 +196,7 @@ class BeliefMDP:
         model's nominal policy with ``nominal``), in one compiled call (``expand`` of dpw_search)."""
         z = rng.standard_normal((1 + self.max_depth, *self.model.observation_noise_shape)).astype(np.float32)
         actions = None if nominal else self._action_array[rng.integers(len(self.actions), size=self.max_depth)]
-        robot, belief, reward, value = self._expand(*state, np.asarray(action), z, max(depth, 0), actions)
+        robot, belief, reward, value = self._expand(*state, action, z, max(depth, 0), actions)
         reward, value = jax.device_get((reward, value))
         return (robot, belief), float(reward), float(value)
 
