@@ -17,6 +17,8 @@ ENV_IDS: dict[str, str] = {
     "cagefree/CrowdNavigation-v0": "cagefree.envs.crowd_navigation:CrowdNavigationEnv",
     "cagefree/CrowdIntersection-v0": "cagefree.envs.crowd_navigation:CrowdIntersectionEnv",
     "cagefree/MotionCommunication-v0": "cagefree.envs.motion_communication:MotionCommunicationEnv",
+    "cagefree/HighwayFast-v0": "cagefree.envs.highway:HighwayFastEnv",
+    "cagefree/HighwayIntersection-v0": "cagefree.envs.highway:HighwayIntersectionEnv",
 }
 BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it wraps, its filter factory)
     "cagefree/RangeOnlyTrackingBelief-v0": ("cagefree/RangeOnlyTracking-v0",

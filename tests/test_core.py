@@ -109,12 +109,17 @@ def test_theta_draws_are_bounded():
 
 
 # -- episodes, observations, compatibility ------------------------------------------------------------
+def calm_action(space):
+    """The zero action of a Box (inside every cagefree box), the first of a Discrete."""
+    return np.int64(space.start) if isinstance(space, gym.spaces.Discrete) else np.zeros(space.shape, space.dtype)
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_stepping_after_the_episode_ended_raises(env_id):
     env = gym.make(env_id, config={"max_steps": 2})
     env.reset(seed=0)
-    for _ in range(2):
-        *_, trunc, _ = env.step(env.action_space.sample())
+    for _ in range(2):  # a calm action: random ones may end an episode early (a crash, leaving the road)
+        *_, trunc, _ = env.step(calm_action(env.action_space))
     assert trunc
     with pytest.raises(RuntimeError, match="episode has ended"):
         env.step(env.action_space.sample())
@@ -157,9 +162,9 @@ def test_mixture_offset_is_solved_once_per_process():
 def test_every_env_pickles_mid_episode(env_id):
     env = gym.make(env_id, config={"max_steps": 5})
     env.reset(seed=0)
-    env.step(env.action_space.sample())
+    env.step(calm_action(env.action_space))
     copy = pickle.loads(pickle.dumps(env))
-    action = env.action_space.sample()
+    action = calm_action(env.action_space)
     a, b = env.step(action), copy.step(action)
     np.testing.assert_array_equal(a[0], b[0])
     assert a[1] == b[1]

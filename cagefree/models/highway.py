@@ -95,3 +95,143 @@ def ego_step(x, action, params: EgoParams, xp: Any = jnp):
     for _ in range(params.substeps):
         x = ego_substep(x, acceleration, steering, params, xp)
     return x
+
+
+# ----------------------------------------------------------------------------------------------
+# The planners' model of a highway-env scene (a cagefree.protocols.TrajectoryModel).
+# ----------------------------------------------------------------------------------------------
+
+FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")  # the Kinematics observation the adapter asks for
+FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term vanishes
+
+
+@dataclass(frozen=True)
+class HighwayParams(Validated):
+    """The adapter's own keys (highway-env's keys go to highway-env). Defaults are ours (*chosen*)."""
+
+    max_steps: int = param(10**6, ge=1)                  # the adapter truncates here (highway-env's duration first)
+    vehicles: int = param(5, ge=2, le=50)                # rows of the Kinematics observation, the ego included
+    reference_points: int = param(10, ge=2, le=100)      # points of the route ahead in the observation
+    reference_spacing: float = param(3.0, gt=0)          # m between them
+    target_speed: float = param(10.0, ge=0)              # m/s
+    tracking_weight: float = param(1.0, ge=0)            # on the (soft) squared distance to the route, 1/m²
+    speed_weight: float = param(0.5, ge=0)               # on (v − target)², s²/m²
+    control_weights: tuple[float, float] = param((0.2, 0.2), gt=0)   # on the [-1, 1] actions (throttle, steering)
+    collision_weight: float = param(50.0, ge=0)          # Σ_j w exp(−d_j² / (2 s²)) over the other vehicles
+    collision_scale: float = param(3.0, gt=0)            # s, m
+    softmin_temperature: float = param(1.0, gt=0)        # m², of the distance to the route's points
+    speed_noise: float = param(1.0, gt=0)                # m/s per step: the others' constant-velocity noise (std)
+
+    @property
+    def others(self) -> int:
+        return self.vehicles - 1
+
+    @property
+    def state_dim(self) -> int:
+        """4 (ego) + 4 per other vehicle + 2 per route point."""
+        return 4 + 4 * self.others + 2 * self.reference_points
+
+    @property
+    def observation_dim(self) -> int:
+        """The adapter's observation: the Kinematics rows (vehicles × 7), the route points (× 2), time."""
+        return len(FEATURES) * self.vehicles + 2 * self.reference_points + 1
+
+
+def split_state(x, params: HighwayParams):
+    """x (n,) -> ego (4,), others (P, 4) as (px, py, vx, vy), route points (K, 2)."""
+    P, K = params.others, params.reference_points
+    return x[:4], x[4:4 + 4 * P].reshape(P, 4), x[4 + 4 * P:].reshape(K, 2)
+
+
+def dynamics(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
+    """One env step: the ego by ``ego_step``, the others at constant velocity, the route fixed."""
+    me, others, route = split_state(x, params)
+    moved = xp.concatenate([others[:, :2] + others[:, 2:] * ego.dt, others[:, 2:]], axis=1)
+    return xp.concatenate([ego_step(me, u, ego, xp), moved.ravel(), route.ravel()])
+
+
+def state_cost(x, params: HighwayParams, xp: Any = jnp):
+    """Route tracking (a soft minimum of the squared distances to the route points), speed tracking and the
+    smooth collision term, -> ()."""
+    me, others, route = split_state(x, params)
+    d2 = xp.sum((route - me[:2]) ** 2, axis=1)
+    tau = params.softmin_temperature
+    shift = xp.min(d2)
+    track = shift - tau * xp.log(xp.sum(xp.exp(-(d2 - shift) / tau)))
+    gaps = xp.sum((others[:, :2] - me[:2]) ** 2, axis=1)
+    collision = xp.sum(xp.exp(-gaps / (2 * params.collision_scale ** 2)))
+    return (0.5 * params.tracking_weight * track + 0.5 * params.speed_weight * (me[3] - params.target_speed) ** 2
+            + params.collision_weight * collision)
+
+
+def stage_cost(x, u, params: HighwayParams, xp: Any = jnp):
+    """``state_cost`` + ½ uᵀ diag(control_weights) u, -> ()."""
+    return state_cost(x, params, xp) + 0.5 * xp.sum(xp.asarray(params.control_weights) * xp.asarray(u) ** 2)
+
+
+def state_from_observation(observation, params: HighwayParams) -> tuple[Any, float]:
+    """The adapter's observation -> (x (n,), time in s) (NumPy). Absent vehicles go to ``FAR``."""
+    import numpy as np
+
+    obs = np.asarray(observation, np.float64)
+    if obs.shape != (params.observation_dim,):
+        raise ValueError(f"observation must have shape ({params.observation_dim},), got {obs.shape}")
+    rows = obs[:len(FEATURES) * params.vehicles].reshape(params.vehicles, len(FEATURES))
+    route = obs[len(FEATURES) * params.vehicles:-1]
+    present, x, y, vx, vy, c, s = rows.T
+    heading = math.atan2(s[0], c[0])
+    me = np.array([x[0], y[0], heading, vx[0] * c[0] + vy[0] * s[0]])
+    far = FAR + 50.0 * np.arange(params.others)
+    others = np.stack([np.where(present[1:] > 0.5, x[1:], far), np.where(present[1:] > 0.5, y[1:], FAR),
+                       np.where(present[1:] > 0.5, vx[1:], 0.0), np.where(present[1:] > 0.5, vy[1:], 0.0)], axis=1)
+    return np.concatenate([me, others.ravel(), route]).astype(np.float32), float(obs[-1])
+
+
+@dataclass(frozen=True)
+class HighwayModel:
+    """What the trajectory planners know of a highway-env scene: the ego's exact kinematics, the other
+    vehicles at constant velocity with Gaussian velocity noise (their truth is highway-env's IDM/MOBIL
+    drivers), and our cost. A ``cagefree.protocols.SampledNoiseModel`` (PETS samples the same Gaussian:
+    the true drivers' noise is not available)."""
+
+    ego: EgoParams
+    params: HighwayParams
+    action_dim: int = 2
+
+    @property
+    def dt(self) -> float:
+        return self.ego.dt
+
+    @property
+    def action_low(self):
+        import numpy as np
+        return np.full(2, -1.0, np.float32)
+
+    @property
+    def action_high(self):
+        import numpy as np
+        return np.full(2, 1.0, np.float32)
+
+    @property
+    def noise_cov(self):
+        """W: tiny on the ego and the route (known), speed_noise² on the others' velocities, (n, n)."""
+        p = self.params
+        others = jnp.tile(jnp.array([1e-4, 1e-4, p.speed_noise ** 2, p.speed_noise ** 2]), p.others)
+        return jnp.diag(jnp.concatenate([jnp.full(4, 1e-6), others, jnp.full(2 * p.reference_points, 1e-6)]))
+
+    def split_observation(self, observation):
+        return state_from_observation(observation, self.params)
+
+    def dynamics(self, x, u, t):
+        return dynamics(x, u, self.ego, self.params)
+
+    def cost(self, x, u, t):
+        return stage_cost(x, u, self.params)
+
+    def terminal_cost(self, x, t):
+        return state_cost(x, self.params)
+
+    def sample_true_noise(self, key, shape: tuple[int, ...]):
+        import jax
+        n = self.params.state_dim
+        return jax.random.normal(key, (*shape, n)) * jnp.sqrt(jnp.diagonal(self.noise_cov))
