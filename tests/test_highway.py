@@ -51,3 +51,67 @@ def test_speed_limits_and_bad_params():
         hw.EgoParams(simulation_frequency=15, policy_frequency=2)
     with pytest.raises(ValueError, match="steering_range"):
         hw.EgoParams(steering_range=(0.5, -0.5))
+
+
+FAST, CROSSING = "cagefree/HighwayFast-v0", "cagefree/HighwayIntersection-v0"
+
+
+def test_config_keys_split_between_the_adapter_and_highway_env():
+    import cagefree  # noqa: F401
+
+    env = gym.make(FAST, config={"duration": 3, "lanes_count": 3, "target_speed": 20.0, "vehicles": 4})
+    assert env.unwrapped.highway.unwrapped.config["lanes_count"] == 3
+    assert env.unwrapped.params.target_speed == 20.0 and env.observation_space.shape == (7 * 4 + 2 * 10 + 1,)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        *_, terminated, truncated, info = env.step(np.zeros(2))
+        steps += 1
+        if terminated or truncated:
+            break
+    assert steps <= 3 and "is_success" in info
+    with pytest.raises(ValueError, match="unknown config keys.*bogus"):
+        gym.make(FAST, config={"bogus": 1})
+    with pytest.raises(ValueError, match="sets highway-env's"):
+        gym.make(FAST, config={"action": {"type": "DiscreteMetaAction"}})
+    with pytest.raises(ValueError, match="target_speed"):
+        gym.make(FAST, config={"target_speed": -1.0})
+
+
+@pytest.mark.parametrize("env_id", [FAST, CROSSING])
+def test_observation_state_cost_and_route_follow_highway_env(env_id):
+    import cagefree  # noqa: F401
+
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=3)
+    model, p = env.unwrapped.model, env.unwrapped.params
+    x, t = model.split_observation(obs)
+    np.testing.assert_allclose(x[:4], ego_state(env.unwrapped.highway), atol=1e-4)
+    assert t == 0.0 and x.shape == (p.state_dim,)
+    route = obs[7 * p.vehicles:-1].reshape(-1, 2)
+    assert np.linalg.norm(route[0] - x[:2]) == pytest.approx(p.reference_spacing, abs=0.5)
+    assert np.all(np.linalg.norm(np.diff(route, axis=0), axis=1) < p.reference_spacing + 0.5)
+    obs, reward, *_, info = env.step(np.array([0.2, 0.0]))
+    x1, t1 = model.split_observation(obs)
+    assert t1 == pytest.approx(env.unwrapped.dt)
+    assert info["cost"] == pytest.approx(float(hw.stage_cost(x1.astype(float), np.array([0.2, 0.0]), p, np)), rel=1e-5)
+    predicted = np.asarray(model.dynamics(jnp.asarray(x), jnp.array([0.2, 0.0]), 0.0))
+    np.testing.assert_allclose(predicted[:4], x1[:4], atol=2e-3)  # the ego part is exact (float32)
+    assert reward == info["rewards"] if isinstance(info.get("rewards"), float) else np.isfinite(reward)
+
+
+def test_ilqg_drives_the_adapter():
+    import cagefree  # noqa: F401
+    from cagefree import agents
+
+    env = gym.make(FAST, config={"duration": 3})
+    agent = agents.make("ilqg", env, horizon=5, max_iterations=10)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(2):
+        action = agent.act(obs, info)
+        assert env.action_space.contains(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert np.isfinite(agent.last_info["cost_to_go"])

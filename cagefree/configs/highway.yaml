@@ -1,0 +1,31 @@
+# cagefree's trajectory planners on highway-env (issue 10, in progress: the SB3 baseline, the figure and the
+# measured results are still to come). env: highway-env's keys pass through, the adapter's are the fields of
+# cagefree.models.highway.HighwayParams. One env step = 1 s (policy_frequency 1), so horizon 8 = 8 s.
+env_id: cagefree/HighwayIntersection-v0
+env: {}
+agents:
+  ilqg: {theta: 0.0, horizon: 8, max_iterations: 50}
+  rat_ilqr: {kl_bound: 1.0, horizon: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5}
+  pets: {horizon: 8, iterations: 5, num_sequences: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
+summary_columns:
+  - {key: crashed, title: "crashes", format: count}
+  - {key: is_success, title: "successes (arrived / not crashed)", format: count}
+  - {key: mean_speed, title: "mean speed (m/s)", format: mean_std}
+  - {key: return, title: "highway-env return", format: mean_std, digits: 2}
+  - {key: cost, title: "our cost (sum)", format: mean_std, digits: 1}
+  - {key: step_time_median, title: "step time median (s)", format: median}
+  - {key: step_time_p95, title: "step time p95 (s)", format: median}
+experiments:
+  intersection:
+    runs:
+      - {label: "iLQG", agent: ilqg}
+      - {label: "RAT iLQR", agent: rat_ilqr}
+      - {label: "PETS", agent: pets}
+      - {label: "Random", agent: random}
+  highway_fast:
+    env_id: cagefree/HighwayFast-v0
+    runs:
+      - {label: "iLQG", agent: ilqg}
+      - {label: "RAT iLQR", agent: rat_ilqr}
+      - {label: "PETS", agent: pets}
+      - {label: "Random", agent: random}
