@@ -104,8 +104,9 @@ def test_ilqg_drives_the_adapter():
     import cagefree  # noqa: F401
     from cagefree import agents
 
-    env = gym.make(FAST, config={"duration": 3})
-    agent = agents.make("ilqg", env, horizon=5, max_iterations=10)
+    # a small state (n = 14) and horizon: iLQG's compile on the default n = 40 takes 40 s and ~9 GB here
+    env = gym.make(FAST, config={"duration": 3, "vehicles": 2, "reference_points": 3})
+    agent = agents.make("ilqg", env, horizon=3, max_iterations=10)
     obs, info = env.reset(seed=0)
     agent.reset(seed=0)
     for _ in range(2):
