@@ -11,10 +11,16 @@ both reset with the episode's seed) and returns one dict per episode, sorted by 
   process, which includes compilation, is left out and reported as ``first_step_time``);
 - every scalar number the agent reports in ``last_info``, averaged over the episode as ``<key>_mean``.
 
-Episodes can run in ``n_jobs`` spawned processes, one episode per task; then ``env`` must be an id and
-``agent`` a registry name or a picklable factory ``factory(env) -> Agent``. Workers exit when their parent
-dies. Ctrl-C (``KeyboardInterrupt``) stops a run at once and raises ``EvaluationInterrupted``, which carries
-the rows of the episodes that had finished.
+Episodes can run in ``n_jobs`` spawned processes (``backend="local"``) or as Ray tasks (``backend="ray"``,
+see ``evaluate``), one episode per task; then ``env`` must be an id and ``agent`` a registry name or a
+picklable factory ``factory(env) -> Agent``, and each worker process builds its own env and agent. Local
+workers exit when their parent dies. Every backend gives the same rows (apart from the timing keys).
+
+Failures: an episode that raises does not stop the others. Every episode runs, then ``evaluate`` raises
+``EvaluationFailed`` (chained from the first failure), which carries the finished rows and one error record
+per failed episode (seed, exception, traceback). Building the env or agent in the serial backend raises at
+once (no episode ran). Ctrl-C (``KeyboardInterrupt``) stops a run at once and raises
+``EvaluationInterrupted``, which carries the rows of the episodes that had finished.
 """
 from __future__ import annotations
 
@@ -24,6 +30,9 @@ import signal
 import sys
 import threading
 import time
+import traceback
+import uuid
+import warnings
 import weakref
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -34,6 +43,7 @@ import gymnasium as gym
 import numpy as np
 
 AgentSpec = Any  # an Agent, a registry name, or a factory(env) -> Agent
+BACKENDS = ("local", "ray")
 
 _compiled: weakref.WeakSet = weakref.WeakSet()  # agents whose first (compiling) call has been made
 
@@ -44,6 +54,34 @@ class EvaluationInterrupted(KeyboardInterrupt):
     def __init__(self, rows: list[dict[str, Any]]):
         self.rows = sorted(rows, key=lambda r: r["seed"])
         super().__init__(f"evaluation interrupted after {len(self.rows)} finished episode(s)")
+
+
+class EvaluationFailed(RuntimeError):
+    """Raised by ``evaluate`` after every episode ran when some raised. ``rows``: the finished episodes' rows,
+    sorted by seed; ``errors``: one dict per failed episode, sorted by seed, with ``seed``, ``error``
+    (``"Type: message"``) and ``traceback`` (text, the worker's traceback where the episode ran remotely)."""
+
+    def __init__(self, rows: list[dict[str, Any]], errors: list[dict[str, Any]]):
+        self.rows = sorted(rows, key=lambda r: r["seed"])
+        self.errors = sorted(errors, key=lambda e: e["seed"])
+        lines = [f"  seed {e['seed']}: {e['error']}" for e in self.errors[:10]]
+        more = [f"  ... and {len(self.errors) - 10} more"] if len(self.errors) > 10 else []
+        super().__init__(f"{len(self.errors)} of {len(self.rows) + len(self.errors)} episode(s) failed "
+                         "(the others finished; see .rows and .errors):\n" + "\n".join(lines + more))
+
+
+def _error_record(seed: int, exc: BaseException) -> dict[str, Any]:
+    """The error of the episode with ``seed``; a Ray task error is reported as the exception it wraps."""
+    cause = getattr(exc, "cause", None)
+    shown = cause if isinstance(cause, BaseException) else exc
+    return {"seed": int(seed), "error": f"{type(shown).__name__}: {shown}",
+            "traceback": "".join(traceback.format_exception(exc))}
+
+
+def _raise_failures(rows: list[dict[str, Any]], errors: list[dict[str, Any]],
+                    first: BaseException | None) -> None:
+    if errors:
+        raise EvaluationFailed(rows, errors) from first
 
 
 def _make_env(env: str | gym.Env, config: dict | None) -> gym.Env:
@@ -162,15 +200,22 @@ def reduce_metric(values: list[float], how: str, dt: float | None = None):
 def _run_seeds(agent: AgentSpec, env: str | gym.Env, config: dict | None, seeds: Sequence[int],
                progress: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
+    errors: list[dict[str, Any]] = []
+    first: BaseException | None = None
     try:
         env_ = _make_env(env, config)
         agent_ = _make_agent(agent, env_)
         for s in seeds:
-            rows.append(run_episode(agent_, env_, int(s)))
+            try:
+                rows.append(run_episode(agent_, env_, int(s)))
+            except Exception as exc:  # noqa: BLE001  (reported per episode, the others go on)
+                errors.append(_error_record(s, exc))
+                first = first or exc
             if progress is not None:
                 progress()
     except KeyboardInterrupt:
         raise EvaluationInterrupted(rows) from None
+    _raise_failures(rows, errors, first)
     return rows
 
 
@@ -210,6 +255,75 @@ def _worker_episode(seed: int) -> dict[str, Any]:
     return run_episode(_worker["agent"], _worker["env"], seed)
 
 
+def _ray_episode(token: str, spec: tuple[AgentSpec, str, dict | None], seed: int) -> dict[str, Any]:
+    """A Ray task: one episode in a Ray worker process. Workers are reused across tasks and evaluate calls,
+    so the env and agent are rebuilt when the call (``token``) changes."""
+    if _worker.get("token") != token:
+        _worker.clear()
+        _worker.update(token=token, spec=spec)
+    return _worker_episode(seed)
+
+
+RAY_WAIT_S = 0.5  # longest wait for a finished Ray task before checking again (and seeing Ctrl-C)
+RAY_BATCH = 64  # finished tasks collected per wait
+
+
+def _ray(n_jobs: int | None):
+    """Import Ray and connect: to ``$RAY_ADDRESS`` if set, else to a new local Ray with ``n_jobs`` CPUs (all
+    cores if None; worker output goes to Ray's log files, not to this terminal). A Ray that this process
+    initialised already is used as it is."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError('backend="ray" needs Ray: pip install "cagefree[ray]"') from exc
+    if not ray.is_initialized():
+        env_vars = {k: os.environ[k] for k in ("XLA_FLAGS", "CAGEFREE_JAX_CACHE") if k in os.environ}
+        if os.environ.get("RAY_ADDRESS"):  # the cluster's nodes have their own paths: only the XLA settings
+            ray.init(runtime_env={"env_vars": env_vars} if env_vars else None)
+        else:  # like spawned processes, local workers import from the driver's sys.path
+            env_vars["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+            with warnings.catch_warnings():  # Ray's daemons are fork+exec'd: JAX's fork warning does not apply
+                warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+                ray.init(address="local", num_cpus=n_jobs, include_dashboard=False, log_to_driver=False,
+                         runtime_env={"env_vars": env_vars})
+    return ray
+
+
+def _evaluate_ray(agent: AgentSpec, env: str, config: dict | None, seeds: list[int], n_jobs: int | None,
+                  progress: Callable[[], None] | None) -> list[dict[str, Any]]:
+    """One Ray task per episode (``_ray_episode``); rows and errors as in the local backends."""
+    ray = _ray(n_jobs)
+    task = ray.remote(num_cpus=1)(_ray_episode)
+    spec = ray.put((agent, env, config))
+    token = uuid.uuid4().hex
+    seed_of = {task.remote(token, spec, s): s for s in seeds}
+    pending = list(seed_of)
+    rows: list[dict[str, Any]] = []
+    errors: list[dict[str, Any]] = []
+    first: BaseException | None = None
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=min(RAY_BATCH, len(pending)), timeout=RAY_WAIT_S)
+            for ref in ready:
+                try:
+                    rows.append(ray.get(ref))
+                except Exception as exc:  # noqa: BLE001  (a task error or a lost worker: this episode only)
+                    errors.append(_error_record(seed_of[ref], exc))
+                    first = first or exc
+                if progress is not None:
+                    progress()
+    except KeyboardInterrupt:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise EvaluationInterrupted(rows) from None
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    _raise_failures(rows, errors, first)
+    return sorted(rows, key=lambda r: r["seed"])
+
+
 def _stop(pool: ProcessPoolExecutor) -> None:
     """Cancel pending episodes and kill the workers without waiting for running ones."""
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before Python 3.14
@@ -221,14 +335,25 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 
 
 def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0, config: dict | None = None,
-             n_jobs: int = 1, progress: bool | str = False) -> list[dict[str, Any]]:
+             n_jobs: int | None = None, progress: bool | str = False, backend: str = "local") -> list[dict[str, Any]]:
     """Run ``episodes`` seeded episodes; one result dict per episode, sorted by seed (see module docstring).
 
-    ``progress``: show a tqdm bar (a string is used as its label). On Ctrl-C raises ``EvaluationInterrupted``
-    (a ``KeyboardInterrupt``) with the finished rows.
+    ``backend="local"``: in this process, or in ``n_jobs`` spawned processes if ``n_jobs`` > 1.
+    ``backend="ray"``: one Ray task per episode (optional dependency: ``pip install "cagefree[ray]"``), on the
+    cluster at ``$RAY_ADDRESS`` if set, else on a local Ray started with ``n_jobs`` CPUs (default: all cores)
+    that stays up for later calls. Same rows and seeds as the local backend.
+
+    ``progress``: show a tqdm bar over finished episodes (a string is used as its label). If episodes raise,
+    raises ``EvaluationFailed`` after all ran, with the finished rows and per-episode errors. On Ctrl-C raises
+    ``EvaluationInterrupted`` (a ``KeyboardInterrupt``) with the finished rows.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; use one of {list(BACKENDS)}")
+    if (backend == "ray" or (n_jobs or 1) > 1) and (not isinstance(env, str) or hasattr(agent, "act")):
+        raise ValueError("n_jobs > 1 and backend='ray' need an env id and an agent name or picklable factory, "
+                         "not instances")
     seeds = [seed + i for i in range(episodes)]
     bar = None
     if progress:
@@ -237,17 +362,25 @@ def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0,
         label = progress if isinstance(progress, str) else type(agent).__name__ if hasattr(agent, "act") else str(agent)
         bar = tqdm(total=episodes, desc=label[:40], leave=False)
     try:
+        if backend == "ray":
+            return _evaluate_ray(agent, env, config, seeds, n_jobs, bar.update if bar else None)
+        n_jobs = n_jobs or 1
         if n_jobs <= 1:
             return _run_seeds(agent, env, config, seeds, bar.update if bar else None)
-        if not isinstance(env, str) or hasattr(agent, "act"):
-            raise ValueError("n_jobs > 1 needs an env id and an agent name or picklable factory, not instances")
         rows: list[dict[str, Any]] = []
+        errors: list[dict[str, Any]] = []
+        first: BaseException | None = None
         pool = ProcessPoolExecutor(min(n_jobs, episodes), mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker, initargs=(os.getpid(), agent, env, config))
         try:
-            futures = [pool.submit(_worker_episode, s) for s in seeds]
+            futures = {pool.submit(_worker_episode, s): s for s in seeds}
             for future in as_completed(futures):
-                rows.append(future.result())
+                exc = future.exception()
+                if exc is None:
+                    rows.append(future.result())
+                else:  # an episode that raised, or a worker that died (BrokenProcessPool): this episode only
+                    errors.append(_error_record(futures[future], exc))
+                    first = first or exc
                 if bar:
                     bar.update()
         except KeyboardInterrupt:
@@ -257,6 +390,7 @@ def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0,
             _stop(pool)
             raise
         pool.shutdown()
+        _raise_failures(rows, errors, first)
         return sorted(rows, key=lambda r: r["seed"])
     finally:
         if bar:

@@ -26,3 +26,20 @@ class SlowAgent:
     def act(self, observation, info=None) -> np.ndarray:
         time.sleep(self.delay)
         return self.action_space.sample()
+
+
+class FailingAgent(SlowAgent):
+    """``SlowAgent`` (no delay by default) whose ``act`` raises ``ValueError`` in the episode with seed ``fail_seed``."""
+
+    def __init__(self, env: gym.Env, fail_seed: int, delay: float = 0.0):
+        super().__init__(env, delay=delay)
+        self.fail_seed, self.seed = fail_seed, None
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self.seed = seed
+
+    def act(self, observation, info=None) -> np.ndarray:
+        if self.seed == self.fail_seed:
+            raise ValueError(f"planted failure in episode {self.seed}")
+        return super().act(observation, info)
