@@ -6,7 +6,12 @@ Writes into ``--out``: ``episodes.csv`` (one row per run and episode), ``summary
 experiment, columns from ``summary_columns``) and a PNG per experiment that names a ``figure``. Runs that
 share agent, resolved settings, env id and resolved env params are computed once; finished runs are cached
 in ``<out>/cache`` so that a rerun (e.g. with an added ``--sb3`` model) only computes what is new. Ctrl-C
-writes what finished to ``episodes.partial.csv`` and ``summary.partial.md`` and exits with code 130.
+writes what finished to ``episodes.partial.csv`` and ``summary.partial.md`` and exits with code 130. A run
+whose episodes raise (``evaluation.EvaluationFailed``, after all its episodes ran) is not cached: the same
+partial files, plus ``errors.json`` (seed, error and traceback per failed episode), and exit code 1.
+
+``--backend ray`` runs each episode as a Ray task: on the cluster at ``$RAY_ADDRESS``, else on a local Ray
+with ``--n-jobs`` CPUs (default all cores). The driver (this process) writes the cache and the results.
 
 Config schema (``configs/<scenario>.yaml``; the scenario's own keys are examples)::
 
@@ -101,7 +106,12 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed, seed+1, ...)")
     parser.add_argument("--out", default=None, help="output folder (default results/<config name>)")
     parser.add_argument("--experiments", default=None, help="comma-separated subset of the config's experiments")
-    parser.add_argument("--n-jobs", type=_positive_int, default=1, help="parallel processes per run")
+    parser.add_argument("--n-jobs", type=_positive_int, default=None,
+                        help="parallel processes per run (default 1); with --backend ray: the CPUs of a local Ray "
+                             "(default all cores; ignored on a cluster at $RAY_ADDRESS)")
+    parser.add_argument("--backend", choices=evaluation.BACKENDS, default="local",
+                        help="local: this process or --n-jobs spawned processes; ray: one Ray task per episode "
+                             '(pip install "cagefree[ray]"), on the cluster at $RAY_ADDRESS if set')
     parser.add_argument("--max-steps", type=_positive_int, default=None, help="override the episode length (quick runs)")
     parser.add_argument("--set", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="override an agent setting in every run of that agent (VALUE is YAML), "
@@ -264,7 +274,7 @@ def write_cache(path: Path, rows: Rows) -> None:
 
 
 def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, seed: int, cache_dir: Path,
-            reuse: bool = True, n_jobs: int = 1) -> None:
+            reuse: bool = True, n_jobs: int | None = None, backend: str = "local") -> None:
     """Fill ``results`` (run key -> rows) run by run, from ``cache_dir`` where valid (and ``reuse``); every
     finished run is cached."""
     from tqdm.auto import tqdm
@@ -279,7 +289,7 @@ def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, see
         if rows is None:
             factory = partial(agents.make, run.agent, **run.settings)
             rows = evaluation.evaluate(factory, run.env_id, n, seed=seed, config=run.env, n_jobs=n_jobs,
-                                       progress=run.label)
+                                       progress=run.label, backend=backend)
             write_cache(path, rows)
         results[key] = rows
 
@@ -329,8 +339,9 @@ def report(cfg: dict[str, Any], exps: dict[str, list[Run]], results: dict[str, R
     return "\n".join(sections)
 
 
-def write_partial(out: Path, unique: dict[str, Run], results: dict[str, Rows], exc: KeyboardInterrupt) -> None:
-    """After Ctrl-C: the finished runs and the interrupted run's finished episodes (``exc.rows``, if any)."""
+def write_partial(out: Path, unique: dict[str, Run], results: dict[str, Rows], exc: BaseException,
+                  what: str = "Interrupted") -> None:
+    """After Ctrl-C or a failed run: the finished runs and the stopped run's finished episodes (``exc.rows``)."""
     rows = [r for key, run_rows in results.items() for r in csv_rows(unique[key], run_rows)]
     pending = [run for key, run in unique.items() if key not in results]
     partial_rows = getattr(exc, "rows", []) if pending else []
@@ -338,7 +349,7 @@ def write_partial(out: Path, unique: dict[str, Run], results: dict[str, Rows], e
         rows += csv_rows(pending[0], partial_rows)
     write_csv(out / "episodes.partial.csv", rows)
     (out / "summary.partial.md").write_text(
-        f"Interrupted: {len(results)} of {len(unique)} runs finished (cached in `cache/`), plus "
+        f"{what}: {len(results)} of {len(unique)} runs finished (cached in `cache/`), plus "
         f"{len(partial_rows)} episodes of the next; rerun the same command to resume.\n")
 
 
@@ -360,13 +371,19 @@ def main(argv: list[str] | None = None) -> int:
         unique.setdefault(run.key, run)  # a shared run is listed under its first label
     results: dict[str, Rows] = {}
     try:
-        compute(unique, results, args.episodes, args.seed, out / "cache", not args.no_cache, args.n_jobs)
+        compute(unique, results, args.episodes, args.seed, out / "cache", not args.no_cache, args.n_jobs,
+                args.backend)
         summary = (f"# Benchmark `{name}`: {args.episodes} episodes per run, seeds {args.seed}.."
                    f"{args.seed + args.episodes - 1}\n\n" + report(cfg, exps, results, out, args.seed))
     except KeyboardInterrupt as exc:
         write_partial(out, unique, results, exc)
         print(f"interrupted: wrote {out}/episodes.partial.csv; finished runs stay cached", file=sys.stderr)
         return 130
+    except evaluation.EvaluationFailed as exc:
+        write_partial(out, unique, results, exc, what="Failed")
+        (out / "errors.json").write_text(json.dumps(exc.errors, indent=1))
+        print(f"{exc}\nwrote {out}/errors.json and episodes.partial.csv; finished runs stay cached", file=sys.stderr)
+        return 1
     write_csv(out / "episodes.csv", [r for key, run in unique.items() for r in csv_rows(run, results[key])])
     (out / "summary.md").write_text(summary)
     print(summary)

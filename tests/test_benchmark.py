@@ -43,13 +43,20 @@ def write_config(tmp_path, config=CONFIG, name="custom.yaml"):
     return str(path)
 
 
+class _Calls(list):
+    backends: list
+
+
 @pytest.fixture
 def calls(monkeypatch):
-    """Replace the evaluation loop by a stand-in that records (label, env id, env config) per call."""
-    record = []
+    """Replace the evaluation loop by a stand-in that records (label, env id, env config) per call (and
+    (backend, n_jobs) in ``record.backends``)."""
+    record, backends = _Calls(), []
+    record.backends = backends
 
-    def evaluate(agent, env_id, episodes, seed=0, config=None, n_jobs=1, progress=False):
+    def evaluate(agent, env_id, episodes, seed=0, config=None, n_jobs=None, progress=False, backend="local"):
         record.append((progress, env_id, config))
+        backends.append((backend, n_jobs))
         return [{"seed": seed + i, "return": float(i), "length": config.get("max_steps", 3)} for i in range(episodes)]
 
     monkeypatch.setattr(evaluation, "evaluate", evaluate)
@@ -215,10 +222,10 @@ def test_ctrl_c_writes_partial_results_and_keeps_finished_runs_cached(tmp_path, 
 
     stand_in = evaluation.evaluate
 
-    def interrupt_second(agent, env_id, episodes, seed=0, config=None, n_jobs=1, progress=False):
+    def interrupt_second(agent, env_id, episodes, seed=0, config=None, n_jobs=None, progress=False, backend="local"):
         if len(calls) == 1:
             raise Interrupted([{"seed": seed, "return": -1.0, "length": 1}])
-        return stand_in(agent, env_id, episodes, seed, config, n_jobs, progress)
+        return stand_in(agent, env_id, episodes, seed, config, n_jobs, progress, backend)
 
     monkeypatch.setattr(evaluation, "evaluate", interrupt_second)
     config = write_config(tmp_path)
@@ -281,3 +288,29 @@ def test_describe_gives_ranges_when_runs_differ():
 
     assert describe({"a": run(2, 4)}) == "2 episodes of 4 steps (0.4 s)"
     assert describe({"a": run(30, 100), "b": run(100, 200)}) == "30–100 episodes of 100–200 steps (10–20 s)"
+
+
+def test_backend_and_n_jobs_reach_evaluate(tmp_path, calls):
+    assert bench(write_config(tmp_path), tmp_path) == 0
+    assert set(calls.backends) == {("local", None)}
+    assert bench(write_config(tmp_path), tmp_path / "ray", "--backend", "ray", "--n-jobs", "3") == 0
+    assert set(calls.backends[-2:]) == {("ray", 3)}  # (the config's 4 runs share 2 computations)
+
+
+def test_failed_episodes_write_partial_results_and_errors(tmp_path, calls, monkeypatch, capsys):
+    stand_in = evaluation.evaluate
+
+    def fail_second(agent, env_id, episodes, seed=0, config=None, n_jobs=None, progress=False, backend="local"):
+        if len(calls) == 1:
+            error = {"seed": seed + 1, "error": "ValueError: planted", "traceback": "Traceback ..."}
+            raise evaluation.EvaluationFailed([{"seed": seed, "return": -1.0, "length": 1}], [error])
+        return stand_in(agent, env_id, episodes, seed, config, n_jobs, progress, backend)
+
+    monkeypatch.setattr(evaluation, "evaluate", fail_second)
+    assert bench(write_config(tmp_path), tmp_path) == 1
+    assert "seed 1: ValueError: planted" in capsys.readouterr().err
+    assert json.loads((tmp_path / "errors.json").read_text())[0]["seed"] == 1
+    rows = read_csv(tmp_path / "episodes.partial.csv")
+    assert [r["seed"] for r in rows] == ["0", "1", "0"]
+    assert "Failed: 1 of" in (tmp_path / "summary.partial.md").read_text()
+    assert len(list((tmp_path / "cache").iterdir())) == 1 and not (tmp_path / "summary.md").exists()
