@@ -265,7 +265,6 @@ def _ray_episode(token: str, spec: tuple[AgentSpec, str, dict | None], seed: int
 
 
 RAY_WAIT_S = 0.5  # longest wait for a finished Ray task before checking again (and seeing Ctrl-C)
-RAY_BATCH = 64  # finished tasks collected per wait
 
 
 def _ray(n_jobs: int | None):
@@ -303,7 +302,10 @@ def _evaluate_ray(agent: AgentSpec, env: str, config: dict | None, seeds: list[i
     first: BaseException | None = None
     try:
         while pending:
-            ready, pending = ray.wait(pending, num_returns=min(RAY_BATCH, len(pending)), timeout=RAY_WAIT_S)
+            ready, pending = ray.wait(pending, num_returns=1, timeout=RAY_WAIT_S)
+            if ready and pending:  # and every other finished one, without waiting
+                more, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
+                ready += more
             for ref in ready:
                 try:
                     rows.append(ray.get(ref))
@@ -312,13 +314,11 @@ def _evaluate_ray(agent: AgentSpec, env: str, config: dict | None, seeds: list[i
                     first = first or exc
                 if progress is not None:
                     progress()
-    except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise EvaluationInterrupted(rows) from None
-    except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)
+    except BaseException as exc:
+        for ref in pending:  # queued ones are dropped, running ones interrupted (force=True can crash Ray 2.x)
+            ray.cancel(ref)
+        if isinstance(exc, KeyboardInterrupt):
+            raise EvaluationInterrupted(rows) from None
         raise
     _raise_failures(rows, errors, first)
     return sorted(rows, key=lambda r: r["seed"])

@@ -3,7 +3,12 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import subprocess
+import sys
+import time
 from functools import partial
+from pathlib import Path
 
 import pytest
 
@@ -81,3 +86,69 @@ def test_ray_needs_an_env_id_and_an_agent_spec():
         evaluate("random", gym.make(PC), episodes=1, backend="ray")
     with pytest.raises(ValueError, match="backend"):
         evaluate("random", PC, episodes=1, backend="dask")
+
+
+CTRL_C_SCRIPT = """
+import sys
+from functools import partial
+
+import ray
+from cagefree.evaluation import EvaluationInterrupted, evaluate
+from process_helpers import SlowAgent
+
+if __name__ == "__main__":
+    try:
+        evaluate(partial(SlowAgent, delay=0.02, log=sys.argv[1]), "cagefree/PedestrianCrossing-v0", episodes=200,
+                 config={"max_steps": 10}, backend="ray", n_jobs=2)
+    except EvaluationInterrupted as exc:
+        print("rows", len(exc.rows), *[r["seed"] for r in exc.rows], flush=True)
+        ray.shutdown()
+        sys.exit(3)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _wait_until(condition, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not condition():
+        time.sleep(0.05)
+    return condition()
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc")
+def test_ctrl_c_stops_a_ray_run_and_keeps_finished_rows(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    script, log = tmp_path / "script.py", tmp_path / "resets.log"
+    script.write_text(CTRL_C_SCRIPT)
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env["PYTHONPATH"] = os.pathsep.join([str(root), str(root / "tests")])
+    proc = subprocess.Popen([sys.executable, str(script), str(log)], cwd=root, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    resets = lambda: log.read_text().split("\n")[:-1] if log.exists() else []  # noqa: E731
+    workers: set[int] = set()
+    try:
+        assert _wait_until(lambda: len(resets()) >= 6 or proc.poll() is not None, timeout=60)
+        assert proc.poll() is None, proc.communicate(timeout=10)
+        workers = {int(line.split()[0]) for line in resets()}
+        start = time.monotonic()
+        os.kill(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 3, err[-3000:]
+        assert time.monotonic() - start < 15
+        words = out.split()
+        n, seeds = int(words[1]), [int(w) for w in words[2:]]
+        assert n >= 1 and len(seeds) == n and seeds == sorted(set(seeds)) and seeds[-1] < 200
+        assert _wait_until(lambda: not any(_alive(p) for p in workers), timeout=10), "Ray workers survived"
+    finally:
+        for pid in [proc.pid, *workers]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.communicate(timeout=10)
