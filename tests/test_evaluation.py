@@ -123,3 +123,23 @@ def test_incompatible_agent_is_rejected_before_the_first_step():
     env = _Clock({})
     with pytest.raises(ValueError, match="another config"):
         run_episode(Picky(env, at_seed=None), env, seed=0)
+
+
+def test_a_failing_episode_is_reported_and_the_others_run():
+    from functools import partial
+
+    from cagefree.evaluation import EvaluationFailed
+    from process_helpers import FailingAgent
+
+    with pytest.raises(EvaluationFailed, match="seed 6: ValueError") as info:
+        evaluate(partial(FailingAgent, fail_seed=6), PC, episodes=3, seed=5, config={"max_steps": 4})
+    assert [r["seed"] for r in info.value.rows] == [5, 7] and [e["seed"] for e in info.value.errors] == [6]
+    assert isinstance(info.value.__cause__, ValueError) and "planted" in info.value.errors[0]["traceback"]
+
+
+def test_ray_backend_without_ray_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
+    with pytest.raises(ImportError, match=r'pip install "cagefree\[ray\]"'):
+        evaluate("random", PC, episodes=1, backend="ray")
