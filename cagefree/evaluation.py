@@ -315,8 +315,11 @@ def _evaluate_ray(agent: AgentSpec, env: str, config: dict | None, seeds: list[i
                 if progress is not None:
                     progress()
     except BaseException as exc:
-        for ref in pending:  # queued ones are dropped, running ones interrupted (force=True can crash Ray 2.x)
-            ray.cancel(ref)
+        if os.environ.get("RAY_ADDRESS"):  # a cluster: drop the queued tasks, interrupt the running ones
+            for ref in pending:  # (force=True can crash Ray 2.x)
+                ray.cancel(ref)
+        else:  # a local Ray: stop it, workers included (cancelling tasks as they finish can abort Ray 2.61)
+            ray.shutdown()
         if isinstance(exc, KeyboardInterrupt):
             raise EvaluationInterrupted(rows) from None
         raise
