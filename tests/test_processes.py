@@ -10,13 +10,13 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from cagefree import jax_setup
 from cagefree.jax_setup import XLA_SINGLE_THREAD_FLAGS, ensure_jax_usable, use_single_threaded_xla
+from process_helpers import alive as _alive, wait_until as _wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
@@ -43,24 +43,6 @@ def _script(tmp_path: Path, text: str) -> Path:
     path = tmp_path / "script.py"
     path.write_text(textwrap.dedent(text))
     return path
-
-
-def _wait_until(condition: Callable[[], bool], timeout: float, poll: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(poll)
-    return condition()
-
-
-def _alive(pid: int) -> bool:
-    """Running (a zombie, exited but not yet reaped, counts as gone)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def _log_lines(log: Path) -> list[tuple[int, int]]:

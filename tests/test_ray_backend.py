@@ -17,7 +17,7 @@ ray = pytest.importorskip("ray")
 from cagefree import agents  # noqa: E402
 from cagefree.evaluation import EvaluationFailed, evaluate  # noqa: E402
 from conftest import PC  # noqa: E402
-from process_helpers import FailingAgent  # noqa: E402
+from process_helpers import FailingAgent, alive as _alive, wait_until as _wait_until  # noqa: E402
 
 os.environ.setdefault("RAY_DISABLE_IMPORT_WARNING", "1")
 
@@ -105,21 +105,6 @@ if __name__ == "__main__":
         ray.shutdown()
         sys.exit(3)
 """
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def _wait_until(condition, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not condition():
-        time.sleep(0.05)
-    return condition()
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc")

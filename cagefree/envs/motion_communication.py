@@ -159,8 +159,7 @@ class MotionCommunicationEnv(CagefreeEnv):
         r.heading(self._receiver[3:5], heading, 0.6, (30, 30, 30))
         probabilities = None
         if belief is not None:
-            log_w = np.asarray(belief.log_weights, np.float64)
-            probabilities = np.exp(log_w - log_w.max()) / np.exp(log_w - log_w.max()).sum()
+            probabilities = mc.class_probabilities_np(belief.log_weights)
             for m, mean in enumerate(np.asarray(belief.mean, np.float64)):
                 r.disc(mean[3:5], 0.08 + 0.15 * probabilities[m], CLASS_COLOURS[m % 5])
         # camera panel: the image scaled by 0.75 at the top of the right half

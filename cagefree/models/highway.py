@@ -17,7 +17,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cagefree.config import Validated, param
 
@@ -171,8 +173,6 @@ def stage_cost(x, u, params: HighwayParams, xp: Any = jnp):
 
 def state_from_observation(observation, params: HighwayParams) -> tuple[Any, float]:
     """The adapter's observation -> (x (n,), time in s) (NumPy). Absent vehicles go to ``FAR``."""
-    import numpy as np
-
     obs = np.asarray(observation, np.float64)
     if obs.shape != (params.observation_dim,):
         raise ValueError(f"observation must have shape ({params.observation_dim},), got {obs.shape}")
@@ -204,12 +204,10 @@ class HighwayModel:
 
     @property
     def action_low(self):
-        import numpy as np
         return np.full(2, -1.0, np.float32)
 
     @property
     def action_high(self):
-        import numpy as np
         return np.full(2, 1.0, np.float32)
 
     @property
@@ -232,6 +230,5 @@ class HighwayModel:
         return state_cost(x, self.params)
 
     def sample_true_noise(self, key, shape: tuple[int, ...]):
-        import jax
         n = self.params.state_dim
         return jax.random.normal(key, (*shape, n)) * jnp.sqrt(jnp.diagonal(self.noise_cov))

@@ -500,6 +500,13 @@ def flatten_belief(belief: MultiHypothesisBelief, controlled_step) -> jnp.ndarra
     return jnp.concatenate(parts + [jnp.reshape(jnp.asarray(controlled_step, belief.mean.dtype), (1,))])
 
 
+def class_probabilities_np(log_weights) -> np.ndarray:
+    """p(class) (M,) from (unnormalised) log weights, in NumPy float64 (for envs, metrics and figures)."""
+    log_weights = np.asarray(log_weights, np.float64)
+    p = np.exp(log_weights - log_weights.max())
+    return p / p.sum()
+
+
 def belief_observation_size(params: MotionCommunicationParams) -> int:
     return params.num_classes * (1 + flat_size(STATE_DIM)) + 1
 
@@ -612,9 +619,7 @@ class MotionCommunicationFilter:
 
     def evaluate(self, belief, info) -> dict[str, float]:
         state, m = np.asarray(info["state"], np.float64), int(info["true_class"])
-        log_weights = np.asarray(belief.log_weights, np.float64)
-        p = np.exp(log_weights - log_weights.max())
-        p /= p.sum()
+        p = class_probabilities_np(belief.log_weights)
         mean = np.asarray(belief.mean[m], np.float64)
         attitude = rotation_angle(so3_exp(state[:3], np), so3_exp(mean[:3], np), np)
         return {"classification_error": float(1.0 - p[m]), "attitude_error": float(attitude),

@@ -31,26 +31,28 @@ def _mean_curves(ax, runs: dict[str, RunResult], key: str, ylabel: str, log: boo
     ax.legend(fontsize=8)
 
 
+def _two_panels(runs: dict[str, RunResult], left: tuple[str, str], right: tuple[str, str]):
+    """Two ``_mean_curves`` panels side by side, each (metric key, y label)."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, (key, ylabel) in zip(axes, (left, right)):
+        _mean_curves(ax, runs, key, ylabel)
+    fig.tight_layout()
+    return fig
+
+
 def classification(runs: dict[str, RunResult]):
     """Fig 2.6: classification error 1 − P(true class) and the class entropy against step, mean over
     episodes (± standard error)."""
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    _mean_curves(axes[0], runs, "classification_error", "classification error (mean)")
-    _mean_curves(axes[1], runs, "entropy", "entropy of the class distribution (nats, mean)")
-    fig.tight_layout()
-    return fig
+    return _two_panels(runs, ("classification_error", "classification error (mean)"),
+                       ("entropy", "entropy of the class distribution (nats, mean)"))
 
 
 def pose(runs: dict[str, RunResult]):
     """Fig 2.7: attitude error (rad) and position error ÷ the initial distance against step, mean over
     episodes (± standard error), for the true class' hypothesis."""
-    plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    _mean_curves(axes[0], runs, "attitude_error", "attitude error (rad, mean)")
-    _mean_curves(axes[1], runs, "position_error", "position error / initial distance (mean)")
-    fig.tight_layout()
-    return fig
+    return _two_panels(runs, ("attitude_error", "attitude error (rad, mean)"),
+                       ("position_error", "position error / initial distance (mean)"))
 
 
 def long_episode(runs: dict[str, RunResult]):
@@ -86,8 +88,7 @@ def first_lap(runs: dict[str, RunResult], seed: int = 0):
         _, info = env.reset(seed=seed, options={"true_class": true_class})
         lap = env.unwrapped.first_lap
         belief = info["belief"]
-        prior = np.exp(belief.log_weights - np.max(belief.log_weights))
-        prior /= prior.sum()
+        prior = mc.class_probabilities_np(belief.log_weights)
         seen = lap[:, 2] > 0.5
         ax_img.scatter(lap[seen, 0], lap[seen, 1], color="k", zorder=3, label="measured")
         for m, mean in enumerate(np.asarray(belief.mean, np.float64)):
