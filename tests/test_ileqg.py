@@ -74,13 +74,14 @@ def test_breakdown_past_critical_theta(solve):
     assert float(above.value) == np.inf and bool(above.breakdown)
 
 
-def test_small_cholesky():
+@pytest.mark.parametrize("n", [5, 20])  # unrolled (n <= UNROLL_MAX_DIM) and LAPACK
+def test_cholesky(n):
     rng = np.random.default_rng(0)
-    G = rng.standard_normal((5, 5))
-    A = G @ G.T + 0.1 * np.eye(5)
+    G = rng.standard_normal((n, n))
+    A = G @ G.T + 0.1 * np.eye(n)
     L, ok = cho_factor(jnp.asarray(A))
     assert bool(ok)
     np.testing.assert_allclose(np.asarray(L), np.linalg.cholesky(A), rtol=1e-4, atol=1e-5)
-    b = rng.standard_normal((5, 2))
+    b = rng.standard_normal((n, 2))
     np.testing.assert_allclose(np.asarray(cho_solve(L, jnp.asarray(b))), np.linalg.solve(A, b), rtol=1e-3, atol=1e-4)
     assert not bool(cho_factor(jnp.asarray(-A))[1])

@@ -83,10 +83,20 @@ def _sym(M):
     return 0.5 * (M + jnp.swapaxes(M, -1, -2))
 
 
+UNROLL_MAX_DIM = 12  # cho_factor/cho_solve unroll up to this size and call LAPACK above it
+
+
 def cho_factor(A):
-    """Cholesky factor of a small SPD matrix A (n, n), unrolled (no LAPACK call: fast for n <= ~10
-    and under vmap). Returns (L, ok); ok is False when A is not positive definite."""
+    """Cholesky factor of an SPD matrix A (n, n). Returns (L, ok); ok is False when A is not positive definite.
+
+    Unrolled for n <= ``UNROLL_MAX_DIM`` (no LAPACK call: fast for small n and under vmap); above it
+    ``jnp.linalg.cholesky``, because the unrolled graph grows as n³ (at n = 40 it took minutes and ~9 GB to
+    compile inside iLEQG)."""
     n = A.shape[-1]
+    if n > UNROLL_MAX_DIM:
+        L = jnp.linalg.cholesky(A)
+        ok = jnp.all(jnp.isfinite(L))
+        return jnp.where(ok, L, jnp.eye(n, dtype=A.dtype)), ok
     L = [[jnp.zeros((), A.dtype)] * n for _ in range(n)]
     ok = jnp.array(True)
     for j in range(n):
@@ -102,6 +112,8 @@ def cho_factor(A):
 def cho_solve(L, B):
     """Solve (L Lᵀ) X = B for X; L (n, n) lower triangular from ``cho_factor``, B (n,) or (n, p)."""
     n = L.shape[0]
+    if n > UNROLL_MAX_DIM:
+        return jax.scipy.linalg.cho_solve((L, True), B)
     y = []
     for i in range(n):  # forward substitution L y = B
         y.append((B[i] - sum((L[i, k] * y[k] for k in range(i)), jnp.zeros_like(B[0]))) / L[i, i])
