@@ -34,7 +34,9 @@ Config schema (``configs/<scenario>.yaml``; the scenario's own keys are examples
              max_episodes: 20}                # optional: this run stops at 20 episodes (a slow baseline)
 
 ``--env KEY=VALUE`` sets an env config key in every run (e.g. ``data_dir=PATH``). An env that replays files
-exposes ``data_fingerprint`` (a hash of their contents), which joins the cache key.
+exposes ``data_fingerprint`` (a hash of their contents), which joins the cache key; an env with settings
+outside its params dataclass (e.g. a wrapped third-party env's resolved config) exposes them as the dict
+``external_params``, which joins its ``env_params``.
 
 ``--sb3 LABEL=PATH[@ENV_ID]`` adds a trained model to every selected experiment with a run on its env id,
 read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` unless ``@ENV_ID`` is given.
@@ -230,7 +232,8 @@ def resolve_runs(specs: dict[str, Rows], overrides: dict[str, dict[str, Any]], m
             given = {**spec["settings"], **overrides.get(spec["agent"], {})}
             settings = agents.resolve_settings(spec["agent"], env, given, agent_configs=agent_configs)
             out[name].append(Run(spec["label"], spec["agent"], settings, spec["env_id"], config,
-                                 dataclasses.asdict(env.unwrapped.params), float(env.unwrapped.dt),
+                                 {**dataclasses.asdict(env.unwrapped.params),
+                                  **getattr(env.unwrapped, "external_params", {})}, float(env.unwrapped.dt),
                                  spec.get("max_episodes"), getattr(env.unwrapped, "data_fingerprint", None)))
     for env in envs.values():
         env.close()
@@ -246,7 +249,11 @@ def file_sha256(path: str | Path) -> str:
 
 def cache_key(run: Run, seeds: list[int]) -> str:
     """sha256 of everything that changes a run's result (files an agent loads by ``path`` by content)."""
-    files = {"path": file_sha256(run.settings["path"])} if "path" in run.settings else {}
+    files = {}
+    if "path" in run.settings:  # the model and its sidecar (observation normalisation, see cagefree.training)
+        files["path"] = file_sha256(run.settings["path"])
+        if sb3_sidecar(run.settings["path"]).exists():
+            files["sidecar"] = file_sha256(sb3_sidecar(run.settings["path"]))
     payload = {"run": json.loads(run.key), "seeds": seeds, "files": files, "version": cagefree.__version__}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 

@@ -3,8 +3,9 @@
 ``configs/sb3/<algo>.yml`` is an RL Zoo ``--conf-file``: env id -> ``n_timesteps``, ``policy``, ``n_envs``
 (DummyVecEnv here: on two cores subprocesses do not pay), ``policy_kwargs`` (RL Zoo's string
 ``"dict(net_arch=[64, 64])"``, parsed here as literals only) and the algorithm's keyword arguments.
-``train`` saves ``<name>.zip`` and a sidecar ``<name>.json`` (env_id, env_config, algo, timesteps, seed) that
-``cagefree.benchmark --sb3`` reads. torch and SB3 are imported lazily.
+``train`` saves ``<name>.zip`` and a sidecar ``<name>.json`` (env_id, env_config, algo, timesteps, seed and,
+with ``normalize`` observations, VecNormalize's final ``observation_normalization`` statistics) that
+``cagefree.benchmark --sb3`` and ``SB3Agent.load`` read. torch and SB3 are imported lazily.
 """
 from __future__ import annotations
 
@@ -76,14 +77,10 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     env_kwargs = {"config": env_config} if env_config else None
     venv = make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
     normalize = hp.pop("normalize", False)
-    if normalize:  # RL Zoo's VecNormalize; reward scaling only, so the saved policy needs no statistics
+    if normalize:  # RL Zoo's VecNormalize; the observation statistics go into the sidecar (SB3Agent applies them)
         from stable_baselines3.common.vec_env import VecNormalize
 
-        kwargs = {} if normalize is True else parse_kwargs(normalize)
-        if kwargs.get("norm_obs", True):
-            raise ValueError(f"{env_id!r}: normalize must set norm_obs=False (the benchmark runs the saved policy "
-                             "on raw observations), e.g. \"{'norm_obs': False, 'norm_reward': True}\"")
-        venv = VecNormalize(venv, **kwargs)
+        venv = VecNormalize(venv, **({} if normalize is True else parse_kwargs(normalize)))
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:
@@ -105,6 +102,9 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     path = out / f"{env_id.split('/')[-1]}_{algo}_seed{seed}.zip"
     model.save(path)
     meta = {"env_id": env_id, "env_config": env_config or {}, "algo": algo, "timesteps": timesteps, "seed": seed}
+    if getattr(venv, "norm_obs", False):
+        meta["observation_normalization"] = {"mean": venv.obs_rms.mean.tolist(), "var": venv.obs_rms.var.tolist(),
+                                             "clip": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
     path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     venv.close()
     return model, path

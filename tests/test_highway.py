@@ -1,4 +1,4 @@
-"""highway-env adapter groundwork: our ego model against highway-env's own ego motion."""
+"""highway-env adapter: our ego model against highway-env's own ego motion, the route, the cost and the ids."""
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -61,7 +61,7 @@ def test_config_keys_split_between_the_adapter_and_highway_env():
 
     env = gym.make(FAST, config={"duration": 3, "lanes_count": 3, "target_speed": 20.0, "vehicles": 4})
     assert env.unwrapped.highway.unwrapped.config["lanes_count"] == 3
-    assert env.unwrapped.params.target_speed == 20.0 and env.observation_space.shape == (7 * 4 + 2 * 10 + 1,)
+    assert env.unwrapped.params.target_speed == 20.0 and env.observation_space.shape == (7 * 4 + 2 * 6 + 1,)
     env.reset(seed=0)
     steps = 0
     while True:
@@ -104,8 +104,7 @@ def test_ilqg_drives_the_adapter():
     import cagefree  # noqa: F401
     from cagefree import agents
 
-    # a small state (n = 14) and horizon: iLQG's compile on the default n = 40 takes 40 s and ~9 GB here
-    env = gym.make(FAST, config={"duration": 3, "vehicles": 2, "reference_points": 3})
+    env = gym.make(FAST, config={"duration": 3, "vehicles": 2, "reference_points": 3})  # a small, fast state
     agent = agents.make("ilqg", env, horizon=3, max_iterations=10)
     obs, info = env.reset(seed=0)
     agent.reset(seed=0)
@@ -116,3 +115,45 @@ def test_ilqg_drives_the_adapter():
         if terminated or truncated:
             break
     assert np.isfinite(agent.last_info["cost_to_go"])
+
+
+def test_route_distance_is_the_distance_to_the_polyline_with_rays_at_both_ends():
+    route = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    d2 = lambda p: hw.route_distance2(np.asarray(p, float), route, np)  # noqa: E731
+    np.testing.assert_allclose(d2([5.0, 2.0]), [4.0, 25.0])                # (5, 2) to each segment
+    np.testing.assert_allclose(d2([-4.0, 1.0])[0], 1.0)                     # behind the first point: a ray
+    np.testing.assert_allclose(d2([12.0, 30.0])[1], 4.0)                    # past the last point: a ray
+    np.testing.assert_allclose(d2([12.0, 30.0])[0], 4.0 + 900.0)            # an inner end is clamped
+    p = hw.HighwayParams(vehicles=2, reference_points=3, speed_weight=0.0, collision_weight=0.0)
+    x = np.concatenate([[5.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], route.ravel()])
+    tau = p.softmin_temperature  # soft minimum: below the minimum by at most τ log(segments)
+    assert 0.5 * (4.0 - tau * np.log(2)) <= float(hw.state_cost(x, p, np)) <= 0.5 * 4.0
+
+
+def test_intersection_route_is_fixed_at_reset_and_success_needs_the_destination():
+    import cagefree  # noqa: F401
+
+    env = gym.make(CROSSING, config={"destination": "o1"})
+    env.reset(seed=0)
+    adapter = env.unwrapped
+    names = [lane for lane in adapter._route_lanes]
+    network = adapter.highway.unwrapped.road.network
+    assert network.get_lane(adapter.highway.unwrapped.vehicle.lane_index) is names[0]
+    end = names[-1].position(names[-1].length, 0.0)
+    assert np.allclose(end, network.get_lane(("il1", "o1", 0)).position(network.get_lane(("il1", "o1", 0)).length, 0))
+    vehicle = adapter.highway.unwrapped.vehicle
+    assert adapter._arrived() is False
+    vehicle.position = network.get_lane(("il2", "o2", 0)).position(30.0, 0.0)  # at another exit: not arrived
+    vehicle.lane_index = network.get_closest_lane_index(vehicle.position, vehicle.heading)
+    assert adapter.highway.unwrapped.has_arrived(vehicle) and adapter._arrived() is False
+    vehicle.position = network.get_lane(("il1", "o1", 0)).position(30.0, 0.0)
+    vehicle.lane_index = network.get_closest_lane_index(vehicle.position, vehicle.heading)
+    assert adapter._arrived() is True
+
+
+def test_highway_env_config_joins_the_benchmark_cache_key():
+    import cagefree  # noqa: F401
+
+    short, long = (gym.make(FAST, config={"duration": d}).unwrapped.external_params for d in (5, 6))
+    assert short["highway_env"]["duration"] == 5 and short != long
+    assert "destination" not in gym.make(CROSSING).unwrapped.external_params["highway_env"]

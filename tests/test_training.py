@@ -59,3 +59,32 @@ def test_train_writes_sidecar_that_the_benchmark_reads(tmp_path):
     with open(tmp_path / "out" / "episodes.csv") as f:
         rows = {r["label"]: r for r in csv.DictReader(f)}
     assert rows["PPO"]["length"] == "3" and json.loads(rows["PPO"]["settings"])["algo"] == "ppo"
+
+
+def test_observation_normalization_is_saved_and_applied_as_vecnormalize(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from cagefree.agents import SB3Agent
+    from cagefree.training import train
+
+    env_id = "cagefree/RangeOnlyTracking-v0"
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(yaml.safe_dump({env_id: {"n_timesteps": 32, "policy": "MlpPolicy", "n_envs": 1, "n_steps": 32,
+                                           "batch_size": 16, "n_epochs": 1, "policy_kwargs": "dict(net_arch=[8])",
+                                           "normalize": "{'norm_obs': True, 'norm_reward': False}"}}))
+    model, path = train(env_id, "ppo", out=tmp_path, env_config={"num_targets": 2}, hyperparams_path=hp,
+                        progress=False)
+    norm = json.loads(path.with_suffix(".json").read_text())["observation_normalization"]
+    env = gym.make(env_id, config={"num_targets": 2})
+    agent = SB3Agent.load(path, env=env)
+    reference = VecNormalize(DummyVecEnv([lambda: gym.make(env_id, config={"num_targets": 2})]), norm_reward=False)
+    reference.obs_rms.mean, reference.obs_rms.var = np.array(norm["mean"]), np.array(norm["var"])
+    assert np.any(np.array(norm["var"]) != 1.0)  # statistics were gathered
+    obs, _ = env.reset(seed=1)
+    expected, _ = model.predict(reference.normalize_obs(obs[None])[0], deterministic=True)
+    np.testing.assert_allclose(agent.act(obs), np.clip(expected, env.action_space.low, env.action_space.high), atol=1e-5)
+    with pytest.raises(ValueError, match="observation_normalization"):
+        SB3Agent(model, observation_normalization={**norm, "mean": [0.0]})

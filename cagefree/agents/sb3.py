@@ -1,6 +1,7 @@
 """``SB3Agent``: a trained Stable-Baselines3 policy behind the Agent API (torch is imported lazily)."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -17,18 +18,30 @@ class SB3Agent(BaseAgent):
     """Wraps an SB3 model (``policy.predict``); deterministic actions unless ``deterministic=False``.
 
     ``policy`` is the SB3 algorithm object (``PPO``, ``SAC``, ...); pickling the agent pickles it.
+    ``observation_normalization`` ({mean, var, clip, epsilon}, as ``cagefree.training`` saves VecNormalize's
+    statistics) is applied to each observation before the policy sees it, as VecNormalize did in training.
     """
 
-    def __init__(self, policy, deterministic: bool = True):
+    def __init__(self, policy, deterministic: bool = True, observation_normalization: dict | None = None):
         super().__init__(policy.action_space, policy.observation_space)
         self.policy = policy
         self.deterministic = deterministic
+        self.observation_normalization = None
+        if observation_normalization is not None:
+            norm = observation_normalization
+            mean, var = np.asarray(norm["mean"], np.float64), np.asarray(norm["var"], np.float64)
+            shape = self.observation_space.shape
+            if mean.shape != shape or var.shape != shape or not (np.all(np.isfinite(mean)) and np.all(var >= 0)):
+                raise ValueError(f"observation_normalization needs finite mean and var >= 0 of shape {shape}, "
+                                 f"got shapes {mean.shape} and {var.shape}")
+            self.observation_normalization = (mean, np.sqrt(var + float(norm["epsilon"])), float(norm["clip"]))
 
     @classmethod
     def load(cls, path: str | Path, algo: str | None = None, deterministic: bool = True,
              env: gym.Env | None = None) -> SB3Agent:
-        """Load a saved model (``.zip``); ``algo`` is guessed from the file name when not given. With ``env``,
-        a model trained on other observation or action spaces raises ValueError."""
+        """Load a saved model (``.zip``) and, from its sidecar ``.json`` where it has one, the observation
+        normalisation; ``algo`` is guessed from the file name when not given. With ``env``, a model trained on
+        other observation or action spaces raises ValueError."""
         import stable_baselines3 as sb3
 
         path = Path(path)
@@ -37,7 +50,10 @@ class SB3Agent(BaseAgent):
         algo = (algo or next((a for a in ALGORITHMS if a in path.stem.lower()), "")).lower()
         if algo not in ALGORITHMS:
             raise ValueError(f"cannot tell the SB3 algorithm of {path}; pass algo= one of {ALGORITHMS}")
-        agent = cls(getattr(sb3, algo.upper()).load(path, device="cpu"), deterministic)
+        sidecar = path.with_suffix(".json")
+        meta = json.loads(sidecar.read_text()) if sidecar.exists() else {}
+        agent = cls(getattr(sb3, algo.upper()).load(path, device="cpu"), deterministic,
+                    meta.get("observation_normalization"))
         if env is not None:
             agent.check_compatible(env)
         return agent
@@ -52,6 +68,9 @@ class SB3Agent(BaseAgent):
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
         obs = self.check_observation(observation)
+        if self.observation_normalization is not None:
+            mean, scale, clip = self.observation_normalization
+            obs = np.clip((obs - mean) / scale, -clip, clip).astype(np.float32)
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)
         self.last_info: dict[str, Any] = {}
         return clip_action(action, self.action_space)

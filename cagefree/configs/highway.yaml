@@ -1,11 +1,14 @@
-# cagefree's trajectory planners on highway-env (issue 10, in progress: the SB3 baseline, the figure and the
-# measured results are still to come). env: highway-env's keys pass through, the adapter's are the fields of
-# cagefree.models.highway.HighwayParams. One env step = 1 s (policy_frequency 1), so horizon 8 = 8 s.
+# cagefree's trajectory planners on highway-env (README: "Use a cagefree planner on your own env").
+# env: highway-env's keys pass through, the adapter's are the fields of cagefree.models.highway.HighwayParams.
+# One env step = 1 s (policy_frequency 1), so horizon 8 = 8 s. The SB3 PPO baseline of highway_fast is
+# trained with highway-env's own recipe (configs/sb3/ppo.yml) and added with --sb3.
 env_id: cagefree/HighwayIntersection-v0
+reports: cagefree.reports.highway
 env: {}
 agents:
   ilqg: {theta: 0.0, horizon: 8, max_iterations: 50}
-  rat_ilqr: {kl_bound: 1.0, horizon: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5}
+  rat_ilqr: {kl_bound: 1.0, horizon: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
+             mu_init: 0.05, sigma_init: 0.1}   # the θ scale of this cost: θ ≈ 1 breaks down (W⁻¹ − θS not PD)
   pets: {horizon: 8, iterations: 5, num_sequences: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
 summary_columns:
   - {key: crashed, title: "crashes", format: count}
@@ -17,6 +20,9 @@ summary_columns:
   - {key: step_time_p95, title: "step time p95 (s)", format: median}
 experiments:
   intersection:
+    figure: episode_paths
+    record_trajectories: true
+    trajectory_seed: 0
     runs:
       - {label: "iLQG", agent: ilqg}
       - {label: "RAT iLQR", agent: rat_ilqr}

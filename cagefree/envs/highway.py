@@ -9,15 +9,19 @@ in [-1, 1]² and an absolute, unnormalised ``Kinematics`` observation of the ``v
 IDM/MOBIL drivers run unchanged.
 
 Observation ((7 × vehicles) + 2K + 1,) float32: the Kinematics rows (presence, x, y, vx, vy, cos h, sin h),
-then K = ``reference_points`` points of the ego's route ahead (m, every ``reference_spacing`` m along its
-lane and, in the intersection, the lanes to its destination), then time (s). Reward, termination and
+then K = ``reference_points`` points of the ego's route (m, every ``reference_spacing`` m from one spacing
+behind the ego: along its lane and, in the intersection, along the lanes to its destination, fixed at
+reset), then time (s). Reward, termination and
 truncation are highway-env's own; ``info`` adds ``cost`` (our stage cost, the planners' objective), ``state``
-(the planners' state) and ``is_success`` at the end (not crashed, and arrived where highway-env defines it).
+(the planners' state) and ``is_success`` at the end (not crashed, and arrived where highway-env defines it, at
+the episode's destination where there is one).
 The planners' model is ``env.unwrapped.model`` (``cagefree.models.highway.HighwayModel``).
 """
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
+import json
 from typing import Any
 
 import gymnasium as gym
@@ -63,6 +67,9 @@ class HighwayAdapterEnv(CagefreeEnv):
                                           "features": list(hw.FEATURES), "absolute": True, "normalize": False,
                                           "clip": False, "see_behind": True, "order": "sorted"}}
         self.highway = gym.make(self.highway_id, config=highway_config, render_mode=render_mode)
+        self._highway_config = json.loads(json.dumps(
+            {k: v for k, v in self.highway.unwrapped.config.items() if k != "destination" or self._fixed_destination},
+            default=repr))
         self.ego_params = hw.EgoParams.from_highway_config(self.highway.unwrapped.config)
         self.model = hw.HighwayModel(self.ego_params, p)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -78,6 +85,12 @@ class HighwayAdapterEnv(CagefreeEnv):
         return load_env_creator(gym.spec(self.highway_id).entry_point)
 
     @property
+    def external_params(self) -> dict[str, Any]:
+        """highway-env's version and resolved config (what changes a result beyond ``params``; the benchmark's
+        cache key includes it). The destination is left out unless the user fixed it: the adapter draws it per episode."""
+        return {"highway_env": self._highway_config, "highway_env_version": importlib.metadata.version("highway-env")}
+
+    @property
     def dt(self) -> float:
         """Seconds per env step (1 / policy_frequency)."""
         return self.ego_params.dt
@@ -89,6 +102,7 @@ class HighwayAdapterEnv(CagefreeEnv):
             self.highway.unwrapped.config["destination"] = str(self.np_random.choice(self.destinations))
         kinematics, info = self.highway.reset(seed=highway_seed, options=options)
         self._time, self._steps = 0.0, 0
+        self._plan_route()
         self._begin_episode()
         obs = self._obs(kinematics)
         return obs, self._info(info, obs, np.zeros(2))
@@ -108,8 +122,14 @@ class HighwayAdapterEnv(CagefreeEnv):
         return obs, float(reward), bool(terminated), bool(truncated), info
 
     def _arrived(self) -> bool:
-        has_arrived = getattr(self.highway.unwrapped, "has_arrived", None)
-        return bool(has_arrived(self.highway.unwrapped.vehicle)) if has_arrived is not None else True
+        """highway-env's ``has_arrived`` (where it has one), at the episode's destination (where it has one):
+        intersection-v2 ends an episode when the ego reaches any exit, a U-turn included."""
+        env = self.highway.unwrapped
+        has_arrived = getattr(env, "has_arrived", None)
+        if has_arrived is None:
+            return True
+        destination = env.config.get("destination")
+        return bool(has_arrived(env.vehicle)) and (not destination or env.vehicle.lane_index[1] == destination)
 
     def _obs(self, kinematics) -> np.ndarray:
         return np.concatenate([np.asarray(kinematics, np.float64).ravel(), self._route_points().ravel(),
@@ -119,26 +139,41 @@ class HighwayAdapterEnv(CagefreeEnv):
         x, _ = self.model.split_observation(obs)
         return {**info, "state": x, "cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
 
-    def _route_points(self) -> np.ndarray:
-        """K points (K, 2) every ``reference_spacing`` m ahead of the ego along its lane, then along the
-        lanes to the episode's destination (where the env has one), then straight on."""
+    def _plan_route(self) -> None:
+        """Fix the episode's route at reset: the ego's lane, then (where the env has a destination) the lanes
+        of highway-env's shortest path to it. Without a destination the route is re-read each step as the
+        ego's current lane (a motorway: changing lanes is the planner's choice)."""
         env = self.highway.unwrapped
-        vehicle, network = env.vehicle, env.road.network
-        lanes = [vehicle.lane_index]
+        network, start = env.road.network, env.vehicle.lane_index
         destination = env.config.get("destination")
+        self._route_lanes, self._route_index = None, 0
         if destination:
-            path = network.shortest_path(vehicle.lane_index[1], destination) or []
-            lanes += [(a, b, 0) for a, b in zip(path[:-1], path[1:])]
-        lane = network.get_lane(lanes[0])
-        s = lane.local_coordinates(vehicle.position)[0]
-        points, index = [], 0
-        for k in range(1, self.params.reference_points + 1):
-            s += self.params.reference_spacing
+            path = network.shortest_path(start[1], destination) or []
+            self._route_lanes = [network.get_lane(start)] + [network.get_lane((a, b, 0))
+                                                              for a, b in zip(path[:-1], path[1:])]
+
+    def _route_points(self) -> np.ndarray:
+        """K points (K, 2) every ``reference_spacing`` m along the route, from one spacing behind the ego's
+        projection on it; past the route's end they go straight on along its last lane."""
+        vehicle = self.highway.unwrapped.vehicle
+        if self._route_lanes is None:
+            lanes, index = [self.highway.unwrapped.road.network.get_lane(vehicle.lane_index)], 0
+        else:  # advance along the fixed route once the ego passes a lane's end (never backwards)
+            lanes = self._route_lanes
+            while (self._route_index + 1 < len(lanes)
+                   and lanes[self._route_index].local_coordinates(vehicle.position)[0] > lanes[self._route_index].length):
+                self._route_index += 1
+            index = self._route_index
+        lane = lanes[index]
+        s = lane.local_coordinates(vehicle.position)[0] - self.params.reference_spacing
+        points = []
+        for _ in range(self.params.reference_points):
             while index + 1 < len(lanes) and s > lane.length:  # bounded by the route's length
                 s -= lane.length
                 index += 1
-                lane = network.get_lane(lanes[index])
+                lane = lanes[index]
             points.append(lane.position(s, 0.0))
+            s += self.params.reference_spacing
         return np.asarray(points, np.float64)
 
     def render(self):
@@ -156,7 +191,7 @@ class HighwayFastEnv(HighwayAdapterEnv):
     """``highway-fast-v0``: a 4-lane motorway, 30 s at 1 Hz; the route is the ego's lane."""
 
     highway_id = "highway-fast-v0"
-    defaults = {"target_speed": 25.0}
+    defaults = {"target_speed": 25.0, "reference_spacing": 10.0}
 
 
 class HighwayIntersectionEnv(HighwayAdapterEnv):

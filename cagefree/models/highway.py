@@ -113,15 +113,15 @@ class HighwayParams(Validated):
 
     max_steps: int = param(10**6, ge=1)                  # the adapter truncates here (highway-env's duration first)
     vehicles: int = param(5, ge=2, le=50)                # rows of the Kinematics observation, the ego included
-    reference_points: int = param(10, ge=2, le=100)      # points of the route ahead in the observation
-    reference_spacing: float = param(3.0, gt=0)          # m between them
+    reference_points: int = param(6, ge=3, le=100)       # points of the route in the observation
+    reference_spacing: float = param(6.0, gt=0)          # m between them (the first one spacing behind the ego)
     target_speed: float = param(10.0, ge=0)              # m/s
-    tracking_weight: float = param(1.0, ge=0)            # on the (soft) squared distance to the route, 1/m²
+    tracking_weight: float = param(1.0, ge=0)            # on the (soft) squared distance to the route's segments, 1/m²
     speed_weight: float = param(0.5, ge=0)               # on (v − target)², s²/m²
     control_weights: tuple[float, float] = param((0.2, 0.2), gt=0)   # on the [-1, 1] actions (throttle, steering)
     collision_weight: float = param(50.0, ge=0)          # Σ_j w exp(−d_j² / (2 s²)) over the other vehicles
     collision_scale: float = param(3.0, gt=0)            # s, m
-    softmin_temperature: float = param(1.0, gt=0)        # m², of the distance to the route's points
+    softmin_temperature: float = param(0.25, gt=0)       # m², of the squared distances to the route's segments
     speed_noise: float = param(1.0, gt=0)                # m/s per step: the others' constant-velocity noise (std)
 
     @property
@@ -152,11 +152,23 @@ def dynamics(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
     return xp.concatenate([ego_step(me, u, ego, xp), moved.ravel(), route.ravel()])
 
 
+def route_distance2(position, route, xp: Any = jnp):
+    """Squared distances (K − 1,) of a position (2,) to the route's segments (route (K, 2)); the first and
+    the last segment extend as rays, so that the route goes on straight past its points."""
+    start, along = route[:-1], route[1:] - route[:-1]
+    length2 = xp.sum(along ** 2, axis=1) + 1e-9
+    fraction = xp.sum((position - start) * along, axis=1) / length2
+    inner = xp.arange(len(along))
+    fraction = xp.where(inner > 0, xp.maximum(fraction, 0.0), fraction)
+    fraction = xp.where(inner < len(along) - 1, xp.minimum(fraction, 1.0), fraction)
+    return xp.sum((position - start - fraction[:, None] * along) ** 2, axis=1)
+
+
 def state_cost(x, params: HighwayParams, xp: Any = jnp):
-    """Route tracking (a soft minimum of the squared distances to the route points), speed tracking and the
-    smooth collision term, -> ()."""
+    """Route tracking (a soft minimum of the squared distances to the route's segments), speed tracking and
+    the smooth collision term, -> ()."""
     me, others, route = split_state(x, params)
-    d2 = xp.sum((route - me[:2]) ** 2, axis=1)
+    d2 = route_distance2(me[:2], route, xp)
     tau = params.softmin_temperature
     shift = xp.min(d2)
     track = shift - tau * xp.log(xp.sum(xp.exp(-(d2 - shift) / tau)))
