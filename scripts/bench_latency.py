@@ -4,7 +4,8 @@
 
 ``--sections`` picks the tables (default: all): ``planners``, ``sacbp``, ``envs`` (the earlier scenarios),
 ``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three),
-``communication`` (motion communication: planners, the first-lap initialisation, envs). The crowd
+``communication`` (motion communication: planners, the first-lap initialisation, envs), ``highway`` (the
+highway-env adapter: iLQG, RAT iLQR, PETS, envs). The crowd
 ETH/HOTEL/UNIV rows replay the ETH/UCY files under ``--data-dir`` (relative paths from the repo root) and are
 skipped with a note where those files are missing.
 
@@ -60,7 +61,9 @@ SCALING_SAMPLES = (10, 30, 100)
 COMM_ID, COMM_BELIEF_ID = "cagefree/MotionCommunication-v0", "cagefree/MotionCommunicationBelief-v0"
 COMM_PLANNERS = [("mcts_dpw", {}, 0.25), ("greedy", {}, 0.1)]  # the config's Table 2.1 settings; target s per action
 COMM_ENV_TARGETS = [(COMM_ID, 10_000), (COMM_BELIEF_ID, None)]
-SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication")
+HIGHWAY_IDS = ("cagefree/HighwayIntersection-v0", "cagefree/HighwayFast-v0")
+HIGHWAY_PLANNERS = ("ilqg", "rat_ilqr", "pets")  # configs/highway.yaml settings; no targets (issue 10: reported)
+SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication", "highway")
 CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
 
 
@@ -255,6 +258,23 @@ def communication_rows(steps: int, env_steps: int, resets: int = 50) -> list[str
     return rows
 
 
+def highway_rows(steps: int, env_steps: int) -> list[str]:
+    """The highway-env adapter: iLQG, RAT iLQR and PETS per step (configs/highway.yaml) and env throughput
+    (highway-env's own simulation dominates it)."""
+    rows = ["", "highway-env adapter (`configs/highway.yaml` settings; one step = 1 s):", "",
+            "| env | planner | compile (s) | median (s) | p95 (s) |", "|---|---|---|---|---|"]
+    for env_id in HIGHWAY_IDS:
+        for name in HIGHWAY_PLANNERS:
+            r = planner_latency(env_id, name, {}, steps)
+            rows.append(f"| {env_id} | {name} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} |")
+            print(rows[-1], flush=True)
+    rows += ["", "| env | steps/s (zero actions, resets included) |", "|---|---|"]
+    for env_id in HIGHWAY_IDS:
+        rows.append(f"| {env_id} | {env_throughput(env_id, env_steps, zero_actions=True):,.1f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=200, help="timed act calls per planner")
@@ -270,6 +290,8 @@ def main() -> None:
     parser.add_argument("--crowd-replans", type=int, default=20,
                         help="timed replanning calls of exhaustive search (every 4th env step)")
     parser.add_argument("--comm-steps", type=int, default=100, help="timed act calls per motion-communication planner")
+    parser.add_argument("--highway-steps", type=int, default=30, help="timed act calls per highway-env planner")
+    parser.add_argument("--highway-env-steps", type=int, default=300, help="env steps per highway-env throughput row")
     parser.add_argument("--scaling-calls", type=int, default=20, help="timed RSSAC calls per (P, M) of the scaling table")
     args = parser.parse_args()
     sections = set()
@@ -310,6 +332,8 @@ def main() -> None:
         lines += crowd_env_rows(data_dir, args.env_steps)
     if "communication" in sections:
         lines += communication_rows(args.comm_steps, args.env_steps)
+    if "highway" in sections:
+        lines += highway_rows(args.highway_steps, args.highway_env_steps)
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -103,6 +103,18 @@ def test_benchmark_pedestrian_crossing(tmp_path):
     assert json.loads(rows[0]["settings"])["horizon"] == 20  # resolved settings, YAML defaults included
 
 
+def test_benchmark_highway_config(tmp_path):
+    pytest.importorskip("highway_env")
+    assert main(["--config", "highway", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path),
+                 "--experiments", "intersection", "--env", "vehicles=2", "--env", "reference_points=3",
+                 "--set", "ilqg.max_iterations=3", "--set", "rat_ilqr.max_iterations=3",
+                 "--set", "rat_ilqr.cem_iterations=1", "--set", "rat_ilqr.num_samples=2", "--set", "rat_ilqr.num_elite=1",
+                 "--set", "pets.num_particles=2", "--set", "pets.iterations=1"]) == 0
+    assert (tmp_path / "intersection.png").exists()
+    summary = (tmp_path / "summary.md").read_text()
+    assert "RAT iLQR" in summary and "| crashes |" in summary and "highway-env return" in summary
+
+
 def test_benchmark_tracking_config(tmp_path):
     assert main(["--config", "target_tracking", "--episodes", "2", "--max-steps", "5", "--out", str(tmp_path),
                  "--set", "mcts_dpw.n_iterations=3", "--set", "mcts_dpw.depth=2", "--set", "sacbp.num_samples=2"]) == 0
