@@ -24,6 +24,7 @@ PSD Hessians are unchanged (so the LQR/LEQG oracles still hold exactly). (2) Con
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -44,6 +45,7 @@ class ILEQGOptions(NamedTuple):
     line_search_factor: float = 0.5  # ε ← factor·ε
     eps_min: float = 1e-6
     psd_cost_hessian: bool = True    # project cost Hessians onto the PSD cone (see module docstring)
+    max_evaluations: int | None = None  # cap on evaluations per solve; None: only the natural bound
 
 
 class Linearization(NamedTuple):
@@ -77,6 +79,24 @@ class ILEQGSolution(NamedTuple):
     breakdown: jax.Array   # () True when W⁻¹ − θS was not positive definite at the initial nominal
     converged: jax.Array   # ()
     evaluations: jax.Array  # () linearisations + backward passes (the cost unit), line-search trials included
+
+
+class _SolveState(NamedTuple):
+    X: jax.Array          # accepted nominal (X, U), its backward pass and regularisation (μ, Δ)
+    U: jax.Array
+    bp: BackwardPass
+    mu: jax.Array
+    delta: jax.Array
+    eps: jax.Array        # line-search step of the next candidate
+    it: jax.Array         # accepted iterations
+    evals: jax.Array
+    done: jax.Array
+    converged: jax.Array
+
+
+def _max_trials(opt: ILEQGOptions) -> int:
+    """Most candidates one line search can try (ε = factor^k >= eps_min), plus one."""
+    return int(math.floor(math.log(opt.eps_min) / math.log(opt.line_search_factor))) + 2
 
 
 def _sym(M):
@@ -195,12 +215,13 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
     return BackwardPass(L, dl, jnp.where(ok, s0, jnp.inf), ok_H, ok_M)
 
 
-def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions):
-    """Backward pass, raising μ (μ ← max(μ_min, μΔ), Δ ← max(Δ0, ΔΔ0)) until every H is PD."""
+def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, active=True):
+    """Backward pass, raising μ (μ ← max(μ_min, μΔ), Δ ← max(Δ0, ΔΔ0)) until every H is PD (only while
+    ``active``: a finished vmap lane must not keep the loop running)."""
 
     def cond(c):
         bp, mu, _ = c
-        return ~bp.ok_H & (mu < opt.mu_max)
+        return active & ~bp.ok_H & (mu < opt.mu_max)
 
     def body(c):
         _, mu, delta = c
@@ -223,26 +244,24 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     candidate is never accepted), the search stops as converged once ``ε·max_k‖dl_k‖ < tolerance`` (the
     step could not move a control by the tolerance any more), and μ is decreased after accepted steps
     (Tassa et al. 2012).
+
+    The iterations and their line searches are one flat loop of evaluations (one candidate per pass, the
+    same sequence of candidates as the nested loops), so that under ``vmap`` a batch costs its slowest
+    lane's evaluation count; ``options.max_evaluations`` caps that count (the best nominal so far is
+    returned, ``converged`` False).
     """
     W = jnp.asarray(W)
     theta = jnp.asarray(theta, dtype=U0.dtype)
     opt = options
-
     lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
     hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
+    ts = t0 + dt * jnp.arange(U0.shape[0])
 
-    def evaluate(X, U, mu, delta):
+    def evaluate(X, U, mu, delta, active):
         lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian)
-        return _regularized_backward_pass(lin, W, theta, mu, delta, opt)
-
-    U0 = jnp.clip(U0, lo, hi)
-    X = rollout(dynamics, x0, U0, t0, dt)
-    bp, mu, delta = evaluate(X, U0, jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype))
-    breakdown = ~bp.ok_M
+        return _regularized_backward_pass(lin, W, theta, mu, delta, opt, active)
 
     def forward(X, U, bp, eps):
-        ts = t0 + dt * jnp.arange(U.shape[0])
-
         def step(x, inp):
             Xk, Uk, Lk, dlk, t = inp
             u = jnp.clip(Uk + eps * dlk + Lk @ (x - Xk), lo, hi)
@@ -252,45 +271,44 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
         _, (xs, us) = jax.lax.scan(step, x0, (X[:-1], U, bp.L, bp.dl, ts))
         return jnp.concatenate([x0[None], xs], axis=0), us
 
-    def line_search(X, U, bp, mu, delta):
-        # stop once the step ε·dl can no longer change a control by the tolerance: that is convergence
-        dl_norm = jnp.max(jnp.linalg.norm(bp.dl, axis=1))
+    def dl_norm(bp):
+        return jnp.max(jnp.linalg.norm(bp.dl, axis=1))
 
-        def cond(c):
-            eps, accepted = c[0], c[1]
-            return ~accepted & (eps >= opt.eps_min) & (eps * dl_norm >= opt.tolerance)
-
-        def body(c):
-            eps, _, Xc, Uc, bpc, mu_c, delta_c, trials = c
-            Xn, Un = forward(X, U, bp, eps)
-            bpn, mun, deltan = evaluate(Xn, Un, mu, delta)
-            good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= bp.value + 1e-6 * jnp.abs(bp.value))
-            pick = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(good, p, q), a, b)
-            Xc, Uc, bpc, mu_c, delta_c = pick((Xn, Un, bpn, mun, deltan), (Xc, Uc, bpc, mu_c, delta_c))
-            return jnp.where(good, eps, eps * opt.line_search_factor), good, Xc, Uc, bpc, mu_c, delta_c, trials + 1
-
-        init = (jnp.asarray(1.0, U.dtype), jnp.array(False), X, U, bp, mu, delta, jnp.asarray(0, jnp.int32))
-        eps, accepted, Xn, Un, bpn, mun, deltan, trials = jax.lax.while_loop(cond, body, init)
-        return accepted, eps * dl_norm < opt.tolerance, Xn, Un, bpn, mun, deltan, trials
+    U0 = jnp.clip(U0, lo, hi)
+    X0 = rollout(dynamics, x0, U0, t0, dt)
+    bp0, mu0, delta0 = evaluate(X0, U0, jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype), True)
+    breakdown = ~bp0.ok_M
+    first_converged = bp0.ok_M & (dl_norm(bp0) < opt.tolerance)
+    max_evaluations = 1 + opt.max_iterations * _max_trials(opt)
+    if opt.max_evaluations is not None:
+        max_evaluations = min(max_evaluations, opt.max_evaluations)
 
     def cond(c):
-        it, done = c[0], c[1]
-        return ~done & (it < opt.max_iterations)
+        return ~c.done & (c.evals < max_evaluations)
 
-    def body(c):
-        it, _, _, X, U, bp, mu, delta, evals = c
-        accepted, small_step, Xn, Un, bpn, mun, deltan, trials = line_search(X, U, bp, mu, delta)
-        step = jnp.max(jnp.linalg.norm(Un - U, axis=1))  # max_k ‖Δl_k‖ of the accepted update
-        converged = jnp.where(accepted, step < opt.tolerance, small_step)
-        # decrease μ after a successful step
-        deltan = jnp.where(accepted, jnp.minimum(1.0 / opt.delta0, deltan / opt.delta0), deltan)
-        mun = jnp.where(accepted, jnp.where(mun * deltan > opt.mu_min, mun * deltan, 0.0), mun)
-        return (it + accepted.astype(jnp.int32), converged | ~accepted, converged, Xn, Un, bpn, mun, deltan,
-                evals + trials)
+    def body(c: _SolveState) -> _SolveState:
+        Xn, Un = forward(c.X, c.U, c.bp, c.eps)
+        bpn, mun, deltan = evaluate(Xn, Un, c.mu, c.delta, ~c.done)
+        good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= c.bp.value + 1e-6 * jnp.abs(c.bp.value))
+        # accepted: converged when the update moved no control by the tolerance, or when the next line
+        # search could not (its first step ε = 1 is too small); μ decreases (Tassa et al. 2012)
+        it = c.it + good.astype(jnp.int32)
+        small_step = jnp.max(jnp.linalg.norm(Un - c.U, axis=1)) < opt.tolerance
+        conv_accept = small_step | ((dl_norm(bpn) < opt.tolerance) & (it < opt.max_iterations))
+        deltan = jnp.minimum(1.0 / opt.delta0, deltan / opt.delta0)
+        mun = jnp.where(mun * deltan > opt.mu_min, mun * deltan, 0.0)
+        # rejected: ε shrinks; the search ends (converged if the step got below the tolerance)
+        eps = c.eps * opt.line_search_factor
+        tiny = eps * dl_norm(c.bp) < opt.tolerance
+        pick = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(good, p, q), a, b)
+        X, U, bp, mu, delta = pick((Xn, Un, bpn, mun, deltan), (c.X, c.U, c.bp, c.mu, c.delta))
+        return _SolveState(X, U, bp, mu, delta, jnp.where(good, 1.0, eps).astype(c.eps.dtype), it,
+                           c.evals + 1,
+                           jnp.where(good, conv_accept | (it >= opt.max_iterations), tiny | (eps < opt.eps_min)),
+                           jnp.where(good, conv_accept, tiny))
 
-    first_converged = bp.ok_M & (jnp.max(jnp.linalg.norm(bp.dl, axis=1)) < opt.tolerance)
-    init = (jnp.asarray(0, jnp.int32), ~bp.ok_M | first_converged, first_converged, X, U0, bp, mu, delta,
-            jnp.asarray(1, jnp.int32))
-    it, _, converged, X, U, bp, _, _, evals = jax.lax.while_loop(cond, body, init)
-    value = jnp.where(breakdown, jnp.inf, bp.value)
-    return ILEQGSolution(X, U, bp.L, value, it, breakdown, converged, evals)
+    init = _SolveState(X0, U0, bp0, mu0, delta0, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
+                       jnp.asarray(1, jnp.int32), ~bp0.ok_M | first_converged, first_converged)
+    c = jax.lax.while_loop(cond, body, init)
+    value = jnp.where(breakdown, jnp.inf, c.bp.value)
+    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, breakdown, c.converged, c.evals)

@@ -3,19 +3,22 @@
 RAT iLQR plans against the worst noise distribution within KL ``kl_bound`` (d) of the Gaussian model,
 which by thesis Theorem 5.1 means choosing θ to minimise ``s_0(θ) + d/θ`` where ``s_0(θ)`` is iLEQG's
 cost-to-go. The outer search over θ is the cross-entropy method of RATiLQR.jl
-(``src/cross_entropy_bilevel_optimization.jl``); the inner iLEQG solves for all θ samples run as one
-jit-compiled call (``lax.map`` over θ: see ``_solvers``).
+(``src/cross_entropy_bilevel_optimization.jl``). A whole planner step (every CEM batch, its redraws, the
+final solve at θ* and its breakdown retries) is one jit-compiled call, ``rat_ilqr_plan``: the θ samples of a
+batch are solved under ``vmap`` (iLEQG's flat evaluation loop makes a batch cost its slowest lane), and θ is
+drawn with a JAX key taken from the agent's seeded generator, so the same seed gives the same episode.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
+from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
@@ -58,6 +61,37 @@ class RATiLQRSettings(ILEQGSettings):
             raise ValueError(f"RATiLQRSettings needs num_elite ({self.num_elite}) <= num_samples "
                              f"({self.num_samples})")
 
+    def cem_options(self) -> CEMOptions:
+        return CEMOptions(self.num_samples, self.num_elite, self.cem_iterations,
+                          max(self.num_elite, int(np.ceil(self.valid_fraction * self.num_samples))),
+                          self.max_redraws)
+
+
+class CEMOptions(NamedTuple):
+    """Static settings of the cross-entropy search over θ (see ``RATiLQRSettings``)."""
+
+    num_samples: int
+    num_elite: int
+    iterations: int
+    need: int          # valid samples a batch needs: max(me, ⌈λ·ms⌉)
+    max_redraws: int
+
+
+class RATPlan(NamedTuple):
+    """Output of ``rat_ilqr_plan``."""
+
+    solution: ILEQGSolution  # the final solve (at ``theta``)
+    theta: jax.Array         # θ of the final solve (θ* after breakdown retries)
+    failures: jax.Array      # breakdowns of the final solve
+    theta_max: jax.Array     # largest θ without breakdown among this step's samples (0: all broke down)
+    mu: jax.Array            # CEM mean and standard deviation after the last iteration
+    sigma: jax.Array
+    breakdowns: jax.Array    # broken-down samples over all batches
+    batches: jax.Array       # batches of num_samples solves (redraws included)
+    evaluations: jax.Array   # iLEQG evaluations summed over every sample
+    batch_evaluations: jax.Array  # Σ over batches of the slowest lane's evaluations (the sequential cost)
+    cem_init: jax.Array      # (2,) (μ, σ) to start the next step's search from
+
 
 def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
     """iLEQG on a planner model (noise W = ``model.noise_cov``; controls clipped to its box if asked)."""
@@ -66,11 +100,82 @@ def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0,
                        float(model.dt), options, low, high)
 
 
-def ileqg_model_solve_batch(model, options: ILEQGOptions, clip_controls: bool, x0, U0, thetas, t0):
-    """``ileqg_model_solve`` for each θ in thetas (k,). lax.map, not vmap: under vmap every lane runs the
-    while loops (iterations, line search, regularisation) as long as the slowest lane; measured 4.5x
-    slower for 10 θ samples on one core."""
-    return jax.lax.map(lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0), thetas)
+def _draw(key, mu, sigma, n: int):
+    """n samples of θ ~ N(μ, σ²) conditioned on θ > 0 (a truncated normal: the distribution of rejection
+    sampling, without its loop), floored at 1e-6."""
+    scale = jnp.maximum(sigma, 1e-12)
+    z = jax.random.truncated_normal(key, -mu / scale, jnp.inf, (n,), mu.dtype)
+    return jnp.maximum(mu + sigma * z, 1e-6)
+
+
+def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOptions, x0, U0, t0, seed,
+                  cem_init, kl_bound, use_theta_max) -> RATPlan:
+    """One RAT iLQR step (Algorithm 5.1; reference code ``cross_entropy_bilevel_optimization.jl``).
+
+    CEM over θ minimising ``s_0(θ) + d/θ``: each iteration draws a batch of θ from N(μ, σ²) (θ > 0), solves
+    iLEQG from U0 for each, and refits (μ, σ) to the ``num_elite`` best valid samples. In the first iteration
+    a batch with fewer than ``need`` valid samples halves the initial (μ, σ) and is redrawn; a fully valid
+    first batch doubles the next step's initial (μ, σ) (``cem_init``). Later iterations redraw until ``need``
+    samples are valid; at most ``max_redraws`` batches per iteration. The final solve runs at θ* = μ (θ_max
+    if ``use_theta_max``; 0, i.e. iLQG, when every sample broke down) and retries at θ − σ (three times, then
+    halving θ) down to θ = 0 on breakdown. ``seed`` (uint32) keys every draw."""
+    dtype = U0.dtype
+    n, d = cem.num_samples, jnp.asarray(kl_bound, dtype)
+    key = jax.random.key(seed)
+    solve = lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0)
+    zero, izero = jnp.zeros((), dtype), jnp.zeros((), jnp.int32)
+
+    def cond(c):
+        return ~c["stop"] & (c["batches"] < cem.iterations * cem.max_redraws)
+
+    def body(c):
+        thetas = _draw(jax.random.fold_in(key, c["batches"]), c["mu"], c["sigma"], n)
+        sol = jax.vmap(solve)(thetas)
+        scores = sol.value + d / thetas
+        valid = jnp.isfinite(scores)
+        nv = jnp.sum(valid)
+        first, last_redraw = c["iteration"] == 0, c["redraw"] + 1 >= cem.max_redraws
+        short = nv < cem.need
+        shrink = first & short  # too many breakdowns: shrink the initial search
+        init = jnp.where(shrink, 0.5, 1.0) * c["init"]
+        cem_next = jnp.where(first & ~short, jnp.where(nv == n, 2.0, 1.0) * init, c["cem_next"])
+        end = ~short | last_redraw  # this batch ends the iteration
+        order = jnp.argsort(jnp.where(valid, scores, jnp.inf))[:cem.num_elite]
+        weight = (jnp.arange(cem.num_elite) < nv).astype(dtype)
+        elite = thetas[order]
+        mu = jnp.sum(weight * elite) / jnp.maximum(jnp.sum(weight), 1.0)
+        sigma = jnp.sqrt(jnp.sum(weight * (elite - mu) ** 2) / jnp.maximum(jnp.sum(weight), 1.0))
+        fit = end & (nv > 0)  # refit to the elite; with no valid sample the search stops where it was
+        mu = jnp.where(fit, mu, jnp.where(shrink, init[0], c["mu"]))
+        sigma = jnp.where(fit, sigma, jnp.where(shrink, init[1], c["sigma"]))
+        iteration = c["iteration"] + end.astype(jnp.int32)
+        return {"iteration": iteration, "redraw": jnp.where(end, 0, c["redraw"] + 1), "mu": mu, "sigma": sigma,
+                "init": init, "cem_next": cem_next,
+                "theta_max": jnp.maximum(c["theta_max"], jnp.max(jnp.where(valid, thetas, 0.0))),
+                "breakdowns": c["breakdowns"] + n - nv, "batches": c["batches"] + 1,
+                "evaluations": c["evaluations"] + jnp.sum(sol.evaluations),
+                "batch_evaluations": c["batch_evaluations"] + jnp.max(sol.evaluations),
+                "stop": (end & (nv == 0)) | (iteration >= cem.iterations)}
+
+    cem_init = jnp.asarray(cem_init, dtype)
+    c = jax.lax.while_loop(cond, body, {
+        "iteration": izero, "redraw": izero, "mu": cem_init[0], "sigma": cem_init[1], "init": cem_init,
+        "cem_next": cem_init, "theta_max": zero, "breakdowns": izero, "batches": izero, "evaluations": izero,
+        "batch_evaluations": izero, "stop": jnp.array(False)})
+    mu = jnp.where(c["theta_max"] > 0, c["mu"], 0.0)  # every sample broke down: iLQG (θ = 0)
+    theta = jnp.where(use_theta_max, c["theta_max"], mu)
+
+    def retry(r):  # RAT iLQR's rule of ILEQGAgent._final_solve, at most 80 solves in all
+        sol, theta, failures = r
+        failures = failures + 1
+        theta = jnp.where((c["sigma"] > 0) & (failures <= 3), jnp.maximum(0.0, theta - c["sigma"]),
+                          jnp.where(theta > 1e-6, 0.5 * theta, 0.0))
+        return solve(theta), theta, failures
+
+    sol, theta, failures = jax.lax.while_loop(
+        lambda r: ~jnp.isfinite(r[0].value) & (r[1] != 0.0) & (r[2] < 79), retry, (solve(theta), theta, izero))
+    return RATPlan(sol, theta, failures, c["theta_max"], mu, c["sigma"], c["breakdowns"], c["batches"],
+                   c["evaluations"], c["batch_evaluations"], c["cem_next"])
 
 
 class ILEQGAgent(MPCAgent):
@@ -78,7 +183,7 @@ class ILEQGAgent(MPCAgent):
 
     Settings = ILEQGSettings
 
-    _compiled_attributes = ("_solve", "_solve_batch")
+    _compiled_attributes = ("_solve",)
 
     def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
         self.settings = settings or self.Settings()
@@ -87,7 +192,6 @@ class ILEQGAgent(MPCAgent):
     def _build(self) -> None:
         static = (self.model, self.settings.options(), self.settings.clip_controls)
         self._solve = shared_jit(ileqg_model_solve, *static)
-        self._solve_batch = shared_jit(ileqg_model_solve_batch, *static)
 
     def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
         """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after
@@ -127,65 +231,30 @@ class RATiLQR(ILEQGAgent):
         super().reset(seed)
         self._cem_init = (self.settings.mu_init, self.settings.sigma_init)
 
-    def _draw(self, mu: float, sigma: float) -> np.ndarray:
-        """ms samples of θ ~ N(μ, σ²), rejecting θ <= 0 (at most 100 rounds; then μ fills the rest)."""
-        n = self.settings.num_samples
-        out = np.empty(0)
-        for _ in range(100):
-            draw = self._rng.normal(mu, sigma, 4 * n)
-            out = np.concatenate([out, draw[draw > 0]])
-            if out.size >= n:
-                break
-        out = np.concatenate([out, np.full(max(0, n - out.size), max(mu, 1e-6))])
-        return out[:n].astype(np.float32)
+    _compiled_attributes = ("_solve", "_plan_cem")
+
+    def _build(self) -> None:
+        super()._build()
+        s = self.settings
+        self._plan_cem = shared_jit(rat_ilqr_plan, self.model, s.options(), s.clip_controls, s.cem_options())
 
     def plan(self, x, t, warm_start):
-        s = self.settings
         d = self.kl_bound
         if d == 0.0:  # no distributional robustness: plain iLQG
             sol = self._solve(x, warm_start, np.float32(0.0), np.float32(t))
             return np.asarray(sol.U), {"theta_star": 0.0, "theta_max": 0.0, "theta_ratio": 0.0, "breakdowns": 0,
                                        "objective": float(sol.value), **_solution_info(sol)}
-        need = max(s.num_elite, int(np.ceil(s.valid_fraction * s.num_samples)))
-        mu_init, sigma_init = self._cem_init
-        mu, sigma = mu_init, sigma_init
-        theta_max, breakdowns, solves = 0.0, 0, 0
-        for iteration in range(s.cem_iterations):
-            for _ in range(s.max_redraws):
-                thetas = self._draw(mu, sigma)
-                values = np.asarray(self._solve_batch(x, warm_start, thetas, np.float32(t)).value, np.float64)
-                solves += 1
-                scores = values + d / thetas
-                valid = np.isfinite(scores)
-                breakdowns += int((~valid).sum())
-                if valid.any():
-                    theta_max = max(theta_max, float(thetas[valid].max()))
-                if iteration == 0:
-                    if valid.sum() < need:  # too many breakdowns: shrink the search
-                        mu_init, sigma_init = 0.5 * mu_init, 0.5 * sigma_init
-                        mu, sigma = mu_init, sigma_init
-                        continue
-                    if valid.all():  # room to grow: start wider at the next control step
-                        self._cem_init = (mu_init / 0.5, sigma_init / 0.5)
-                    else:
-                        self._cem_init = (mu_init, sigma_init)
-                    break
-                if valid.sum() >= need:
-                    break
-            if valid.sum() == 0:
-                break
-            elite = thetas[np.argsort(scores)[: min(s.num_elite, int(valid.sum()))]].astype(np.float64)
-            mu, sigma = float(elite.mean()), float(np.sqrt(np.mean((elite - elite.mean()) ** 2)))
-        if theta_max == 0.0:  # every sample broke down: fall back to iLQG (θ = 0)
-            theta_max = mu = 0.0
-        theta_star = theta_max if s.use_theta_max else mu
-        sol, theta_used, failures = self._final_solve(x, t, warm_start, theta_star, sigma)
-        value = float(sol.value)
-        info = {"theta_star": theta_used, "theta_max": theta_max,
-                "theta_ratio": theta_used / theta_max if theta_max > 0 else 0.0,
-                "breakdowns": breakdowns + failures, "batch_solves": solves, "cem_mu": mu, "cem_sigma": sigma,
-                "objective": value + (d / theta_used if theta_used > 0 else np.inf), **_solution_info(sol)}
-        return np.asarray(sol.U), info
+        seed = self._rng.integers(2**32, dtype=np.uint32)
+        r = jax.device_get(self._plan_cem(x, warm_start, np.float32(t), seed, np.asarray(self._cem_init, np.float32),
+                                          np.float32(d), self.settings.use_theta_max))
+        self._cem_init = (float(r.cem_init[0]), float(r.cem_init[1]))
+        theta, theta_max, value = float(r.theta), float(r.theta_max), float(r.solution.value)
+        info = {"theta_star": theta, "theta_max": theta_max, "theta_ratio": theta / theta_max if theta_max > 0 else 0.0,
+                "breakdowns": int(r.breakdowns + r.failures), "batch_solves": int(r.batches), "cem_mu": float(r.mu),
+                "cem_sigma": float(r.sigma), "cem_evaluations": int(r.evaluations),
+                "cem_batch_evaluations": int(r.batch_evaluations),
+                "objective": value + (d / theta if theta > 0 else np.inf), **_solution_info(r.solution)}
+        return np.asarray(r.solution.U), info
 
 
 def _solution_info(sol) -> dict[str, Any]:
