@@ -55,6 +55,7 @@ class RATiLQRSettings(ILEQGSettings):
     valid_fraction: float = param(0.5, gt=0, le=1)  # λ: need max(me, λ·ms) valid samples
     use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
     max_redraws: int = param(20, ge=1, le=1000)     # cap on redraws of a CEM batch
+    sample_max_evaluations: int | None = param(8, ge=1, le=100_000)  # cap per CEM sample solve (None: none)
 
     def check(self) -> None:
         if self.num_elite > self.num_samples:
@@ -64,7 +65,7 @@ class RATiLQRSettings(ILEQGSettings):
     def cem_options(self) -> CEMOptions:
         return CEMOptions(self.num_samples, self.num_elite, self.cem_iterations,
                           max(self.num_elite, int(np.ceil(self.valid_fraction * self.num_samples))),
-                          self.max_redraws)
+                          self.max_redraws, self.sample_max_evaluations)
 
 
 class CEMOptions(NamedTuple):
@@ -75,6 +76,7 @@ class CEMOptions(NamedTuple):
     iterations: int
     need: int          # valid samples a batch needs: max(me, ⌈λ·ms⌉)
     max_redraws: int
+    max_evaluations: int | None  # cap on each sample's iLEQG evaluations (the final solve has none)
 
 
 class RATPlan(NamedTuple):
@@ -123,6 +125,8 @@ def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOpt
     n, d = cem.num_samples, jnp.asarray(kl_bound, dtype)
     key = jax.random.key(seed)
     solve = lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0)
+    sample_options = options._replace(max_evaluations=cem.max_evaluations)
+    sample_solve = lambda theta: ileqg_model_solve(model, sample_options, clip_controls, x0, U0, theta, t0)
     zero, izero = jnp.zeros((), dtype), jnp.zeros((), jnp.int32)
 
     def cond(c):
@@ -130,7 +134,7 @@ def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOpt
 
     def body(c):
         thetas = _draw(jax.random.fold_in(key, c["batches"]), c["mu"], c["sigma"], n)
-        sol = jax.vmap(solve)(thetas)
+        sol = jax.vmap(sample_solve)(thetas)
         scores = sol.value + d / thetas
         valid = jnp.isfinite(scores)
         nv = jnp.sum(valid)
