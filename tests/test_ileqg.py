@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cagefree.agents.ileqg import cho_factor, cho_solve, ileqg_solve
+from cagefree.agents.ileqg import ILEQGOptions, cho_factor, cho_solve, ileqg_solve
 from oracles import entropic_risk, leqg_riccati, random_lqg
 
 T = 12
@@ -85,3 +85,29 @@ def test_cholesky(n):
     b = rng.standard_normal((n, 2))
     np.testing.assert_allclose(np.asarray(cho_solve(L, jnp.asarray(b))), np.linalg.solve(A, b), rtol=1e-3, atol=1e-4)
     assert not bool(cho_factor(jnp.asarray(-A))[1])
+
+
+def test_vmap_over_theta_matches_single_solves(pc_env):
+    """The flat evaluation loop: a vmap lane is the same solve as alone (the batch runs as long as its slowest
+    lane, finished lanes frozen); max_evaluations caps a solve at its best nominal so far."""
+    model = pc_env.unwrapped.model
+    x, t = model.split_observation(pc_env.reset(seed=0)[0])
+
+    def run(theta, cap=None):
+        return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, jnp.asarray(x),
+                           jnp.zeros((20, 2)), theta, t, float(model.dt), ILEQGOptions(max_evaluations=cap),
+                           model.action_low, model.action_high)
+
+    thetas = jnp.array([0.0, 0.5, 2.0, 8.0], jnp.float32)
+    batch = jax.jit(jax.vmap(run))(thetas)
+    assert len(set(np.asarray(batch.evaluations).tolist())) > 1  # lanes of different lengths
+    for i, theta in enumerate(thetas):
+        one = jax.jit(run)(theta)
+        assert int(one.evaluations) == int(batch.evaluations[i]) and int(one.iterations) == int(batch.iterations[i])
+        np.testing.assert_allclose(np.asarray(batch.U[i]), np.asarray(one.U), atol=1e-4)
+        assert float(batch.value[i]) == pytest.approx(float(one.value), rel=1e-4)
+    capped = jax.jit(jax.vmap(lambda th: run(th, 3)))(thetas)
+    start = jax.jit(jax.vmap(lambda th: run(th, 1)))(thetas)  # the initial nominal only
+    assert np.all(np.asarray(capped.evaluations) <= 3) and np.all(np.asarray(start.evaluations) == 1)
+    assert np.all(np.asarray(capped.value) <= np.asarray(start.value))  # accepted steps never raise s_0
+    assert not np.any(np.asarray(capped.converged) & (np.asarray(batch.evaluations) > 3))

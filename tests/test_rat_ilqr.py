@@ -75,3 +75,20 @@ def test_pets_lowers_the_cost_of_a_deterministic_problem():
     plan = agent._plan
     assert cost(plan) < 0.5 * cost(np.zeros_like(plan))
     assert agent.last_info["best_sampled_cost"] == pytest.approx(cost(plan), rel=0.5)
+
+
+def test_compiled_search_is_seeded_and_capped():
+    """Every θ draw comes from the agent's seed; each sample solve stops at sample_max_evaluations."""
+    obs = np.array([1.0, 0.0], np.float32)
+
+    def run(seed, cap=8):
+        agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=1.0, horizon=T, sample_max_evaluations=cap))
+        agent.reset(seed=seed)
+        agent.act(obs)
+        return agent.last_info
+
+    a, b, c = run(0), run(0), run(1)
+    assert a["theta_star"] == b["theta_star"] and a["cem_evaluations"] == b["cem_evaluations"]
+    assert a["theta_star"] != c["theta_star"]
+    assert a["cem_batch_evaluations"] <= 8 * a["batch_solves"]
+    assert run(0, cap=1)["cem_evaluations"] == 10 * run(0, cap=1)["batch_solves"]

@@ -5,8 +5,9 @@ which by thesis Theorem 5.1 means choosing θ to minimise ``s_0(θ) + d/θ`` whe
 cost-to-go. The outer search over θ is the cross-entropy method of RATiLQR.jl
 (``src/cross_entropy_bilevel_optimization.jl``). A whole planner step (every CEM batch, its redraws, the
 final solve at θ* and its breakdown retries) is one jit-compiled call, ``rat_ilqr_plan``: the θ samples of a
-batch are solved under ``vmap`` (iLEQG's flat evaluation loop makes a batch cost its slowest lane), and θ is
-drawn with a JAX key taken from the agent's seeded generator, so the same seed gives the same episode.
+batch are solved under ``vmap`` (iLEQG's flat evaluation loop makes a batch cost its slowest lane; a sample
+solve stops after ``sample_max_evaluations`` evaluations, the final solve runs to convergence), and θ is drawn
+with a JAX key taken from the agent's seeded generator, so the same seed gives the same episode.
 """
 from __future__ import annotations
 
