@@ -102,10 +102,14 @@ def test_settings_resolution_includes_yaml_defaults_and_is_validated():
         agents.resolve_settings("pets", env, {"num_particle": 3})
 
 
-def test_theta_draws_are_bounded():
-    agent = agents.make("rat_ilqr", gym.make(PC, config={"max_steps": 4}))
-    draws = agent._draw(-1e6, 1.0)  # (nearly) every draw is rejected: still returns at once
-    assert draws.shape == (10,) and np.all(draws > 0)
+def test_theta_draws_are_positive_and_finite():
+    import jax
+
+    from cagefree.agents.rat_ilqr import _draw
+
+    for mu, sigma in [(-1e6, 1.0), (-4.0, 1.0), (1.0, 0.0), (0.5, 2.0)]:  # far tail, σ = 0, typical
+        draws = np.asarray(_draw(jax.random.key(0), mu, sigma, 10))
+        assert draws.shape == (10,) and np.all(draws > 0) and np.all(np.isfinite(draws))
 
 
 # -- episodes, observations, compatibility ------------------------------------------------------------

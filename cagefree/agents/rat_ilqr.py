@@ -105,10 +105,12 @@ def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0,
 
 def _draw(key, mu, sigma, n: int):
     """n samples of θ ~ N(μ, σ²) conditioned on θ > 0 (a truncated normal: the distribution of rejection
-    sampling, without its loop), floored at 1e-6."""
-    scale = jnp.maximum(sigma, 1e-12)
-    z = jax.random.truncated_normal(key, -mu / scale, jnp.inf, (n,), mu.dtype)
-    return jnp.maximum(mu + sigma * z, 1e-6)
+    sampling, without its loop), floored at 1e-6; max(μ, 1e-6) where P(θ > 0) < Φ(−5) (a float32 truncated
+    normal is not accurate that far out; the CEM's μ is always positive)."""
+    mu, sigma = jnp.asarray(mu, jnp.float32), jnp.asarray(sigma, jnp.float32)
+    lower = -mu / jnp.maximum(sigma, 1e-12)
+    z = jax.random.truncated_normal(key, jnp.minimum(lower, 0.0), jnp.inf, (n,), mu.dtype)
+    return jnp.where(lower > 5.0, jnp.maximum(mu, 1e-6), jnp.maximum(mu + sigma * z, 1e-6))
 
 
 def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOptions, x0, U0, t0, seed,
