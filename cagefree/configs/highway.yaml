@@ -32,6 +32,6 @@ experiments:
     env_id: cagefree/HighwayFast-v0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr}
+      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}   # ~1 s per step here: 20 × 30 steps
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
