@@ -136,10 +136,10 @@ def test_intersection_route_is_fixed_at_reset_and_success_needs_the_destination(
     env = gym.make(CROSSING, config={"destination": "o1"})
     env.reset(seed=0)
     adapter = env.unwrapped
-    names = [lane for lane in adapter._route_lanes]
+    lanes = adapter._route_lanes
     network = adapter.highway.unwrapped.road.network
-    assert network.get_lane(adapter.highway.unwrapped.vehicle.lane_index) is names[0]
-    end = names[-1].position(names[-1].length, 0.0)
+    assert network.get_lane(adapter.highway.unwrapped.vehicle.lane_index) is lanes[0]
+    end = lanes[-1].position(lanes[-1].length, 0.0)
     assert np.allclose(end, network.get_lane(("il1", "o1", 0)).position(network.get_lane(("il1", "o1", 0)).length, 0))
     vehicle = adapter.highway.unwrapped.vehicle
     assert adapter._arrived() is False

@@ -113,6 +113,27 @@ def _draw(key, mu, sigma, n: int):
     return jnp.where(lower > 5.0, jnp.maximum(mu, 1e-6), jnp.maximum(mu + sigma * z, 1e-6))
 
 
+def solve_with_retries(solve, theta, step):
+    """``solve(θ)``; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after three
+    failures) down to θ = 0, which is iLQG and cannot break down; at most 80 solves. Returns (solution, θ
+    used, failures)."""
+    def retry(r):
+        sol, theta, failures = r
+        failures = failures + 1
+        theta = jnp.where((step > 0) & (failures <= 3), jnp.maximum(0.0, theta - step),
+                          jnp.where(theta > 1e-6, 0.5 * theta, 0.0))
+        return solve(theta), theta, failures
+
+    theta = jnp.asarray(theta)
+    return jax.lax.while_loop(lambda r: ~jnp.isfinite(r[0].value) & (r[1] != 0.0) & (r[2] < 79), retry,
+                              (solve(theta), theta, jnp.zeros((), jnp.int32)))
+
+
+def ileqg_model_solve_with_retries(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
+    """``ileqg_model_solve`` at θ, halving θ on breakdown (``solve_with_retries`` with step 0)."""
+    return solve_with_retries(lambda th: ileqg_model_solve(model, options, clip_controls, x0, U0, th, t0), theta, 0.0)
+
+
 def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOptions, x0, U0, t0, seed,
                   cem_init, kl_bound, use_theta_max) -> RATPlan:
     """One RAT iLQR step (Algorithm 5.1; reference code ``cross_entropy_bilevel_optimization.jl``).
@@ -172,15 +193,7 @@ def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOpt
     mu = jnp.where(c["theta_max"] > 0, c["mu"], 0.0)  # every sample broke down: iLQG (θ = 0)
     theta = jnp.where(use_theta_max, c["theta_max"], mu)
 
-    def retry(r):  # RAT iLQR's rule of ILEQGAgent._final_solve, at most 80 solves in all
-        sol, theta, failures = r
-        failures = failures + 1
-        theta = jnp.where((c["sigma"] > 0) & (failures <= 3), jnp.maximum(0.0, theta - c["sigma"]),
-                          jnp.where(theta > 1e-6, 0.5 * theta, 0.0))
-        return solve(theta), theta, failures
-
-    sol, theta, failures = jax.lax.while_loop(
-        lambda r: ~jnp.isfinite(r[0].value) & (r[1] != 0.0) & (r[2] < 79), retry, (solve(theta), theta, izero))
+    sol, theta, failures = solve_with_retries(solve, theta, c["sigma"])
     return RATPlan(sol, theta, failures, c["theta_max"], mu, c["sigma"], c["breakdowns"], c["batches"],
                    c["evaluations"], c["batch_evaluations"], c["cem_next"])
 
@@ -198,26 +211,11 @@ class ILEQGAgent(MPCAgent):
 
     def _build(self) -> None:
         static = (self.model, self.settings.options(), self.settings.clip_controls)
-        self._solve = shared_jit(ileqg_model_solve, *static)
-
-    def _final_solve(self, x, t, U0, theta: float, step: float) -> tuple[Any, float, int]:
-        """Solve at θ; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after
-        three failures) down to θ = 0, which is iLQG and cannot break down."""
-        failures = 0
-        for _ in range(80):  # θ reaches 0 after at most 3 + log2(θ / 1e-6) + 1 retries
-            sol = self._solve(x, U0, np.float32(theta), np.float32(t))
-            if np.isfinite(float(sol.value)) or theta == 0.0:
-                break
-            failures += 1
-            if step > 0 and failures <= 3:
-                theta = max(0.0, theta - step)
-            else:
-                theta = theta * 0.5 if theta > 1e-6 else 0.0
-        return sol, theta, failures
+        self._solve = shared_jit(ileqg_model_solve_with_retries, *static)
 
     def plan(self, x, t, warm_start):
-        sol, theta, failures = self._final_solve(x, t, warm_start, float(self.settings.theta), 0.0)
-        return np.asarray(sol.U), {"theta": theta, "breakdowns": failures, **_solution_info(sol)}
+        sol, theta, failures = self._solve(x, warm_start, np.float32(self.settings.theta), np.float32(t))
+        return np.asarray(sol.U), {"theta": float(theta), "breakdowns": int(failures), **_solution_info(sol)}
 
 
 class RATiLQR(ILEQGAgent):
@@ -248,7 +246,7 @@ class RATiLQR(ILEQGAgent):
     def plan(self, x, t, warm_start):
         d = self.kl_bound
         if d == 0.0:  # no distributional robustness: plain iLQG
-            sol = self._solve(x, warm_start, np.float32(0.0), np.float32(t))
+            sol = self._solve(x, warm_start, np.float32(0.0), np.float32(t))[0]
             return np.asarray(sol.U), {"theta_star": 0.0, "theta_max": 0.0, "theta_ratio": 0.0, "breakdowns": 0,
                                        "objective": float(sol.value), **_solution_info(sol)}
         seed = self._rng.integers(2**32, dtype=np.uint32)

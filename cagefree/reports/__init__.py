@@ -128,6 +128,14 @@ def pyplot():
     return plt
 
 
+def recorded_panels(runs: Mapping[str, RunResult], width: float, height: float):
+    """A figure with one panel per run that has a recorded episode: (fig, [(ax, label, run), ...])."""
+    plt = pyplot()
+    recorded = {label: run for label, run in runs.items() if run.episode is not None}
+    fig, axes = plt.subplots(1, max(1, len(recorded)), figsize=(width * max(1, len(recorded)), height), squeeze=False)
+    return fig, [(ax, label, run) for ax, (label, run) in zip(axes[0], recorded.items())]
+
+
 def curves_and_step_times(runs: Mapping[str, RunResult], curve_key: str, ylabel: str):
     """Two panels: the per-step metric ``curve_key`` (a row's list) against time, mean ± std over episodes,
     and the planner time per update (median bars, p95 marks) against ``tcalc`` where a run's settings have

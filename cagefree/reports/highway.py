@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 
 from cagefree.models.highway import FAR, HighwayParams, split_state
-from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot
+from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, recorded_panels
 
 
 def _lanes(run: RunResult, seed: int, samples: int = 40) -> list[np.ndarray]:
@@ -29,10 +29,8 @@ def episode_paths(runs: dict[str, RunResult], window: float = 60.0):
     """One recorded episode per run, top view: the road's lane centres, the ego's path, its plan at every step
     (the planned ego positions), the route points and the observed other vehicles (darker = later)."""
     plt = pyplot()
-    recorded = {label: run for label, run in runs.items() if run.episode is not None}
-    k = max(1, len(recorded))
-    fig, axes = plt.subplots(1, k, figsize=(5 * k, 5), squeeze=False)
-    for ax, (label, run) in zip(axes[0], recorded.items()):
+    fig, panels = recorded_panels(runs, 5, 5)
+    for ax, label, run in panels:
         ep = run.episode
         params = HighwayParams(**{f.name: run.env_params[f.name] for f in dataclasses.fields(HighwayParams)})
         X = np.asarray(ep["states"], float)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from cagefree.models import pedestrian_crossing as pc
-from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, values
+from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, recorded_panels, values
 
 ROBOT, PEDESTRIAN = slice(0, 2), slice(4, 6)  # position entries of the joint state (rx, ry, v, heading, px, py)
 
@@ -61,12 +61,9 @@ def separation_vs_tracking(runs: dict[str, RunResult]):
 def trajectories(runs: dict[str, RunResult], every: int = 5, n_walks: int = 10):
     """Fig 5.2: executed paths, the planned robot paths and sampled pedestrian predictions (random walks with
     the planner's Gaussian model noise around its nominal prediction), every ``every``-th step."""
-    plt = pyplot()
-    recorded = {label: run for label, run in runs.items() if run.episode is not None}
     rng = np.random.default_rng(0)
-    k = max(1, len(recorded))
-    fig, axes = plt.subplots(1, k, figsize=(6 * k, 4), squeeze=False)
-    for ax, (label, run) in zip(axes[0], recorded.items()):
+    fig, panels = recorded_panels(runs, 6, 4)
+    for ax, label, run in panels:
         ep = run.episode
         std = np.sqrt(pc.PedestrianCrossingParams(**run.env_params).noise_cov_diag)[PEDESTRIAN]
         X = np.asarray(ep["states"])

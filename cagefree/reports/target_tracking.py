@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagefree.reports import FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, map_axes, pyplot
+from cagefree.reports import (FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, map_axes,
+                              recorded_panels)
 
 CHI2_99 = -2.0 * np.log(1.0 - 0.99)  # 99% quantile of the chi-square distribution with 2 degrees of freedom
 
@@ -15,11 +16,8 @@ def entropy_and_time(runs: dict[str, RunResult]):
 
 def paths(runs: dict[str, RunResult]):
     """Fig 3.2: robot path, target paths and the 99% error ellipses of the final belief, one run per method."""
-    plt = pyplot()
-    recorded = {label: run for label, run in runs.items() if run.episode is not None}
-    k = max(1, len(recorded))
-    fig, axes = plt.subplots(1, k, figsize=(5 * k, 5), squeeze=False)
-    for ax, (label, run) in zip(axes[0], recorded.items()):
+    fig, panels = recorded_panels(runs, 5, 5)
+    for ax, label, run in panels:
         ep = run.episode
         X = np.asarray(ep["states"])
         targets = X[:, 2:].reshape(len(X), -1, 2)  # state = (robot x, y, target 1 x, y, ...)
