@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 __all__ = ["ENV_IDS", "BELIEF_IDS", "__version__"]
 
 ENV_IDS: dict[str, str] = {

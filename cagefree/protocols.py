@@ -43,6 +43,20 @@ class TrajectoryModel(Protocol):
 
 
 @runtime_checkable
+class CurvatureModel(TrajectoryModel, Protocol):
+    """A trajectory model that also supplies positive semidefinite approximations of its costs' Hessians
+    (e.g. Gauss-Newton: the curvature of a convex function of a feature along the feature's gradient only).
+    iLQG/iLEQG/RAT iLQR use them in place of projecting the exact Hessians onto the PSD cone, which costs an
+    eigendecomposition per knot and iteration."""
+
+    def cost_hessian(self, x: Array, u: Array, t: Array) -> Array:
+        """PSD approximation of ∇²c at (x, u), (n+m, n+m) in (x, u) order."""
+
+    def terminal_cost_hessian(self, x: Array, t: Array) -> Array:
+        """PSD approximation of ∇²h at x, (n, n)."""
+
+
+@runtime_checkable
 class SampledNoiseModel(TrajectoryModel, Protocol):
     """A trajectory model that can also sample the noise it is scored on (PETS)."""
 

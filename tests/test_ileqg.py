@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cagefree.agents.ileqg import ILEQGOptions, cho_factor, cho_solve, ileqg_solve
+from cagefree.agents.ileqg import ILEQGOptions, cho_factor, cho_solve, ileqg_solve, linearize
 from oracles import entropic_risk, leqg_riccati, random_lqg
 
 T = 12
@@ -111,3 +111,24 @@ def test_vmap_over_theta_matches_single_solves(pc_env):
     assert np.all(np.asarray(capped.evaluations) <= 3) and np.all(np.asarray(start.evaluations) == 1)
     assert np.all(np.asarray(capped.value) <= np.asarray(start.value))  # accepted steps never raise s_0
     assert not np.any(np.asarray(capped.converged) & (np.asarray(batch.evaluations) > 3))
+
+
+def test_model_hessians_replace_the_projection():
+    """With psd, cost_hessian/terminal_cost_hessian are what linearize uses (exact Hessians without psd); on
+    the LQR problem its own (PSD) Hessians give the LQR solution again."""
+    m = MODEL
+    X = jnp.asarray(np.random.default_rng(0).normal(size=(T + 1, 3)), jnp.float32)
+    U = jnp.zeros((T, m.action_dim))
+    n, k = 3, 3 + m.action_dim
+    stage = lambda x, u, t: (2.0 + t) * jnp.eye(k)
+    terminal = lambda x, t: 3.0 * jnp.eye(n)
+    lin = linearize(m.dynamics, m.cost, m.terminal_cost, X, U, 0.0, m.dt, True, stage, terminal)
+    np.testing.assert_allclose(np.asarray(lin.cxx[4]), (2.0 + 4 * m.dt) * np.eye(n), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(lin.hxx), 3.0 * np.eye(n))
+    exact = linearize(m.dynamics, m.cost, m.terminal_cost, X, U, 0.0, m.dt, False, stage, terminal)
+    np.testing.assert_allclose(np.asarray(exact.hxx), np.asarray(jax.hessian(m.terminal_cost)(X[-1], T * m.dt)), rtol=1e-6)
+    own = lambda x, u, t: jax.hessian(lambda z: m.cost(z[:n], z[n:], t))(jnp.concatenate([x, u]))
+    sol = ileqg_solve(m.dynamics, m.cost, m.terminal_cost, m.noise_cov, jnp.asarray(X0, jnp.float32),
+                      jnp.zeros((T, m.action_dim)), 0.0, 0.0, m.dt, cost_hessian=own,
+                      terminal_cost_hessian=lambda x, t: jax.hessian(m.terminal_cost)(x, t))
+    np.testing.assert_allclose(np.asarray(sol.L), np.array(leqg_riccati(MODEL, T, 0.0)[0]), atol=1e-5)

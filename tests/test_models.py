@@ -1,5 +1,7 @@
 """Pedestrian-crossing model: KL presets, noise family, env = model step for step."""
 import gymnasium as gym
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -57,3 +59,25 @@ def test_pedestrian_start_distribution():
     starts = np.array([env.reset(seed=s)[0][4:6] for s in range(200)])
     assert starts[:, 0].min() >= 3.5 and starts[:, 0].max() <= 4.5
     assert starts[:, 1].min() >= -4.5 and starts[:, 1].max() <= -3.5
+
+
+def test_gauss_newton_hessians_are_the_exact_ones_without_the_tangential_term():
+    """cost_hessian = exact Hessian − φ'(d)∇²d, ∇²d = (I − δ̂δ̂ᵀ)/d on δ = r − p (closed form); PSD."""
+    model = pc.PedestrianCrossingModel()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = jnp.asarray(rng.normal(size=6), jnp.float32)
+        u = jnp.asarray(rng.normal(size=2), jnp.float32)
+        exact = jax.hessian(lambda z: model.cost(z[:6], z[6:], 0.4))(jnp.concatenate([x, u]))
+        delta = np.asarray(x[:2] - x[4:], np.float64)
+        d = np.linalg.norm(delta)
+        dphi = float(jax.grad(lambda r: pc.collision_of_distance(r, model.params))(jnp.float32(d)))
+        d2 = (np.eye(2) - np.outer(delta, delta) / d ** 2) / d
+        lift = np.zeros((2, 8))
+        lift[:, :2], lift[:, 4:6] = np.eye(2), -np.eye(2)
+        expected = np.asarray(exact, np.float64) - dphi * lift.T @ d2 @ lift
+        gn = np.asarray(model.cost_hessian(x, u, 0.4), np.float64)
+        np.testing.assert_allclose(gn, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+        assert np.linalg.eigvalsh(gn).min() > -1e-5 * np.abs(gn).max()
+        terminal = np.asarray(model.terminal_cost_hessian(x, 0.4))
+        np.testing.assert_allclose(terminal, gn[:6, :6], rtol=1e-5, atol=1e-6)  # same terms without control

@@ -19,7 +19,10 @@ cost a prototype without them planned saturating, oscillating controls and colli
 the stage and terminal costs are projected onto the positive semidefinite cone (eigenvalues clipped at 0),
 a Gauss-Newton-like approximation that keeps S PSD; a repulsive term's tangential negative curvature
 otherwise makes the quadratic model unbounded, with cost-to-go values far below zero. Quadratic costs with
-PSD Hessians are unchanged (so the LQR/LEQG oracles still hold exactly). (2) Controls are clipped into
+PSD Hessians are unchanged (so the LQR/LEQG oracles still hold exactly). A model that knows its cost's
+structure can instead supply PSD Hessians itself (``cost_hessian``/``terminal_cost_hessian``, e.g. a
+Gauss-Newton approximation, see ``cagefree.protocols.CurvatureModel``): the eigendecompositions of the
+projection are most of a step's time on small problems. (2) Controls are clipped into
 ``[u_low, u_high]`` in every rollout (the "clamped" forward pass), so the plan is what the robot can execute.
 """
 from __future__ import annotations
@@ -150,9 +153,11 @@ def _psd(M):
 
 
 def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U, t0, dt,
-              psd: bool = False) -> Linearization:
+              psd: bool = False, cost_hessian: Callable | None = None,
+              terminal_cost_hessian: Callable | None = None) -> Linearization:
     """First-order dynamics and second-order cost expansions along (X, U); ``psd`` projects the cost
-    Hessians onto the PSD cone."""
+    Hessians onto the PSD cone, or, where given, takes them from ``cost_hessian(x, u, t)`` ((n+m, n+m), in
+    (x, u) order) and ``terminal_cost_hessian(x, t)`` ((n, n)): PSD approximations the model supplies."""
     T, m = U.shape
     n = X.shape[1]
     ts = t0 + dt * jnp.arange(T)
@@ -164,13 +169,19 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
     Z = jnp.concatenate([X[:-1], U], axis=1)
     c = jax.vmap(cost_z)(Z, ts)
     cz = jax.vmap(jax.grad(cost_z))(Z, ts)
-    czz = _sym(jax.vmap(jax.hessian(cost_z))(Z, ts))
     tT = t0 + dt * T
     h = terminal_cost(X[-1], tT)
     hx = jax.grad(terminal_cost)(X[-1], tT)
-    hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
-    if psd:
-        czz, hxx = _psd(czz), _psd(hxx)
+    if psd and cost_hessian is not None:
+        czz = _sym(jax.vmap(cost_hessian)(X[:-1], U, ts))
+    else:
+        czz = _sym(jax.vmap(jax.hessian(cost_z))(Z, ts))
+        czz = _psd(czz) if psd else czz
+    if psd and terminal_cost_hessian is not None:
+        hxx = _sym(terminal_cost_hessian(X[-1], tT))
+    else:
+        hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
+        hxx = _psd(hxx) if psd else hxx
     return Linearization(A, B, c, cz[:, :n], cz[:, n:], czz[:, :n, :n], czz[:, n:, n:], czz[:, n:, :n],
                          h, hx, hxx)
 
@@ -233,10 +244,12 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
 
 
 def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
-                options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None) -> ILEQGSolution:
+                options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None,
+                cost_hessian: Callable | None = None, terminal_cost_hessian: Callable | None = None) -> ILEQGSolution:
     """Solve the iLEQG problem from the initial guess U0 (T, m); jit- and vmap-able (e.g. over θ).
 
     ``u_low``/``u_high`` (m,) bound the controls (clipped in every rollout); None means unbounded.
+    ``cost_hessian``/``terminal_cost_hessian``: optional PSD Hessian approximations (see ``linearize``).
 
     Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
     when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
@@ -258,7 +271,8 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     ts = t0 + dt * jnp.arange(U0.shape[0])
 
     def evaluate(X, U, mu, delta, active):
-        lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian)
+        lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian, cost_hessian,
+                        terminal_cost_hessian)
         return _regularized_backward_pass(lin, W, theta, mu, delta, opt, active)
 
     def forward(X, U, bp, eps):

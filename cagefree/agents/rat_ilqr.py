@@ -22,6 +22,7 @@ from cagefree.agents.base import MPCAgent
 from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
+from cagefree.protocols import CurvatureModel
 
 
 @dataclass(frozen=True)
@@ -97,10 +98,12 @@ class RATPlan(NamedTuple):
 
 
 def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
-    """iLEQG on a planner model (noise W = ``model.noise_cov``; controls clipped to its box if asked)."""
+    """iLEQG on a planner model (noise W = ``model.noise_cov``; controls clipped to its box if asked; the
+    model's own PSD cost Hessians where it is a ``CurvatureModel``)."""
     low, high = (model.action_low, model.action_high) if clip_controls else (None, None)
+    hessians = (model.cost_hessian, model.terminal_cost_hessian) if isinstance(model, CurvatureModel) else (None, None)
     return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, x0, U0, theta, t0,
-                       float(model.dt), options, low, high)
+                       float(model.dt), options, low, high, *hessians)
 
 
 def _draw(key, mu, sigma, n: int):

@@ -104,10 +104,15 @@ def tracking_error(x, t, params: PedestrianCrossingParams, xp: Any = jnp):
     return xp.sqrt((rx - ref_x) ** 2 + (ry - ref_y) ** 2)
 
 
+def collision_of_distance(d, params: PedestrianCrossingParams):
+    """Thesis eq. 5.34 as a function of the centre distance d (m): weight / (scale·d + offset)^power; convex
+    and decreasing in d."""
+    return params.collision_weight / (params.collision_scale * d + params.collision_offset) ** params.collision_power
+
+
 def collision_cost(x, params: PedestrianCrossingParams, xp: Any = jnp):
     """Thesis eq. 5.34: weight / (scale·‖r − p‖ + offset)^power."""
-    d = distance(x, xp)
-    return params.collision_weight / (params.collision_scale * d + params.collision_offset) ** params.collision_power
+    return collision_of_distance(distance(x, xp), params)
 
 
 def _tracking_cost(x, t, params, xp):
@@ -128,6 +133,31 @@ def stage_cost(x, u, t, params: PedestrianCrossingParams, xp: Any = jnp):
 def terminal_cost(x, t, params: PedestrianCrossingParams, xp: Any = jnp):
     """h(x_{N+1}) = c_track + c_coll at the last state (time t)."""
     return _tracking_cost(x, t, params, xp) + collision_cost(x, params, xp)
+
+
+def _collision_gauss_newton(x, params: PedestrianCrossingParams):
+    """Gauss-Newton Hessian (6, 6) of c_coll = φ(d(x)): φ''(d) ∇d ∇dᵀ. It leaves out φ'(d) ∇²d, the negative
+    curvature across the robot-pedestrian line (φ' < 0), so it is PSD and never below the exact Hessian."""
+    rx, ry, _, _, px, py = _unstack(x, jnp)
+    d = jnp.sqrt(jnp.maximum((rx - px) ** 2 + (ry - py) ** 2, 1e-12))
+    along = jnp.stack([rx - px, ry - py]) / d
+    grad_d = jnp.concatenate([along, jnp.zeros(2), -along])
+    curvature = jnp.maximum(jax.grad(jax.grad(lambda r: collision_of_distance(r, params)))(d), 0.0)
+    return curvature * jnp.outer(grad_d, grad_d)
+
+
+def stage_cost_hessian(x, u, t, params: PedestrianCrossingParams):
+    """PSD (Gauss-Newton) Hessian of ``stage_cost`` in (x, u), (8, 8): exact for the quadratic tracking and
+    control terms, ``_collision_gauss_newton`` for the collision term. JAX only."""
+    quadratic = lambda z: _tracking_cost(z[:6], t, params, jnp) + 0.5 * (
+        params.control_weights[0] * z[6] ** 2 + params.control_weights[1] * z[7] ** 2)
+    H = jax.hessian(quadratic)(jnp.concatenate([x, u]))
+    return H.at[:6, :6].add(_collision_gauss_newton(x, params))
+
+
+def terminal_cost_hessian(x, t, params: PedestrianCrossingParams):
+    """PSD (Gauss-Newton) Hessian of ``terminal_cost``, (6, 6). JAX only."""
+    return jax.hessian(lambda y: _tracking_cost(y, t, params, jnp))(x) + _collision_gauss_newton(x, params)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -196,8 +226,9 @@ def true_noise(normal, sign, params: PedestrianCrossingParams, offset_ratio: flo
 
 @dataclass(frozen=True)
 class PedestrianCrossingModel:
-    """What a planner may know: the Gaussian model (dynamics, cost, W) plus, for PETS, a sampler of
-    the true mixture. Methods are jit-able JAX functions; ``t`` is absolute time in seconds."""
+    """What a planner may know: the Gaussian model (dynamics, cost, W), Gauss-Newton cost Hessians for the
+    iLQG family (a ``CurvatureModel``) and, for PETS, a sampler of the true mixture. Methods are jit-able JAX
+    functions; ``t`` is absolute time in seconds."""
 
     params: PedestrianCrossingParams = field(default_factory=PedestrianCrossingParams)
     action_dim: int = 2  # (a, b)
@@ -237,6 +268,12 @@ class PedestrianCrossingModel:
 
     def terminal_cost(self, x, t):
         return terminal_cost(x, t, self.params)
+
+    def cost_hessian(self, x, u, t):
+        return stage_cost_hessian(x, u, t, self.params)
+
+    def terminal_cost_hessian(self, x, t):
+        return terminal_cost_hessian(x, t, self.params)
 
     def sample_true_noise(self, key: jax.Array, shape: tuple[int, ...]) -> jnp.ndarray:
         """Draws of the *true* noise, shape (*shape, 6) (PETS samples these, as in the thesis)."""
