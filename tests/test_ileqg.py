@@ -132,3 +132,5 @@ def test_model_hessians_replace_the_projection():
                       jnp.zeros((T, m.action_dim)), 0.0, 0.0, m.dt, cost_hessian=own,
                       terminal_cost_hessian=lambda x, t: jax.hessian(m.terminal_cost)(x, t))
     np.testing.assert_allclose(np.asarray(sol.L), np.array(leqg_riccati(MODEL, T, 0.0)[0]), atol=1e-5)
+    with pytest.raises(ValueError, match=r"cost_hessian\(x, u, t\) must return shape \(5, 5\)"):
+        linearize(m.dynamics, m.cost, m.terminal_cost, X, U, 0.0, m.dt, True, lambda x, u, t: jnp.eye(n), terminal)

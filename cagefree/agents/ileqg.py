@@ -174,11 +174,15 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
     hx = jax.grad(terminal_cost)(X[-1], tT)
     if psd and cost_hessian is not None:
         czz = _sym(jax.vmap(cost_hessian)(X[:-1], U, ts))
+        if czz.shape != (T, n + m, n + m):
+            raise ValueError(f"cost_hessian(x, u, t) must return shape ({n + m}, {n + m}), got {czz.shape[1:]}")
     else:
         czz = _sym(jax.vmap(jax.hessian(cost_z))(Z, ts))
         czz = _psd(czz) if psd else czz
     if psd and terminal_cost_hessian is not None:
         hxx = _sym(terminal_cost_hessian(X[-1], tT))
+        if hxx.shape != (n, n):
+            raise ValueError(f"terminal_cost_hessian(x, t) must return shape ({n}, {n}), got {hxx.shape}")
     else:
         hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
         hxx = _psd(hxx) if psd else hxx
