@@ -210,8 +210,8 @@ def check_model(model: Any, protocol: type, who: str) -> None:
                          f"(env.unwrapped.model)")
     missing = missing_members(model, protocol)
     if missing:
-        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, BeliefModel, BeliefTransitionModel,
-                                         SampledCostModel, BufferedCellModel)
+        provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
+                                         BeliefTransitionModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "
