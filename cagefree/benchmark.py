@@ -64,6 +64,7 @@ import cagefree
 from cagefree import evaluation, reports
 from cagefree.config import load_yaml
 from cagefree.jax_setup import use_single_threaded_xla
+from cagefree.training import read_sidecar, sidecar_path
 
 Rows = list[dict[str, Any]]
 
@@ -153,23 +154,17 @@ def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
     return overrides
 
 
-def sb3_sidecar(path: str | Path) -> Path:
-    """The metadata file ``cagefree.training.train`` writes next to a model: ``<name>.json``."""
-    return Path(path).with_suffix(".json")
-
-
 def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
     """``LABEL=PATH[@ENV_ID]`` -> run specs ``{label, agent: sb3, settings: {path[, algo]}, env_id}``."""
     specs = []
     for item in items:
         label, _, rest = item.rpartition("=")
         path, _, env_id = rest.rpartition("@") if "@" in rest else (rest, "", "")
-        meta_path = sb3_sidecar(path)
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        meta = read_sidecar(path)
         env_id = env_id or meta.get("env_id", "")
         if not env_id:
-            raise ValueError(f"--sb3 {item!r}: no {meta_path} (written by cagefree.training.train) to tell the "
-                             "env id the model was trained on; give it as LABEL=PATH@ENV_ID")
+            raise ValueError(f"--sb3 {item!r}: no {sidecar_path(path)} (written by cagefree.training.train) to "
+                             "tell the env id the model was trained on; give it as LABEL=PATH@ENV_ID")
         settings = {"path": path, **({"algo": meta["algo"]} if "algo" in meta else {})}
         specs.append({"label": label or "SB3", "agent": "sb3", "settings": settings, "env_id": env_id})
     return specs
@@ -252,8 +247,8 @@ def cache_key(run: Run, seeds: list[int]) -> str:
     files = {}
     if "path" in run.settings:  # the model and its sidecar (observation normalisation, see cagefree.training)
         files["path"] = file_sha256(run.settings["path"])
-        if sb3_sidecar(run.settings["path"]).exists():
-            files["sidecar"] = file_sha256(sb3_sidecar(run.settings["path"]))
+        if sidecar_path(run.settings["path"]).exists():
+            files["sidecar"] = file_sha256(sidecar_path(run.settings["path"]))
     payload = {"run": json.loads(run.key), "seeds": seeds, "files": files, "version": cagefree.__version__}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 

@@ -19,6 +19,17 @@ from cagefree.config import CONFIG_DIR
 ALGOS = ("ppo", "sac")
 
 
+def sidecar_path(model_path: str | Path) -> Path:
+    """The metadata file ``train`` writes next to a model: ``<name>.json``."""
+    return Path(model_path).with_suffix(".json")
+
+
+def read_sidecar(model_path: str | Path) -> dict[str, Any]:
+    """A model's sidecar metadata ({} where it has none)."""
+    path = sidecar_path(model_path)
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The YAML entry of ``env_id`` in ``configs/sb3/<algo>.yml`` (or ``path``)."""
     import yaml
@@ -105,6 +116,6 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     if getattr(venv, "norm_obs", False):
         meta["observation_normalization"] = {"mean": venv.obs_rms.mean.tolist(), "var": venv.obs_rms.var.tolist(),
                                              "clip": float(venv.clip_obs), "epsilon": float(venv.epsilon)}
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+    sidecar_path(path).write_text(json.dumps(meta, indent=1))
     venv.close()
     return model, path

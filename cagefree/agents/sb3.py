@@ -1,7 +1,6 @@
 """``SB3Agent``: a trained Stable-Baselines3 policy behind the Agent API (torch is imported lazily)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ import numpy as np
 
 from cagefree.actions import clip_action
 from cagefree.agents.base import BaseAgent
+from cagefree.training import read_sidecar
 
 ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg", "dqn")
 
@@ -50,10 +50,8 @@ class SB3Agent(BaseAgent):
         algo = (algo or next((a for a in ALGORITHMS if a in path.stem.lower()), "")).lower()
         if algo not in ALGORITHMS:
             raise ValueError(f"cannot tell the SB3 algorithm of {path}; pass algo= one of {ALGORITHMS}")
-        sidecar = path.with_suffix(".json")
-        meta = json.loads(sidecar.read_text()) if sidecar.exists() else {}
         agent = cls(getattr(sb3, algo.upper()).load(path, device="cpu"), deterministic,
-                    meta.get("observation_normalization"))
+                    read_sidecar(path).get("observation_normalization"))
         if env is not None:
             agent.check_compatible(env)
         return agent

@@ -52,7 +52,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         self._setup(hw.HighwayParams(**self.defaults), ours, render_mode)
         p = self.params
         allowed = set(self._highway_class().default_config())
-        forced = {"action", "observation"} & set(config)
+        forced = hw.ADAPTER_SET_KEYS & set(config)
         if forced:
             raise ValueError(f"the adapter sets highway-env's {sorted(forced)} itself (continuous actions, absolute "
                              f"Kinematics); configure the adapter's keys instead")
@@ -60,7 +60,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         if unknown:
             raise ValueError(f"unknown config keys {sorted(unknown)}: the adapter takes "
                              f"{sorted(f.name for f in dataclasses.fields(hw.HighwayParams))} and highway-env's "
-                             f"{self.highway_id} takes {sorted(allowed - {'action', 'observation'})}")
+                             f"{self.highway_id} takes {sorted(allowed - hw.ADAPTER_SET_KEYS)}")
         self._fixed_destination = "destination" in config
         highway_config = {**config, "action": {"type": "ContinuousAction"},
                           "observation": {"type": "Kinematics", "vehicles_count": p.vehicles,

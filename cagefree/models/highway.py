@@ -104,6 +104,7 @@ def ego_step(x, action, params: EgoParams, xp: Any = jnp):
 # ----------------------------------------------------------------------------------------------
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")  # the Kinematics observation the adapter asks for
+ADAPTER_SET_KEYS = frozenset({"action", "observation"})  # highway-env config keys the adapter sets itself
 FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term vanishes
 
 

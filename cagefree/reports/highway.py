@@ -6,16 +6,15 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 
-from cagefree.models.highway import FAR, HighwayParams, split_state
+from cagefree.models.highway import ADAPTER_SET_KEYS, FAR, HighwayParams, split_state
 from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, recorded_panels
 
 
 def _lanes(run: RunResult, seed: int, samples: int = 40) -> list[np.ndarray]:
     """Centre lines (samples, 2) of the road of the run's env (highway-env's own road network)."""
     ours = {f.name for f in dataclasses.fields(HighwayParams)}
-    forced = {"action", "observation"}
     config = {k: v for k, v in run.env_params.items() if k in ours}
-    config.update({k: v for k, v in run.env_params.get("highway_env", {}).items() if k not in forced})
+    config.update({k: v for k, v in run.env_params.get("highway_env", {}).items() if k not in ADAPTER_SET_KEYS})
     env = gym.make(run.env_id, config=config)
     env.reset(seed=seed)
     network = env.unwrapped.highway.unwrapped.road.network
