@@ -2,6 +2,11 @@
 
 Importing the package registers every ``cagefree/…`` env id (idempotently). A scenario adds its lines to
 ``ENV_IDS`` and, for a belief-MDP id, to ``BELIEF_IDS``.
+
+The ids are registered with ``disable_env_checker=True``: gymnasium's ``PassiveEnvChecker`` (gymnasium 1.x)
+marks its first reset as checked before calling it, so a first ``reset`` that raises (a bad seed) left every
+later ``step`` failing with ``TypeError: cannot unpack non-iterable NoneType``. Every id passes gymnasium's
+full ``check_env`` in the test suite instead.
 """
 from __future__ import annotations
 
@@ -35,11 +40,12 @@ def _register() -> None:
 
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
+            gym.register(id=env_id, entry_point=entry_point, disable_env_checker=True)
     for env_id, (base, filter_factory) in BELIEF_IDS.items():
         if env_id not in gym.registry:
             belief = WrapperSpec("BeliefWrapper", "cagefree.wrappers.belief:BeliefWrapper", {"filter": filter_factory})
-            gym.register(id=env_id, entry_point=ENV_IDS[base], additional_wrappers=(belief,))
+            gym.register(id=env_id, entry_point=ENV_IDS[base], additional_wrappers=(belief,),
+                         disable_env_checker=True)
 
 
 _register()

@@ -9,10 +9,14 @@ from gymnasium import spaces
 
 def box_action(action, space: spaces.Box) -> np.ndarray:
     """A Box action as float64 of the space's shape, unchanged (an env may map it onto its own admissible
-    set); ValueError on a wrong shape or a non-finite entry."""
+    set); ValueError on a wrong shape, a non-finite entry, or entries that are not real numbers (bool,
+    complex, strings, objects: nothing is silently converted)."""
     if isinstance(action, numbers.Number) and space.shape != ():
         raise ValueError(f"action must have shape {space.shape} (got a scalar {action!r})")
-    a = np.asarray(action, dtype=np.float64)
+    raw = np.asarray(action)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"action must hold real numbers (integer or float dtype), got dtype {raw.dtype}: {action!r}")
+    a = raw.astype(np.float64)
     if a.shape != space.shape:
         raise ValueError(f"action must have shape {space.shape} (got shape {np.shape(action)})")
     if not np.all(np.isfinite(a)):

@@ -1,12 +1,15 @@
-"""What the cagefree envs share: config validation, the episode guard (no step before reset or after the
-end), top-down rendering and pickling."""
+"""What the cagefree envs share: config validation, seed and reset-option checks, the episode guard (no step
+before reset or after the end, a reset that raises leaves the env needing a reset), top-down rendering and
+pickling."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 
 from cagefree.config import merge_config
+from cagefree.seeding import check_seed
 
 
 class CagefreeEnv(gym.Env):
@@ -25,7 +28,8 @@ class CagefreeEnv(gym.Env):
     world: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0)  # rendered area (xmin, xmax, ymin, ymax), m
     render_size: tuple[int, int] = (600, 600)  # frame (width, height), px
     _renderer = None
-    _status = "new"  # "new" (never reset), "running", "ended"
+    reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` accepts
+    _status = "new"  # "new" (never reset, or the last reset raised), "running", "ended"
 
     def _setup(self, default_params, config, render_mode: str | None):
         """Validate ``config`` into the params dataclass and ``render_mode``; returns the params."""
@@ -39,6 +43,22 @@ class CagefreeEnv(gym.Env):
     def dt(self) -> float:
         """Seconds per env step."""
         raise NotImplementedError
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Check ``seed`` (None or an integer >= 0, NumPy integers included) and ``options`` (keys of
+        ``reset_options``), then seed ``np_random``. Subclasses call this first: until their reset reaches
+        ``_begin_episode`` the env counts as never reset, so a reset that raises leaves it usable by the next
+        reset and refuses ``step`` meanwhile."""
+        self._status = "new"
+        seed = check_seed(seed)
+        if options is not None:
+            if not isinstance(options, Mapping):
+                raise ValueError(f"reset options must be a dict or None, got {options!r}")
+            unknown = sorted(set(options) - set(self.reset_options), key=str)
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {unknown}; {type(self).__name__} accepts "
+                                 f"{list(self.reset_options) or 'none'}")
+        super().reset(seed=seed, options=options)
 
     def _begin_episode(self) -> None:
         self._status = "running"

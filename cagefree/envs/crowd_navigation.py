@@ -90,7 +90,7 @@ class CrowdNavigationEnv(CagefreeEnv):
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         p = self.params
         goal_rng, crowd_rng = (np.random.default_rng(s) for s in self.np_random.integers(0, 2**63 - 1, size=2))
         if self._replay is not None:

@@ -96,7 +96,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         return self.ego_params.dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         highway_seed = int(self.np_random.integers(2**31 - 1))
         if self.destinations and not self._fixed_destination:
             self.highway.unwrapped.config["destination"] = str(self.np_random.choice(self.destinations))

@@ -77,7 +77,7 @@ class ObjectManipulationEnv(CagefreeEnv):
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         plate_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
         p = self.params
         self._sensor_rng = np.random.default_rng(sensor_seed)

@@ -39,6 +39,7 @@ CLASS_COLOURS = [(200, 60, 40), (40, 120, 200), (40, 160, 60), (160, 60, 180), (
 class MotionCommunicationEnv(CagefreeEnv):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
     config_name = "motion_communication"
+    reset_options = ("true_class",)  # options={"true_class": m} picks the class
     episode_metrics = {f"{key}_{how}": (key, how) for key in
                        ("classification_error", "entropy", "attitude_error", "position_error")
                        for how in ("final", "curve")}  # reported by the belief id's filter
@@ -66,13 +67,10 @@ class MotionCommunicationEnv(CagefreeEnv):
         return self.params.step_duration
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         ensure_jax_usable(type(self).__name__)  # the step is one compiled JAX call
         p = self.params
         options = dict(options or {})
-        unknown = set(options) - {"true_class"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; this env accepts 'true_class'")
         pose_seed, motion_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=3)
         if "true_class" in options:
             m = options["true_class"]

@@ -52,7 +52,7 @@ class PedestrianCrossingEnv(CagefreeEnv):
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         init_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=2)
         init_rng = np.random.default_rng(init_seed)    # initial-state stream
         noise_rng = np.random.default_rng(noise_seed)  # process-noise stream, drawn for the whole episode

@@ -54,7 +54,7 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         return self.params.dto
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed, options=options)
         layout_seed, motion_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=3)
         p = self.params
         self._motion_rng = np.random.default_rng(motion_seed)

@@ -56,8 +56,10 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         ensure_jax_usable("BeliefWrapper")  # raise here, not in __init__: vector envs report errors in reset
+        self.belief = None  # a reset that raises leaves the wrapper needing a reset
         obs, info = self.env.reset(seed=seed, options=options)
-        self.belief, belief_obs, metrics = self.filter.initial(obs)
+        belief, belief_obs, metrics = self.filter.initial(obs)
+        self.belief = belief
         return belief_obs, self._info(info, metrics)
 
     def step(self, action):
@@ -65,7 +67,8 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise RuntimeError("call reset() before step()")
         u = check_action(action, self.action_space)  # the env clips the same way
         obs, _, terminated, truncated, info = self.env.step(u)
-        self.belief, belief_obs, reward, metrics = self.filter.step(self.belief, u, obs)
+        belief, self.belief = self.belief, None  # a filter step that raises leaves belief and env out of step
+        self.belief, belief_obs, reward, metrics = self.filter.step(belief, u, obs)
         return belief_obs, float(reward), terminated, truncated, self._info(info, metrics)
 
     def _info(self, info: dict, metrics: dict) -> dict:
