@@ -166,3 +166,35 @@ def test_a_hypothesis_whose_update_breaks_down_keeps_its_prediction():
     np.testing.assert_allclose(out.cov[1], belief.cov[1])
     np.testing.assert_allclose(np.exp(out.log_weights), [0.5, 0.5], atol=1e-6)  # equal likelihoods
     assert not np.allclose(out.mean[0], belief.mean[0])
+
+
+def test_keep_positive_definite_leaves_healthy_covariances_and_repairs_broken_ones():
+    from cagefree.filters.gaussian import keep_positive_definite
+
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((3, 5, 5)).astype(np.float32)
+    healthy = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(5, dtype=np.float32)
+    np.testing.assert_array_equal(np.asarray(keep_positive_definite(jnp.asarray(healthy))), healthy)  # bit for bit
+    V = np.linalg.qr(rng.standard_normal((5, 5)))[0]
+    broken = (V * np.array([-2e-8, 1e-3, 0.1, 0.5, 1.5])) @ V.T
+    batch = np.stack([healthy[0], broken]).astype(np.float32)
+    out = np.asarray(keep_positive_definite(jnp.asarray(batch)), np.float64)
+    np.testing.assert_array_equal(out[0], batch[0])  # only the broken matrix changes
+    lam = np.linalg.eigvalsh(out[1])
+    assert lam.min() > 0
+    np.testing.assert_allclose(lam[1:], [1e-3, 0.1, 0.5, 1.5], rtol=1e-4, atol=1e-6)  # the rest is kept
+
+
+def test_motion_communication_belief_covariance_stays_positive_definite():
+    """Seed 34 with random actions lost definiteness at step 24 in 0.6.0 (min eigenvalue -1.4e-8, float32)."""
+    import gymnasium as gym
+
+    env = gym.make("cagefree/MotionCommunicationBelief-v0")
+    for seed in (34, 3):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(30):
+            *_, terminated, truncated, info = env.step(int(rng.integers(35)))
+            assert np.linalg.eigvalsh(np.asarray(info["belief"].cov, np.float64)).min() > 0
+            if terminated or truncated:
+                break

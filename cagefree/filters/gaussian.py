@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -43,3 +44,25 @@ def symmetrize(cov: jnp.ndarray, jitter: float = 0.0) -> jnp.ndarray:
     """(P + Pᵀ)/2 + jitter·I: keeps round-off from breaking symmetry or definiteness."""
     n = cov.shape[-1]
     return 0.5 * (cov + jnp.swapaxes(cov, -1, -2)) + jitter * jnp.eye(n, dtype=cov.dtype)
+
+
+PD_RELATIVE_FLOOR = 1e-6  # smallest eigenvalue kept, relative to the largest (about 10 float32 epsilons)
+
+
+def keep_positive_definite(cov: jnp.ndarray, rel_floor: float = PD_RELATIVE_FLOOR) -> jnp.ndarray:
+    """Covariances (..., n, n) returned bit for bit where every eigenvalue is at least ``rel_floor`` times the
+    largest; otherwise (round-off of a nearly singular update, e.g. a float32 Joseph update after a very
+    informative measurement) the offending matrices get their eigenvalues floored at 10 × ``rel_floor`` times
+    the largest (a margin over the round-off of the recomposition), so every covariance a filter hands on is
+    positive definite. jit-able; the repair runs only when some matrix needs it."""
+    eig = jnp.linalg.eigvalsh(cov)
+    scale = jnp.max(jnp.abs(eig), axis=-1)
+    ok = eig[..., 0] >= rel_floor * scale
+
+    def repair(c):
+        lam, V = jnp.linalg.eigh(c)
+        lam = jnp.maximum(lam, 10 * rel_floor * scale[..., None])
+        fixed = symmetrize((V * lam[..., None, :]) @ jnp.swapaxes(V, -1, -2))
+        return jnp.where(ok[..., None, None], c, fixed)
+
+    return jax.lax.cond(jnp.all(ok), lambda c: c, repair, cov)

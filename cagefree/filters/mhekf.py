@@ -4,7 +4,9 @@ The state is uncertain and so is the class of its dynamics: hypothesis h in {0, 
 belief N(mean[h], cov[h]) over the state and a log weight log p(h | y_1..y_t).  Each hypothesis is an
 ordinary EKF (``ekf_predict`` and the Joseph-form ``gain_update`` of :mod:`cagefree.filters.kalman`, vmapped
 over hypotheses); the measurement update, linearised once per hypothesis, also scores it by its predictive likelihood
-N(y; g(mean_h), G cov_h Gᵀ + R) and renormalises the weights in log space.
+N(y; g(mean_h), G cov_h Gᵀ + R) and renormalises the weights in log space. After a very informative
+measurement the Joseph form's float32 round-off can leave a covariance with a (tiny) negative eigenvalue:
+``keep_positive_definite`` floors those, so every covariance stays positive definite.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
-from cagefree.filters.gaussian import GaussianBelief, symmetrize
+from cagefree.filters.gaussian import GaussianBelief, keep_positive_definite, symmetrize
 from cagefree.filters.kalman import ekf_predict, gain_update
 
 
@@ -96,7 +98,7 @@ def mhekf_update(belief: MultiHypothesisBelief, g: Callable, R, y, visible=True,
     # likelihood of the others (or 0 if all broke down), so one failure never turns the belief into NaN
     ok = jnp.isfinite(loglik) & jnp.all(jnp.isfinite(mean), -1) & jnp.all(jnp.isfinite(cov), (-2, -1))
     mean = jnp.where(ok[:, None], mean, belief.mean)
-    cov = jnp.where(ok[:, None, None], cov, belief.cov)
+    cov = keep_positive_definite(jnp.where(ok[:, None, None], cov, belief.cov))
     loglik = jnp.where(ok, loglik, jnp.min(jnp.where(ok, loglik, jnp.inf), initial=0.0))
     updated = MultiHypothesisBelief(normalize_log_weights(belief.log_weights + loglik), mean, cov)
     visible = jnp.asarray(visible, dtype=bool)
