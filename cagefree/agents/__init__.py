@@ -77,10 +77,6 @@ def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
     return build(env, **settings)
 
 
-def _sb3(env: gym.Env, path: str, algo: str | None = None, deterministic: bool = True) -> SB3Agent:
-    return SB3Agent.load(path, algo=algo, deterministic=deterministic, env=env)
-
-
 for _name, _factory in {
     "ilqg": ILEQGAgent,          # iLEQG at θ = 0 (configs set theta: 0)
     "ileqg": ILEQGAgent,         # iLEQG at a fixed θ
@@ -95,7 +91,7 @@ for _name, _factory in {
     "nominal_search": NominalSearch,  # RSSAC without the perturbation
     "exhaustive_search": ExhaustiveSearch,  # SampledCostModel envs: every motion-primitive sequence
     "random": RandomAgent,
-    "sb3": _sb3,                 # path=<model.zip>, algo=ppo|sac|...
+    "sb3": SB3Agent,             # path=<model.zip>, algo=ppo|sac|..., deterministic, sha256 (SB3Settings)
 }.items():
     register(_name, _factory)
 
