@@ -27,6 +27,7 @@ from cagefree.config import CONFIG_DIR
 
 ALGOS = ("ppo", "sac")
 MAX_THREADS = 256
+MAX_MODEL_BYTES = 2**30  # a model zip, and the sum of its entries unpacked, are at most 1 GiB
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
@@ -72,19 +73,25 @@ def model_file(path: str | Path) -> Path:
 def read_model(path: str | Path, sha256: str | None = None) -> tuple[Path, bytes]:
     """The model's file and bytes, read once and verified: a zip with a ``data`` entry whose sha256 equals
     the sidecar's ``sha256`` (where it has one) and ``sha256`` (where given, e.g. a shipped model's recorded
-    hash). Raises FileNotFoundError (no file) or ValueError (not such a zip, or a hash differs)."""
+    hash). Raises FileNotFoundError (no file) or ValueError (not such a zip, over ``MAX_MODEL_BYTES``, or a
+    hash differs)."""
     path = model_file(path)
+    if path.stat().st_size > MAX_MODEL_BYTES:
+        raise ValueError(f"{path} has {path.stat().st_size} bytes; an SB3 model may have at most {MAX_MODEL_BYTES}")
     content = path.read_bytes()
     digest = hashlib.sha256(content).hexdigest()
     recorded = read_sidecar(path).get("sha256")
-    for what, expected in ((f"the sidecar {sidecar_path(path)}", recorded), ("the expected sha256", sha256)):
+    for what, expected in ((f"its sidecar {sidecar_path(path)} records", recorded), ("sha256= expects", sha256)):
         if expected is not None and check_sha256(expected, "sha256") != digest:
-            raise ValueError(f"{path} has sha256 {digest} but {what} records {expected}: the file was changed "
-                             "after training (or belongs to another sidecar); retrain or restore it")
+            raise ValueError(f"{path} has sha256 {digest}, but {what} {expected}: the file was changed after "
+                             "its hash was recorded; restore or retrain it")
     try:
         with zipfile.ZipFile(io.BytesIO(content)) as archive:
             if "data" not in archive.namelist():
                 raise ValueError(f"{path} is a zip without a 'data' entry, not an SB3 model")
+            unpacked = sum(info.file_size for info in archive.infolist())
+            if unpacked > MAX_MODEL_BYTES:
+                raise ValueError(f"{path} unpacks to {unpacked} bytes; an SB3 model may have at most {MAX_MODEL_BYTES}")
     except zipfile.BadZipFile as exc:
         raise ValueError(f"{path} is not a zip file (an SB3 model is a .zip saved by model.save)") from exc
     return path, content

@@ -127,18 +127,18 @@ def test_model_is_checked_against_its_sha256(trained, tmp_path):
     meta = json.loads(path.with_suffix(".json").read_text())
     assert verify_model(path) == path and verify_model(path, meta["sha256"]) == path
     env = gym.make(PC, config=CONFIG)
-    with pytest.raises(ValueError, match="sha256 .* expected sha256 records " + "0" * 64):
+    with pytest.raises(ValueError, match=r"sha256 [0-9a-f]{64}, but sha256= expects " + "0" * 64):
         agents.make("sb3", env, path=str(path), sha256="0" * 64)  # e.g. a shipped model's recorded hash
     tampered = tmp_path / path.name
     rewrite_data(path, tampered, lambda d: {**d, "verbose": 1})
     shutil.copy(path.with_suffix(".json"), tampered.with_suffix(".json"))
-    with pytest.raises(ValueError, match=f"sha256 [0-9a-f]{{64}} but the sidecar .* records {meta['sha256']}"):
+    with pytest.raises(ValueError, match=f"sha256 [0-9a-f]{{64}}, but its sidecar .* records {meta['sha256']}"):
         agents.make("sb3", env, path=str(tampered))
     with pytest.raises(ValueError, match="sha256"):
         verify_model(tampered)
 
 
-def test_missing_or_garbage_model_files_are_clear_errors(tmp_path):
+def test_missing_or_garbage_model_files_are_clear_errors(trained, tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="train_sb3"):
         verify_model(tmp_path / "missing.zip")
     (tmp_path / "garbage.zip").write_bytes(b"not a zip")
@@ -152,6 +152,18 @@ def test_missing_or_garbage_model_files_are_clear_errors(tmp_path):
     (tmp_path / "bad_sidecar.json").write_text("[1]")
     with pytest.raises(ValueError, match="JSON object"):
         verify_model(tmp_path / "bad_sidecar.zip")
+    import cagefree.training
+
+    size = trained[1].stat().st_size
+    monkeypatch.setattr(cagefree.training, "MAX_MODEL_BYTES", size - 1)
+    with pytest.raises(ValueError, match=f"has {size} bytes; an SB3 model may have at most {size - 1}"):
+        verify_model(trained[1])
+    with zipfile.ZipFile(tmp_path / "bomb.zip", "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("data", "{}")
+        z.writestr("policy.pth", bytes(10 * size))
+    assert (tmp_path / "bomb.zip").stat().st_size < size
+    with pytest.raises(ValueError, match=f"unpacks to {10 * size + 2} bytes"):
+        verify_model(tmp_path / "bomb.zip")
 
 
 def test_sb3_settings_are_validated(trained):

@@ -1,7 +1,13 @@
-"""SB3 training: RL Zoo conf files, the model's sidecar metadata and its use by the benchmark."""
+"""SB3 training: RL Zoo conf files, the model's sidecar metadata and its use by the benchmark, torch threads,
+scripts/train_sb3.py's argument errors."""
 import csv
+import hashlib
 import inspect
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -49,7 +55,10 @@ def test_train_writes_sidecar_that_the_benchmark_reads(tmp_path):
     _, path = train(env_id, "ppo", seed=3, out=tmp_path, env_config={"num_targets": 2}, hyperparams_path=hp,
                     progress=False)
     meta = json.loads(path.with_suffix(".json").read_text())
-    assert meta == {"env_id": env_id, "env_config": {"num_targets": 2}, "algo": "ppo", "timesteps": 16, "seed": 3}
+    spaces = {key: meta.pop(key) for key in ("observation_space", "action_space")}
+    assert meta == {"env_id": env_id, "env_config": {"num_targets": 2}, "algo": "ppo", "policy": "MlpPolicy",
+                    "timesteps": 16, "seed": 3, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    assert spaces["action_space"]["type"] == "Box" and spaces["observation_space"]["dtype"] == "float32"
 
     config = tmp_path / "cfg.yaml"
     config.write_text(yaml.safe_dump({"env_id": env_id, "env": {"num_targets": 2}, "summary_columns": [],
@@ -88,3 +97,53 @@ def test_observation_normalization_is_saved_and_applied_as_vecnormalize(tmp_path
     np.testing.assert_allclose(agent.act(obs), np.clip(expected, env.action_space.low, env.action_space.high), atol=1e-5)
     with pytest.raises(ValueError, match="observation_normalization"):
         SB3Agent(model, observation_normalization={**norm, "mean": [0.0]})
+
+
+def test_train_sets_torch_threads_while_training(tmp_path, monkeypatch):
+    sb3 = pytest.importorskip("stable_baselines3")
+    import torch
+
+    from cagefree.training import train
+
+    seen = []
+    learn = sb3.PPO.learn
+    monkeypatch.setattr(sb3.PPO, "learn", lambda self, *a, **k: (seen.append(torch.get_num_threads()),
+                                                                 learn(self, *a, **k))[1])
+    env_id = "cagefree/PedestrianCrossing-v0"
+    hp = tmp_path / "ppo.yml"
+    hp.write_text(yaml.safe_dump({env_id: {"n_timesteps": 16, "policy": "MlpPolicy", "n_steps": 16, "batch_size": 16,
+                                           "n_epochs": 1, "policy_kwargs": "dict(net_arch=[8])"}}))
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        train(env_id, "ppo", out=tmp_path, env_config={"max_steps": 8}, hyperparams_path=hp, progress=False)
+        assert seen == [1] and torch.get_num_threads() == 2  # 1 while training (the default), restored after
+        for bad in (0, -1, 1.5, True, 10**6):
+            with pytest.raises(ValueError, match="threads"):
+                train(env_id, "ppo", out=tmp_path, hyperparams_path=hp, threads=bad)
+        assert seen == [1]
+    finally:
+        torch.set_num_threads(previous)
+
+
+def test_train_sb3_rejects_ids_without_recipe_and_bad_arguments(tmp_path, capsys):
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("train_sb3", root / "scripts" / "train_sb3.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    for args, message in ((["--env", "cagefree/RangeOnlyTracking-v0"], "the ids with one are ['cagefree/"),
+                          (["--algo", "td3"], "invalid choice"), (["--threads", "0"], "--threads"),
+                          (["--timesteps", "0"], "--timesteps"), (["--env-config", "{bad"], "--env-config"),
+                          (["--hyperparams", str(tmp_path / "none.yml")], "none.yml")):
+        with pytest.raises(SystemExit) as exc:
+            script.main([*args, "--out", str(tmp_path / "out")])
+        assert exc.value.code == 2 and message in capsys.readouterr().err, args
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run([sys.executable, str(root / "scripts" / "train_sb3.py"), "--env",
+                           "cagefree/RangeOnlyTracking-v0", "--out", str(tmp_path / "out")], capture_output=True,
+                          text=True, env=env, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "no ppo recipe for 'cagefree/RangeOnlyTracking-v0'" in proc.stderr
+    assert not (tmp_path / "out").exists()
