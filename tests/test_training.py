@@ -94,7 +94,8 @@ def test_observation_normalization_is_saved_and_applied_as_vecnormalize(tmp_path
     assert np.any(np.array(norm["var"]) != 1.0)  # statistics were gathered
     obs, _ = env.reset(seed=1)
     expected, _ = model.predict(reference.normalize_obs(obs[None])[0], deterministic=True)
-    np.testing.assert_allclose(agent.act(obs), np.clip(expected, env.action_space.low, env.action_space.high), atol=1e-5)
+    expected = np.clip(expected, env.action_space.low, env.action_space.high)
+    np.testing.assert_allclose(agent.act(obs), expected, atol=1e-5)
     with pytest.raises(ValueError, match="observation_normalization"):
         SB3Agent(model, observation_normalization={**norm, "mean": [0.0]})
 

@@ -13,6 +13,7 @@ Inference runs on torch's global thread count, which this module leaves alone: c
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import json
@@ -62,8 +63,8 @@ def load_model(content: bytes, algo: str, observation_space: gym.Space, action_s
             raise ValueError(f"the 'data' entry of {where} is not JSON: {exc}") from exc
     if not isinstance(data, dict):
         raise ValueError(f"the 'data' entry of {where} must be a JSON object, got {type(data).__name__}")
-    custom = {"policy_class": cls.policy_aliases[policy], "observation_space": observation_space,
-              "action_space": action_space, **BUFFERS}
+    custom = copy.deepcopy({"policy_class": cls.policy_aliases[policy], "observation_space": observation_space,
+                            "action_space": action_space, **BUFFERS})  # SB3 keeps (and may change) these objects
     pickled = [k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v]
     custom.update({k: TRAINING_ONLY[k] for k in pickled if k in TRAINING_ONLY})
     refused = [k for k in pickled if k not in custom]
