@@ -64,7 +64,7 @@ import cagefree
 from cagefree import evaluation, reports
 from cagefree.config import load_yaml
 from cagefree.jax_setup import use_single_threaded_xla
-from cagefree.training import read_sidecar, sidecar_path
+from cagefree.training import read_sidecar, sidecar_path, verify_model
 
 Rows = list[dict[str, Any]]
 
@@ -160,6 +160,7 @@ def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
     for item in items:
         label, _, rest = item.rpartition("=")
         path, _, env_id = rest.rpartition("@") if "@" in rest else (rest, "", "")
+        verify_model(path)  # exists, is an SB3 zip, matches its sidecar's sha256: before any work
         meta = read_sidecar(path)
         env_id = env_id or meta.get("env_id", "")
         if not env_id:

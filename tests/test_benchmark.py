@@ -5,6 +5,7 @@ import json
 import re
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -178,9 +179,15 @@ def test_corrupt_cache_entry_warns_and_recomputes(tmp_path, calls):
     assert json.loads(entries[0].read_text())[1]["seed"] == 1
 
 
+def _fake_zip(path, content: str) -> None:
+    """A file that passes the benchmark's early model check (a zip with a ``data`` entry); never loaded here."""
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("data", json.dumps({"content": content}))
+
+
 def test_sb3_models_join_experiments_of_their_env_id(tmp_path, calls, capsys):
     model = tmp_path / "model_ppo.zip"
-    model.write_bytes(b"weights v1")
+    _fake_zip(model, "weights v1")
     (tmp_path / "model_ppo.json").write_text(json.dumps({"env_id": RAW, "env_config": {}, "algo": "ppo",
                                                          "timesteps": 10, "seed": 0}))
     config = write_config(tmp_path)
@@ -190,15 +197,15 @@ def test_sb3_models_join_experiments_of_their_env_id(tmp_path, calls, capsys):
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "PPO" not in summary.split("## b")[0] and "| PPO |" in summary.split("## b")[1]
     ppo = next(r for r in read_csv(tmp_path / "out" / "episodes.csv") if r["label"] == "PPO")
-    assert json.loads(ppo["settings"]) == {"path": str(model), "algo": "ppo"}
+    assert json.loads(ppo["settings"]) == {"path": str(model), "algo": "ppo", "deterministic": True, "sha256": None}
 
     bench(config, tmp_path / "out", "--sb3", f"PPO={model}")
-    model.write_bytes(b"weights v2")  # retrained at the same path
+    _fake_zip(model, "weights v2")  # retrained at the same path
     bench(config, tmp_path / "out", "--sb3", f"PPO={model}")
     assert [c[0] for c in calls].count("PPO") == 2 and len(calls) == 6
 
     bare = tmp_path / "bare.zip"
-    bare.write_bytes(b"no metadata")
+    _fake_zip(bare, "no metadata")
     bench(config, tmp_path / "out", "--sb3", f"Bare={bare}@{BELIEF}")
     assert [c[:2] for c in calls if c[0] == "Bare"] == [("Bare", BELIEF)] * 2  # in a and in b (other env)
     for args in ([f"Bare={bare}"], [f"PPO={model}", "--experiments", "a"]):
