@@ -5,7 +5,8 @@
 Writes into ``--out``: ``episodes.csv`` (one row per run and episode), ``summary.md`` (one table per
 experiment, columns from ``summary_columns``) and a PNG per experiment that names a ``figure``. Runs that
 share agent, resolved settings, env id and resolved env params are computed once; finished runs are cached
-in ``<out>/cache`` so that a rerun (e.g. with an added ``--sb3`` model) only computes what is new. Ctrl-C
+in ``<out>/cache`` so that a rerun (e.g. with an added ``--sb3`` model) only computes what is new (an entry
+that does not hold the run's episode rows, see ``evaluation.row_problem``, is recomputed with a warning). Ctrl-C
 writes what finished to ``episodes.partial.csv`` and ``summary.partial.md`` and exits with code 130. A run
 whose episodes raise (``evaluation.EvaluationFailed``, after all its episodes ran) is not cached: the same
 partial files, plus ``errors.json`` (seed, error and traceback per failed episode), and exit code 1.
@@ -38,6 +39,13 @@ exposes ``data_fingerprint`` (a hash of their contents), which joins the cache k
 outside its params dataclass (e.g. a wrapped third-party env's resolved config) exposes them as the dict
 ``external_params``, which joins its ``env_params``.
 
+The config is checked before anything runs (``check_config``, then ``check_env_id`` per run): experiment
+names must be file names (letters, digits, ``_ . -``), every ``figure`` must be in the reports module's
+``FIGURES``, and every env id must be registered. A config imports modules only inside cagefree (``reports:``
+under ``cagefree.reports``, an env id's ``module:`` prefix under ``cagefree``) unless ``--allow-external-modules``
+is given. ``--warmup`` first builds each run's env and agent and makes one ``act`` (the compilation, timed
+per run on stderr), so that JAX's persistent compilation cache is filled before the episodes.
+
 ``--sb3 LABEL=PATH[@ENV_ID]`` adds a trained model to every selected experiment with a run on its env id,
 read from the sidecar ``<model>.json`` written by ``cagefree.training.train`` unless ``@ENV_ID`` is given.
 """
@@ -47,12 +55,14 @@ import argparse
 import csv
 import dataclasses
 import hashlib
+import importlib
 import json
 import os
 import sys
 import tempfile
+import time
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -62,7 +72,7 @@ import yaml
 
 import cagefree
 from cagefree import evaluation, reports
-from cagefree.config import load_yaml
+from cagefree.config import check_module, check_name, load_yaml
 from cagefree.jax_setup import use_single_threaded_xla
 from cagefree.training import read_sidecar, sidecar_path
 
@@ -82,6 +92,7 @@ class Run:
     dt: float                   # seconds per env step
     max_episodes: int | None = None  # the run's cap on --episodes (a slow baseline)
     data: str | None = None     # the env's ``data_fingerprint`` (e.g. sha256 of the files it replays)
+    metrics: dict[str, str] = dataclasses.field(default_factory=dict)  # the env's episode metrics: name -> reduction
 
     @property
     def key(self) -> str:
@@ -94,19 +105,32 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
+def _int_in(low: int, high: int | None = None):
+    """An argparse type: an integer in [low, high] (high None: no upper bound)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be an integer from {low} to {high:_}, got {text}"
+                                             if high is not None else f"must be an integer >= {low}, got {text}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+_positive_int = _int_in(1)
 
 
 def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", required=True, help="YAML path or name in configs/ (a scenario)")
-    parser.add_argument("--episodes", type=_positive_int, default=30)
-    parser.add_argument("--seed", type=int, default=0, help="first seed (episodes use seed, seed+1, ...)")
+    parser.add_argument("--episodes", type=_int_in(1, evaluation.MAX_EPISODES), default=30)
+    parser.add_argument("--seed", type=_int_in(0, evaluation.SEED_LIMIT - 1), default=0,
+                        help="first seed (episodes use seed, seed+1, ...)")
     parser.add_argument("--out", default=None, help="output folder (default results/<config name>)")
     parser.add_argument("--experiments", default=None, help="comma-separated subset of the config's experiments")
     parser.add_argument("--n-jobs", type=_positive_int, default=None,
@@ -115,7 +139,8 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--backend", choices=evaluation.BACKENDS, default="local",
                         help="local: this process or --n-jobs spawned processes; ray: one Ray task per episode "
                              '(pip install "cagefree[ray]"), on the cluster at $RAY_ADDRESS if set')
-    parser.add_argument("--max-steps", type=_positive_int, default=None, help="override the episode length (quick runs)")
+    parser.add_argument("--max-steps", type=_int_in(1, evaluation.MAX_EPISODE_STEPS), default=None,
+                        help="override the episode length (quick runs)")
     parser.add_argument("--set", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="override an agent setting in every run of that agent (VALUE is YAML), "
                              "e.g. rat_ilqr.cem_iterations=2")
@@ -124,6 +149,11 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--no-cache", action="store_true", help="recompute runs found in <out>/cache")
     parser.add_argument("--sb3", action="append", default=[], metavar="LABEL=PATH[@ENV_ID]",
                         help="add a trained SB3 model to the experiments on its env id, e.g. 'SB3 PPO=models/ppo.zip'")
+    parser.add_argument("--warmup", action="store_true",
+                        help="first build each run's env and agent and make one act() (compiles it, filling JAX's "
+                             "persistent compilation cache); prints the time per run")
+    parser.add_argument("--allow-external-modules", action="store_true",
+                        help="let the config import modules outside cagefree (its `reports:` and `module:` env ids)")
     return parser, parser.parse_args(argv)
 
 
@@ -170,11 +200,84 @@ def parse_sb3(items: Iterable[str]) -> list[dict[str, Any]]:
     return specs
 
 
+ENV_PACKAGE = "cagefree"  # the package whose modules an env id's ``module:`` prefix may name
+
+
+def _env_module(env_id: str, where: str, allow_external_modules: bool) -> str:
+    """The ``module`` of an env id ``module:Id`` ('' if none), checked to be in ``cagefree`` unless allowed."""
+    module, sep, _ = env_id.partition(":")
+    return check_module(module, ENV_PACKAGE, f"{where}: the module of env_id {env_id!r}",
+                        allow_external_modules) if sep else ""
+
+
+def check_env_id(env_id: Any, where: str, allow_external_modules: bool = False) -> str:
+    """``env_id`` if gymnasium knows it (after importing its ``module:`` prefix, which must be in cagefree
+    unless ``allow_external_modules``); else ValueError naming ``where`` and listing cagefree's ids."""
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"{where} has no env_id (give `env_id:` in the config, the experiment or the run)")
+    module = _env_module(env_id, where, allow_external_modules)
+    if module:
+        try:
+            importlib.import_module(module)  # what gym.make does with a ``module:`` prefix
+        except ImportError as exc:
+            raise ValueError(f"{where}: env_id {env_id!r} names module {module!r}, which cannot be imported ({exc})") from exc
+    if env_id.partition(":")[2 if module else 0] not in gym.registry:
+        raise ValueError(f"{where}: unknown env_id {env_id!r}; cagefree registers "
+                         f"{sorted({**cagefree.ENV_IDS, **cagefree.BELIEF_IDS})}")
+    return env_id
+
+
+def check_config(cfg: dict[str, Any], allow_external_modules: bool = False) -> dict[str, Any]:
+    """``cfg`` (a benchmark config, see the module docstring) if it is well formed: experiment names that can
+    be file names, runs with a label and an agent, module references (``reports:``, ``module:`` env ids)
+    inside cagefree unless ``allow_external_modules``, every ``figure`` in the reports module's ``FIGURES``,
+    valid summary columns and trajectory seeds; else ValueError naming the key. Imports only the reports
+    module (env ids are checked against the registry by ``run_specs``)."""
+    exps = cfg.get("experiments")
+    if not isinstance(exps, Mapping) or not exps:
+        raise ValueError("the config needs `experiments:`, a mapping {experiment name: {runs: [...]}}")
+    module = cfg.get("reports")
+    figures = reports.figures(module, allow_external_modules) if module is not None else {}
+    reports.check_columns(list(cfg.get("summary_columns") or []))
+    if isinstance(cfg.get("env_id"), str):
+        _env_module(cfg["env_id"], "the config", allow_external_modules)
+    for name, exp in exps.items():
+        check_name(name, "experiment name")
+        if not isinstance(exp, Mapping) or not isinstance(exp.get("runs"), list) or not exp["runs"]:
+            raise ValueError(f"experiment {name!r} needs `runs:`, a non-empty list of {{label, agent, ...}}")
+        reports.check_columns(list(exp.get("columns") or []))
+        if "trajectory_seed" in exp:
+            try:
+                evaluation.check_seeds(exp["trajectory_seed"], 1)
+            except ValueError as exc:
+                raise ValueError(f"experiment {name!r}: trajectory_seed: {exc}") from None
+        for run in [exp, *exp["runs"]]:
+            if not isinstance(run, Mapping):
+                raise ValueError(f"experiment {name!r}: a run must be a mapping {{label, agent, ...}}, got {run!r}")
+            if run is not exp and not (isinstance(run.get("label"), str) and isinstance(run.get("agent"), str)):
+                raise ValueError(f"experiment {name!r}: run {run!r} needs a `label` and an `agent` (strings)")
+            if isinstance(run.get("env_id"), str):
+                _env_module(run["env_id"], f"experiment {name!r}", allow_external_modules)
+        figure = exp.get("figure")
+        if figure is not None:
+            if module is None:
+                raise ValueError(f"experiment {name!r} names figure {figure!r} but the config has no `reports:`")
+            if figure not in figures:
+                raise ValueError(f"experiment {name!r}: figure {figure!r} is not in {module}.FIGURES; "
+                                 f"it has {sorted(figures)}")
+    return cfg
+
+
+def load_config(name_or_path: str | Path, allow_external_modules: bool = False) -> dict[str, Any]:
+    """A benchmark config by path or by name in ``configs/`` (``load_yaml``), checked by ``check_config``."""
+    return check_config(load_yaml(name_or_path), allow_external_modules)
+
+
 def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, Any]],
-              env_overrides: dict[str, Any] | None = None) -> dict[str, Rows]:
+              env_overrides: dict[str, Any] | None = None, allow_external_modules: bool = False) -> dict[str, Rows]:
     """Experiment name -> its runs ``{label, agent, settings, env_id, env, max_episodes}`` (env ids and env
     configs merged from config, experiment, run and ``env_overrides``); each SB3 spec joins every experiment
-    with a run on its env id."""
+    with a run on its env id. Every env id is checked (``check_env_id``) before any env is built."""
     all_exps = cfg.get("experiments") or {}
     names = names or list(all_exps)
     unknown = [n for n in names if n not in all_exps]
@@ -190,6 +293,8 @@ def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, 
                  "max_episodes": _max_episodes(run)} for run in exp["runs"]]
         ids = {run["env_id"] for run in runs}
         out[name] = runs + [{**spec, "env": {**env, **(env_overrides or {})}} for spec in sb3 if spec["env_id"] in ids]
+        for run in out[name]:
+            check_env_id(run["env_id"], f"experiment {name!r}, run {run['label']!r}", allow_external_modules)
     ids = {run["env_id"] for runs in out.values() for run in runs}
     for spec in sb3:
         if spec["env_id"] not in ids:
@@ -200,8 +305,10 @@ def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, 
 
 def _max_episodes(run: dict[str, Any]) -> int | None:
     value = run.get("max_episodes")
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-        raise ValueError(f"run {run.get('label')!r}: max_episodes must be a positive integer, got {value!r}")
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                              or not 1 <= value <= evaluation.MAX_EPISODES):
+        raise ValueError(f"run {run.get('label')!r}: max_episodes must be an integer from 1 to "
+                         f"{evaluation.MAX_EPISODES:_}, got {value!r}")
     return value
 
 
@@ -224,12 +331,14 @@ def resolve_runs(specs: dict[str, Rows], overrides: dict[str, dict[str, Any]], m
             if env_key not in envs:
                 envs[env_key] = gym.make(spec["env_id"], config=config)
             env = envs[env_key]
+            metrics = {name: how for name, (_, how) in dict(getattr(env.unwrapped, "episode_metrics", {})).items()}
             given = {**spec["settings"], **overrides.get(spec["agent"], {})}
             settings = agents.resolve_settings(spec["agent"], env, given, agent_configs=agent_configs)
             out[name].append(Run(spec["label"], spec["agent"], settings, spec["env_id"], config,
                                  {**dataclasses.asdict(env.unwrapped.params),
                                   **getattr(env.unwrapped, "external_params", {})}, float(env.unwrapped.dt),
-                                 spec.get("max_episodes"), getattr(env.unwrapped, "data_fingerprint", None)))
+                                 spec.get("max_episodes"), getattr(env.unwrapped, "data_fingerprint", None),
+                                 metrics))
     for env in envs.values():
         env.close()
     return out
@@ -253,17 +362,31 @@ def cache_key(run: Run, seeds: list[int]) -> str:
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
-def read_cache(path: Path, seeds: list[int]) -> Rows | None:
-    """The cached rows at ``path``, or None if absent or invalid (then with a warning)."""
+def rows_problem(rows: Any, seeds: list[int], metrics: Mapping[str, str]) -> str | None:
+    """Why ``rows`` (read back from JSON) are not a run's episode rows with ``seeds``, or None: each row as
+    ``evaluation.row_problem`` checks it with the env's episode ``metrics`` (name -> reduction)."""
+    if not isinstance(rows, list):
+        return f"a {type(rows).__name__}, not a list of rows"
+    for row in rows:
+        problem = evaluation.row_problem(row, metrics)
+        if problem:
+            return problem
+    if [row["seed"] for row in rows] != seeds:
+        return f"the rows' seeds are not the {len(seeds)} seeds from {seeds[0]}"
+    return None
+
+
+def read_cache(path: Path, seeds: list[int], metrics: Mapping[str, str] | None = None) -> Rows | None:
+    """The cached rows at ``path``, or None if absent or invalid (then with a warning; see ``rows_problem``)."""
     if not path.exists():
         return None
     try:
         rows = json.loads(path.read_text())
-        if isinstance(rows, list) and all(isinstance(r, dict) for r in rows) and [r.get("seed") for r in rows] == seeds:
-            return rows
-        problem = "rows or seeds do not match"
+        problem = rows_problem(rows, seeds, metrics or {})
     except (OSError, ValueError) as exc:
         problem = str(exc)
+    if problem is None:
+        return rows
     warnings.warn(f"ignoring invalid cache entry {path} ({problem}); recomputing", stacklevel=2)
     return None
 
@@ -287,7 +410,7 @@ def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, see
         n = min(episodes, run.max_episodes or episodes)
         seeds = [seed + i for i in range(n)]
         path = cache_dir / f"{cache_key(run, seeds)}.json"
-        rows = read_cache(path, seeds) if reuse else None
+        rows = read_cache(path, seeds, run.metrics) if reuse else None
         if rows is None:
             factory = partial(agents.make, run.agent, **run.settings)
             rows = evaluation.evaluate(factory, run.env_id, n, seed=seed, config=run.env, n_jobs=n_jobs,
@@ -322,7 +445,30 @@ def record_episodes(runs: list[Run], seed: int) -> dict[str, dict[str, Any]]:
     return episodes
 
 
-def report(cfg: dict[str, Any], exps: dict[str, list[Run]], results: dict[str, Rows], out: Path, seed: int) -> str:
+def warmup(unique: dict[str, Run], seed: int) -> list[tuple[str, float]]:
+    """Build each run's env and agent in this process and make one ``act`` on the observation of a reset with
+    ``seed``: the agent compiles (filling JAX's persistent compilation cache where one is set) before any
+    episode runs. Returns (label, seconds) per run, also printed to stderr."""
+    from cagefree import agents
+
+    times = []
+    for run in unique.values():
+        start = time.perf_counter()
+        env = gym.make(run.env_id, config=run.env)
+        try:
+            agent = agents.make(run.agent, env, **run.settings)
+            obs, info = env.reset(seed=seed)
+            agent.reset(seed=seed)
+            agent.act(obs, info)
+        finally:
+            env.close()
+        times.append((run.label, time.perf_counter() - start))
+        print(f"warmup {run.label}: {times[-1][1]:.2f} s (env, agent and one act)", file=sys.stderr)
+    return times
+
+
+def report(cfg: dict[str, Any], exps: dict[str, list[Run]], results: dict[str, Rows], out: Path, seed: int,
+           allow_external_modules: bool = False) -> str:
     """Summary tables and figures of every experiment; returns the Markdown sections."""
     sections = []
     for name, runs in exps.items():
@@ -336,7 +482,7 @@ def report(cfg: dict[str, Any], exps: dict[str, list[Run]], results: dict[str, R
         if exp.get("figure"):
             if not cfg.get("reports"):
                 raise ValueError(f"experiment {name!r} names figure {exp['figure']!r} but the config has no `reports:`")
-            fn = reports.figure_function(cfg["reports"], exp["figure"])
+            fn = reports.figure_function(cfg["reports"], exp["figure"], allow_external_modules)
             sections.extend(reports.plot(name, fn, by_label, out))
     return "\n".join(sections)
 
@@ -355,28 +501,43 @@ def write_partial(out: Path, unique: dict[str, Run], results: dict[str, Rows], e
         f"{len(partial_rows)} episodes of the next; rerun the same command to resume.\n")
 
 
+def check_out_dir(out: Path) -> Path:
+    """``out`` if it is a folder or can be made one (its nearest existing ancestor is a folder), else
+    ValueError."""
+    for path in (out, *out.parents):
+        if path.exists():
+            if not path.is_dir():
+                raise ValueError(f"--out {str(out)!r}: {str(path)!r} is a file, not a folder")
+            return out
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     use_single_threaded_xla()  # before JAX starts (see README: faster for these small problems)
     parser, args = parse_args(argv)
+    external = args.allow_external_modules
     try:
-        cfg = load_yaml(args.config)
+        evaluation.check_seeds(args.seed, args.episodes)
+        name = Path(args.config).stem
+        out = check_out_dir(Path(args.out) if args.out else Path("results") / check_name(name, "config name (--out)"))
+        cfg = load_config(args.config, external)
         specs = run_specs(cfg, args.experiments.split(",") if args.experiments else None, parse_sb3(args.sb3),
-                          parse_env_overrides(args.env))
+                          parse_env_overrides(args.env), external)
         exps = resolve_runs(specs, parse_overrides(args.set), args.max_steps, cfg.get("agents"))
-    except (ValueError, FileNotFoundError) as exc:
+        (out / "cache").mkdir(parents=True, exist_ok=True)
+    except (ValueError, OSError) as exc:
         parser.error(str(exc))
-    name = Path(args.config).stem
-    out = Path(args.out or f"results/{name}")
-    (out / "cache").mkdir(parents=True, exist_ok=True)
     unique: dict[str, Run] = {}
     for run in (run for runs in exps.values() for run in runs):
         unique.setdefault(run.key, run)  # a shared run is listed under its first label
     results: dict[str, Rows] = {}
     try:
+        if args.warmup:
+            warmup(unique, args.seed)
         compute(unique, results, args.episodes, args.seed, out / "cache", not args.no_cache, args.n_jobs,
                 args.backend)
         summary = (f"# Benchmark `{name}`: {args.episodes} episodes per run, seeds {args.seed}.."
-                   f"{args.seed + args.episodes - 1}\n\n" + report(cfg, exps, results, out, args.seed))
+                   f"{args.seed + args.episodes - 1}\n\n" + report(cfg, exps, results, out, args.seed, external))
     except KeyboardInterrupt as exc:
         write_partial(out, unique, results, exc)
         print(f"interrupted: wrote {out}/episodes.partial.csv; finished runs stay cached", file=sys.stderr)

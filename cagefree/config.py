@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import os
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -155,15 +157,89 @@ def merge_config(params: P, config: Mapping[str, Any] | None, what: str = "confi
     return dataclasses.replace(params, **dict(config))
 
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+def check_name(name: Any, what: str) -> str:
+    """``name`` if it can be a file name (letters, digits, ``_ . -``, starting with a letter or digit, no
+    ``..``), else ValueError naming ``what`` and the value."""
+    if not (isinstance(name, str) and NAME_PATTERN.fullmatch(name) and ".." not in name):
+        raise ValueError(f"{what} {name!r} is not a valid name: use letters, digits, '_', '.' and '-', starting "
+                         "with a letter or digit, without '..' (it becomes a file name)")
+    return name
+
+
+MODULE_PATTERN = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
+
+
+def check_module(module: Any, package: str, what: str, allow_external: bool = False) -> str:
+    """``module`` if it is a dotted module name inside ``package`` (``package`` itself or ``package.*``), or
+    any module name when ``allow_external``; else ValueError naming ``what`` (a config can import only
+    modules of this package unless the user allows others)."""
+    if not (isinstance(module, str) and MODULE_PATTERN.fullmatch(module)):
+        raise ValueError(f"{what} {module!r} is not a module name (expected e.g. {package}.name)")
+    if not (allow_external or module == package or module.startswith(package + ".")):
+        raise ValueError(f"{what} {module!r} is outside {package}: a config may only import {package}.* "
+                         "(pass allow_external_modules=True, or --allow-external-modules, to import other modules)")
+    return module
+
+
+_VARIABLE = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}|\$(\w+)")
+
+
+def expand_path(text: str, base: str | Path) -> str:
+    """``text`` with environment variables expanded (``${VAR:-default}``: the default when VAR is unset or
+    empty; ``${VAR}``, ``$VAR``: ValueError when unset) and ``~`` expanded; a relative result is resolved
+    against the folder ``base``."""
+    def value(match: re.Match) -> str:
+        name = match.group(1) or match.group(3)
+        if match.group(2) is not None:
+            return os.environ.get(name) or match.group(2)
+        if name not in os.environ:
+            raise ValueError(f"!path {text!r}: environment variable {name} is not set (set it, or give a "
+                             f"default: ${{{name}:-default}})")
+        return os.environ[name]
+
+    path = Path(_VARIABLE.sub(value, text)).expanduser()
+    return str(path if path.is_absolute() else (Path(base) / path).resolve())
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """SafeLoader with the tag ``!path`` (see ``load_yaml``); ``base`` is the config file's folder."""
+
+    base: Path = Path(".")
+
+
+def _construct_path(loader: _ConfigLoader, node: yaml.Node) -> str:
+    if not isinstance(node, yaml.ScalarNode):
+        raise yaml.constructor.ConstructorError(None, None, "!path expects a string", node.start_mark)
+    return expand_path(loader.construct_scalar(node), loader.base)
+
+
+_ConfigLoader.add_constructor("!path", _construct_path)
+
+
 def load_yaml(name_or_path: str | Path) -> dict[str, Any]:
-    """Load a YAML config by path, or by name from ``configs/`` (its file stem)."""
+    """Load a YAML config by path, or by name from ``configs/`` (its file stem).
+
+    Values tagged ``!path`` (e.g. ``data_dir: !path ${CAGEFREE_DATA:-../data}``) are paths: environment
+    variables are expanded (``expand_path``) and a relative path is resolved against the config file's folder,
+    so the config works from any working folder.
+    """
     path = Path(name_or_path)
     if not path.suffix:
-        path = CONFIG_DIR / f"{name_or_path}.yaml"
+        path = CONFIG_DIR / f"{check_name(str(name_or_path), 'config name')}.yaml"
     if not path.exists():
         raise FileNotFoundError(f"config file {path} not found (expected a YAML file or a name in {CONFIG_DIR})")
     with open(path) as f:
-        data = yaml.safe_load(f) or {}
+        loader = _ConfigLoader(f)
+        loader.base = path.resolve().parent
+        try:
+            data = loader.get_single_data() or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config file {path}: {exc}") from exc
+        finally:
+            loader.dispose()
     if not isinstance(data, dict):
         raise ValueError(f"config file {path} must hold a mapping, got {type(data).__name__}")
     return data

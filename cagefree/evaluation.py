@@ -20,10 +20,13 @@ Failures: an episode that raises does not stop the others. Every episode runs, t
 ``EvaluationFailed`` (chained from the first failure), which carries the finished rows and one error record
 per failed episode (seed, exception, traceback). Building the env or agent in the serial backend raises at
 once (no episode ran). Ctrl-C (``KeyboardInterrupt``) stops a run at once and raises
-``EvaluationInterrupted``, which carries the rows of the episodes that had finished.
+``EvaluationInterrupted``, which carries the rows of the episodes that had finished. Bad arguments (a seed
+that is not an integer >= 0, more than ``MAX_EPISODES`` episodes) raise ValueError before any episode runs.
+``row_problem`` checks a row read back from elsewhere (e.g. a cache) against this schema.
 """
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import signal
@@ -34,7 +37,7 @@ import traceback
 import uuid
 import warnings
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from numbers import Number
 from typing import Any
@@ -107,6 +110,56 @@ def _make_agent(agent: AgentSpec, env: gym.Env):
 
 
 MAX_EPISODE_STEPS = 10_000_000  # run_episode's bound for envs that never end by themselves
+MAX_EPISODES = 1_000_000  # evaluate's bound on episodes per call
+SEED_LIMIT = 2**32  # seeds are integers in [0, SEED_LIMIT) (NumPy's and JAX's 32-bit seeds)
+ROW_KEYS = ("seed", "return", "length", "step_time_median", "step_time_p95", "first_step_time")  # in every row
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def check_seeds(seed: Any, episodes: Any) -> list[int]:
+    """The seeds ``seed, seed + 1, …`` of ``episodes`` episodes (Python ints). ValueError unless ``episodes``
+    is an integer in [1, MAX_EPISODES] and ``seed`` an integer >= 0 with every seed < SEED_LIMIT (NumPy
+    integers are accepted)."""
+    if not _is_int(episodes) or not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes must be an integer from 1 to {MAX_EPISODES:_}, got {episodes!r}")
+    if not _is_int(seed) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if seed + episodes > SEED_LIMIT:
+        raise ValueError(f"seed + episodes must be at most {SEED_LIMIT} (2**32, the seed limit), got seed {seed} "
+                         f"and {episodes} episodes")
+    return [int(seed) + i for i in range(int(episodes))]
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def row_problem(row: Any, metrics: Mapping[str, str]) -> str | None:
+    """Why ``row`` is not an episode row as ``run_episode`` returns it (None if it is): it must be a dict with
+    ``ROW_KEYS`` and the env's episode metrics ``metrics`` (row name -> reduction, see ``reduce_metric``),
+    ``seed`` an integer >= 0, ``length`` an integer >= 0, ``return`` a finite number or nan, a ``curve``
+    metric a list of numbers and every other value a number (JSON types: a cached row)."""
+    if not isinstance(row, dict):
+        return f"a row is a {type(row).__name__}, not a dict"
+    missing = [key for key in (*ROW_KEYS, *metrics) if key not in row]
+    if missing:
+        return f"row of seed {row.get('seed')!r} lacks {missing}"
+    for key in ("seed", "length"):
+        if not _is_int(row[key]) or row[key] < 0:
+            return f"{key} {row[key]!r} is not an integer >= 0"
+    if not _is_number(row["return"]) or (isinstance(row["return"], float) and math.isinf(row["return"])):
+        return f"return {row['return']!r} of seed {row['seed']} is not a finite number or nan"
+    for key, value in row.items():
+        if metrics.get(key) == "curve":
+            if not (isinstance(value, list) and all(_is_number(v) for v in value)):
+                return f"{key} of seed {row['seed']} is not a list of numbers"
+        elif not _is_number(value):
+            return f"{key} {value!r} of seed {row['seed']} is not a number"
+    return None
+
 
 
 def run_episode(agent, env: gym.Env, seed: int, record: bool = False,
@@ -350,14 +403,13 @@ def evaluate(agent: AgentSpec, env: str | gym.Env, episodes: int, seed: int = 0,
     raises ``EvaluationFailed`` after all ran, with the finished rows and per-episode errors. On Ctrl-C raises
     ``EvaluationInterrupted`` (a ``KeyboardInterrupt``) with the finished rows.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    seeds = check_seeds(seed, episodes)
+    episodes = len(seeds)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; use one of {list(BACKENDS)}")
     if (backend == "ray" or (n_jobs or 1) > 1) and (not isinstance(env, str) or hasattr(agent, "act")):
         raise ValueError("n_jobs > 1 and backend='ray' need an env id and an agent name or picklable factory, "
                          "not instances")
-    seeds = [seed + i for i in range(episodes)]
     bar = None
     if progress:
         from tqdm.auto import tqdm

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
@@ -47,6 +48,16 @@ class _Calls(list):
     backends: list
 
 
+def stand_in_row(env_id, seed, ret, length):
+    """An episode row with every key ``run_episode`` gives (the env class's episode metrics included)."""
+    from gymnasium.envs.registration import load_env_creator
+
+    metrics = load_env_creator(gym.spec(env_id).entry_point).episode_metrics
+    return {"seed": seed, "return": ret, "length": length, "step_time_median": 0.01, "step_time_p95": 0.02,
+            "first_step_time": 0.5, **{name: [0.0] * length if how == "curve" else 0.0
+                                       for name, (_, how) in metrics.items()}}
+
+
 @pytest.fixture
 def calls(monkeypatch):
     """Replace the evaluation loop by a stand-in that records (label, env id, env config) per call (and
@@ -57,7 +68,7 @@ def calls(monkeypatch):
     def evaluate(agent, env_id, episodes, seed=0, config=None, n_jobs=None, progress=False, backend="local"):
         record.append((progress, env_id, config))
         backends.append((backend, n_jobs))
-        return [{"seed": seed + i, "return": float(i), "length": config.get("max_steps", 3)} for i in range(episodes)]
+        return [stand_in_row(env_id, seed + i, float(i), config.get("max_steps", 3)) for i in range(episodes)]
 
     monkeypatch.setattr(evaluation, "evaluate", evaluate)
     return record
@@ -69,7 +80,7 @@ def bench(config, out, *extra):
 
 def test_generic_modules_name_no_scenario():
     pattern = re.compile(r"pedestrian|tracking|crossing|fig\d|table\d|\bkl|theta|θ|entropy|collision|cagefree/\w+-v\d", re.I)
-    for rel in ("cagefree/benchmark.py", "cagefree/reports/__init__.py"):
+    for rel in ("cagefree/benchmark.py", "cagefree/evaluation.py", "cagefree/reports/__init__.py"):
         found = pattern.findall((ROOT / rel).read_text())
         assert not found, f"{rel} names {sorted(set(found))}"
 

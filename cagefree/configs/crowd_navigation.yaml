@@ -1,9 +1,10 @@
 # Crowd navigation with RSSAC (thesis chapter 4). Spec: shared/spec/crowd_navigation.md.
 # env: keys of cagefree.models.crowd_navigation.CrowdNavigationParams. The ETH/HOTEL/UNIV runs replay the
-# ETH/UCY files under data_dir (the Trajectron++ raw/ layout; override with --env data_dir=PATH).
+# ETH/UCY files under data_dir (the Trajectron++ raw/ layout; relative to this file, or $CAGEFREE_DATA;
+# override with --env data_dir=PATH).
 # agents: the authors' settings (reference_code_facts.md §4.4-4.9).
 env_id: cagefree/CrowdNavigation-v0
-env: {data_dir: ../shared/data/eth_ucy}
+env: {data_dir: !path "${CAGEFREE_DATA:-../../../shared/data/eth_ucy}"}
 agents:
   rssac: {horizon: 4.8, num_samples: 30, theta: 0.0, tcalc: 0.1, amplitudes: [2.0, 4.0], directions: 8,
           epsilons: [0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08]}

@@ -8,7 +8,8 @@ Config keys read here (see ``cagefree.benchmark``):
   ``{steps}`` (episode length run), ``{dt}`` (s per step) and ``{final_time}`` (= steps × dt, s). A column no
   run reports is left out; a run that does not report it gets an empty cell.
 - ``reports``: the scenario's report module; its ``FIGURES`` maps an experiment's ``figure`` to a function
-  ``figure(runs: dict[label, RunResult]) -> matplotlib Figure``.
+  ``figure(runs: dict[label, RunResult]) -> matplotlib Figure``. Only modules under ``cagefree.reports`` are
+  imported unless the caller allows external modules (``figures(..., allow_external_modules=True)``).
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cagefree.config import check_module, check_name
 
 Rows = list[dict[str, Any]]
 FORMATS = {"mean_std": 3, "count": 0, "median": 4}  # format -> default digits
@@ -84,12 +87,24 @@ def _cell(rows: Rows, column: Mapping[str, Any]) -> str:
     return mean_std(rows, key, digits)
 
 
-def summary_table(name: str, runs: Mapping[str, RunResult], columns: list[Mapping[str, Any]]) -> str:
-    """One Markdown table: a row per run with the declared ``columns`` (see the module docstring)."""
+def check_columns(columns: Any) -> None:
+    """ValueError unless ``columns`` is a list of ``{key, title, format, digits}`` (see the module docstring)."""
+    if not isinstance(columns, list):
+        raise ValueError(f"summary columns must be a list of {{key, title, format, digits}}, got {columns!r}")
     for column in columns:
+        if not (isinstance(column, Mapping) and isinstance(column.get("key"), str)):
+            raise ValueError(f"summary column {column!r} must be a mapping with a `key` (an episode row key)")
         if column.get("format", "mean_std") not in FORMATS:
             raise ValueError(f"column {column.get('key')!r}: format must be one of {sorted(FORMATS)}, "
                              f"got {column.get('format')!r}")
+        digits = column.get("digits", 0)
+        if isinstance(digits, bool) or not isinstance(digits, int) or not 0 <= digits <= 12:
+            raise ValueError(f"column {column['key']!r}: digits must be an integer from 0 to 12, got {digits!r}")
+
+
+def summary_table(name: str, runs: Mapping[str, RunResult], columns: list[Mapping[str, Any]]) -> str:
+    """One Markdown table: a row per run with the declared ``columns`` (see the module docstring)."""
+    check_columns(columns)
     steps, dt = episode_steps(runs)
     context = {"steps": steps, "dt": dt, "final_time": steps * dt}
     shown = [c for c in columns if any(c["key"] in r for run in runs.values() for r in run.rows)]
@@ -170,16 +185,33 @@ def curves_and_step_times(runs: Mapping[str, RunResult], curve_key: str, ylabel:
     return fig
 
 
-def figure_function(module: str, figure: str) -> FigureFunction:
-    """``FIGURES[figure]`` of the report module ``module`` (e.g. the config's ``reports:``)."""
-    figures: dict[str, FigureFunction] = importlib.import_module(module).FIGURES
-    if figure not in figures:
-        raise ValueError(f"{module} has no figure {figure!r}; it has {sorted(figures)}")
-    return figures[figure]
+REPORTS_PACKAGE = "cagefree.reports"  # a config's ``reports:`` is a module in here unless external ones are allowed
+
+
+def figures(module: str, allow_external_modules: bool = False) -> dict[str, FigureFunction]:
+    """``FIGURES`` of the report module ``module`` (a config's ``reports:``); ValueError, before importing it,
+    if it is outside ``cagefree.reports`` and not ``allow_external_modules``, or if it has no ``FIGURES``."""
+    check_module(module, REPORTS_PACKAGE, "reports module", allow_external_modules)
+    try:
+        found = importlib.import_module(module).FIGURES
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"reports module {module!r} has no FIGURES dict ({exc})") from exc
+    if not isinstance(found, Mapping):
+        raise ValueError(f"{module}.FIGURES must be a dict {{figure name: function}}, got {type(found).__name__}")
+    return dict(found)
+
+
+def figure_function(module: str, figure: str, allow_external_modules: bool = False) -> FigureFunction:
+    """``FIGURES[figure]`` of the report module ``module`` (e.g. the config's ``reports:``, see ``figures``)."""
+    found = figures(module, allow_external_modules)
+    if figure not in found:
+        raise ValueError(f"{module} has no figure {figure!r}; it has {sorted(found)}")
+    return found[figure]
 
 
 def plot(name: str, fn: FigureFunction, runs: dict[str, RunResult], out: Path) -> list[str]:
     """Draw experiment ``name`` with ``fn`` into ``<out>/<name>.png``; returns the Markdown lines showing it."""
+    check_name(name, "experiment name")
     plt = pyplot()
     fig = fn(runs)
     fig.suptitle(f"{name}: {describe(runs)}", fontsize=9, y=1.02)
