@@ -220,7 +220,8 @@ def check_env_id(env_id: Any, where: str, allow_external_modules: bool = False) 
         try:
             importlib.import_module(module)  # what gym.make does with a ``module:`` prefix
         except ImportError as exc:
-            raise ValueError(f"{where}: env_id {env_id!r} names module {module!r}, which cannot be imported ({exc})") from exc
+            raise ValueError(f"{where}: env_id {env_id!r} names module {module!r}, which cannot be imported "
+                             f"({exc})") from exc
     if env_id.partition(":")[2 if module else 0] not in gym.registry:
         raise ValueError(f"{where}: unknown env_id {env_id!r}; cagefree registers "
                          f"{sorted({**cagefree.ENV_IDS, **cagefree.BELIEF_IDS})}")
@@ -251,13 +252,12 @@ def check_config(cfg: dict[str, Any], allow_external_modules: bool = False) -> d
                 evaluation.check_seeds(exp["trajectory_seed"], 1)
             except ValueError as exc:
                 raise ValueError(f"experiment {name!r}: trajectory_seed: {exc}") from None
-        for run in [exp, *exp["runs"]]:
-            if not isinstance(run, Mapping):
-                raise ValueError(f"experiment {name!r}: a run must be a mapping {{label, agent, ...}}, got {run!r}")
-            if run is not exp and not (isinstance(run.get("label"), str) and isinstance(run.get("agent"), str)):
-                raise ValueError(f"experiment {name!r}: run {run!r} needs a `label` and an `agent` (strings)")
-            if isinstance(run.get("env_id"), str):
-                _env_module(run["env_id"], f"experiment {name!r}", allow_external_modules)
+        for run in exp["runs"]:
+            if not (isinstance(run, Mapping) and all(isinstance(run.get(k), str) for k in ("label", "agent"))):
+                raise ValueError(f"experiment {name!r}: run {run!r} must be a mapping with a `label` and an `agent`")
+        for env_id in [exp.get("env_id"), *(run.get("env_id") for run in exp["runs"])]:
+            if isinstance(env_id, str):
+                _env_module(env_id, f"experiment {name!r}", allow_external_modules)
         figure = exp.get("figure")
         if figure is not None:
             if module is None:

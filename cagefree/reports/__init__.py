@@ -193,11 +193,13 @@ def figures(module: str, allow_external_modules: bool = False) -> dict[str, Figu
     if it is outside ``cagefree.reports`` and not ``allow_external_modules``, or if it has no ``FIGURES``."""
     check_module(module, REPORTS_PACKAGE, "reports module", allow_external_modules)
     try:
-        found = importlib.import_module(module).FIGURES
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"reports module {module!r} has no FIGURES dict ({exc})") from exc
+        imported = importlib.import_module(module)
+    except ImportError as exc:
+        raise ValueError(f"reports module {module!r} cannot be imported ({exc})") from exc
+    found = getattr(imported, "FIGURES", None)
     if not isinstance(found, Mapping):
-        raise ValueError(f"{module}.FIGURES must be a dict {{figure name: function}}, got {type(found).__name__}")
+        raise ValueError(f"reports module {module!r} needs FIGURES, a dict {{figure name: function}}; "
+                         f"got {type(found).__name__}")
     return dict(found)
 
 
