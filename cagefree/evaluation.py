@@ -45,6 +45,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from cagefree.seeding import check_seed
+
 AgentSpec = Any  # an Agent, a registry name, or a factory(env) -> Agent
 BACKENDS = ("local", "ray")
 
@@ -125,8 +127,9 @@ def check_seeds(seed: Any, episodes: Any) -> list[int]:
     integers are accepted)."""
     if not _is_int(episodes) or not 1 <= episodes <= MAX_EPISODES:
         raise ValueError(f"episodes must be an integer from 1 to {MAX_EPISODES:_}, got {episodes!r}")
-    if not _is_int(seed) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if seed is None:
+        raise ValueError("seed must be an integer >= 0, got None")
+    seed = check_seed(seed)
     if seed + episodes > SEED_LIMIT:
         raise ValueError(f"seed + episodes must be at most {SEED_LIMIT} (2**32, the seed limit), got seed {seed} "
                          f"and {episodes} episodes")

@@ -12,8 +12,8 @@ def check_seed(seed, what: str = "seed") -> int | None:
     if seed is None:
         return None
     if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise ValueError(f"{what} must be an integer >= 0 or None, got {seed!r} ({type(seed).__name__})")
+        raise ValueError(f"{what} must be an integer >= 0 (or None), got {seed!r} ({type(seed).__name__})")
     seed = int(seed)
     if not 0 <= seed <= MAX_SEED:
-        raise ValueError(f"{what} must be an integer in [0, 2**63 - 1], got {seed}")
+        raise ValueError(f"{what} must be an integer >= 0 (at most 2**63 - 1), got {seed}")
     return seed
