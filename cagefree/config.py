@@ -2,9 +2,10 @@
 
 Every params and settings dataclass of the package derives from ``Validated`` and declares its fields with
 ``param(default, ...)``: on construction each value is checked against its type annotation (``bool`` only
-accepts a bool, ``int`` an integral finite number, ``float`` a finite number, tuples their length) and its
-declared range, lists become tuples, and a bad value raises ``ValueError`` naming the field, the value and
-what is allowed. Cross-field rules go in ``check()``.
+accepts a bool, ``int`` an integral finite number, ``float`` a finite number representable in float32 (|v| <=
+3.4e38, so that no bound or observation built from it overflows), tuples their length) and its declared range,
+lists become tuples, and a bad value raises ``ValueError`` naming the field, the value and what is allowed.
+Cross-field rules go in ``check()``; ``whole_ratio`` checks a sub-step count such as ``dto / dtc``.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import numpy as np
 import yaml
 
 P = TypeVar("P")
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # |v| of a finite float field is at most this
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -36,6 +38,7 @@ class Bounds:
     choices: tuple | None = None
     length: int | None = None      # tuple fields: required length
     allow_inf: bool = False        # float fields: accept ±inf
+    max_length: int | None = None  # variable-length tuple fields: at most this many entries
 
     def describe(self) -> str:
         parts = [f">= {self.ge}" * (self.ge is not None), f"> {self.gt}" * (self.gt is not None),
@@ -53,10 +56,25 @@ class Bounds:
 
 
 def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, length=None,
-          allow_inf: bool = False) -> Any:
-    """A dataclass field with a default and the bounds ``Validated`` checks (``choices`` for strings)."""
-    bounds = Bounds(ge, gt, le, lt, tuple(choices) if choices is not None else None, length, allow_inf)
+          allow_inf: bool = False, max_length: int | None = None) -> Any:
+    """A dataclass field with a default and the bounds ``Validated`` checks (``choices`` for strings; the
+    numeric bounds apply to each entry of a tuple field)."""
+    bounds = Bounds(ge, gt, le, lt, tuple(choices) if choices is not None else None, length, allow_inf, max_length)
     return dataclasses.field(default=default, metadata={"bounds": bounds})
+
+
+def whole_ratio(params: Any, numerator: str, denominator: str, low: int, high: int, why: str = "") -> int:
+    """The whole number ``numerator / denominator`` of two fields of ``params`` (e.g. sub-steps per env step,
+    ``dto / dtc``). Raises ValueError naming both fields, their values and the limits unless the ratio is an
+    integer (to a relative 1e-6) in [low, high]."""
+    value, step = getattr(params, numerator), getattr(params, denominator)
+    ratio = value / step
+    n = round(ratio)
+    if abs(ratio - n) > 1e-6 * max(1.0, ratio) or not low <= n <= high:
+        name = type(params).__name__
+        raise ValueError(f"{name}.{numerator}={value!r} / {name}.{denominator}={step!r} = {ratio:.6g} is invalid: "
+                         f"expected a whole number in [{low}, {high}]{why}")
+    return int(n)
 
 
 def _type_name(tp) -> str:
@@ -86,11 +104,13 @@ def coerce(value: Any, tp: Any, where: str, bounds: Bounds = Bounds()) -> Any:
             types_ = [args[0]] * len(items)
             if bounds.length is not None and len(items) != bounds.length:
                 _fail(where, value, f"a list of length {bounds.length}")
+            if bounds.max_length is not None and len(items) > bounds.max_length:
+                raise ValueError(f"{where} has {len(items)} entries: expected at most {bounds.max_length}")
         else:
             types_ = list(args)
             if len(items) != len(types_):
                 _fail(where, value, f"a list of length {len(types_)}")
-        entry = dataclasses.replace(bounds, length=None)
+        entry = dataclasses.replace(bounds, length=None, max_length=None)
         return tuple(coerce(v, t, f"{where}[{i}]", entry) for i, (v, t) in enumerate(zip(items, types_)))
     if tp is bool:
         if not isinstance(value, bool | np.bool_):
@@ -105,13 +125,18 @@ def coerce(value: Any, tp: Any, where: str, bounds: Bounds = Bounds()) -> Any:
     if tp in (int, float):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             _fail(where, value, f"a number ({_type_name(tp)})")
-        v = float(value)
-        if math.isnan(v) or (math.isinf(v) and not (tp is float and bounds.allow_inf)):
-            _fail(where, value, "a finite number")
-        if tp is int:
-            if v != int(v):
-                _fail(where, value, "an integer")
-            v = int(v)
+        if tp is int and isinstance(value, numbers.Integral):
+            v = int(value)  # exact: float() would round ints beyond 2**53
+        else:
+            v = float(value)
+            if math.isnan(v) or (math.isinf(v) and not (tp is float and bounds.allow_inf)):
+                _fail(where, value, "a finite number")
+            if tp is float and not math.isinf(v) and abs(v) > FLOAT32_MAX:
+                _fail(where, value, f"a number of magnitude <= {FLOAT32_MAX:.4g} (float32)")
+            if tp is int:
+                if v != int(v):
+                    _fail(where, value, "an integer")
+                v = int(v)
         if not bounds.contains(v):
             _fail(where, value, bounds.describe())
         return v

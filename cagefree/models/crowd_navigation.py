@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.config import Validated, param
+from cagefree.config import Validated, param, whole_ratio
 from cagefree.predictors import ConstantVelocityPredictor, GaussianVelocityPredictor
 from cagefree.predictors.data import DT as DATA_DT
 from cagefree.predictors.data import load_file, scene_dir
@@ -62,38 +62,35 @@ HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the pre
 class CrowdNavigationParams(Validated):
     """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §4)."""
 
+    # Ranges: times <= 10 s with 1 to 10_000 Euler steps dtc per env step and 1 to 10_000 env steps per
+    # measurement (so an episode has at most 50 · 10_000 steps), positions within ±1e4 m, weights <= 1e6.
     scene: str = param("synthetic", choices=tuple(SCENES))
     data_dir: str | None = None           # ETH/UCY folder (Trajectron++ ``raw`` layout) for the data scenes
-    dt: float = param(0.1, gt=0)          # s per env step = replanning interval
-    dtc: float = param(0.02, gt=0)        # s, Euler step of the robot and the cost
-    dto: float = param(0.4, gt=0)         # s between pedestrian measurements
-    max_steps: int | None = param(None, ge=1)  # env steps; None: the scene's (measurements · dto / dt)
-    control_limit: float = param(5.0, gt=0)    # m/s², ‖u‖₂ bound
-    position_weight: float = param(0.5, ge=0)
-    control_weight: float = param(0.2, gt=0)
-    collision_weight: float = param(100.0, ge=0)   # α
-    collision_scale: float = param(0.2, gt=0)      # λ, m²
-    terminal_weight: float = param(0.1, ge=0)      # β for position and pedestrian terms
-    goal_noise: float | None = param(None, ge=0)   # m, std of the per-episode goal shift; None: 1 (0 intersection)
-    replan_error: float | None = param(None, gt=0)  # m; None: the scene's (2 m, 5 m intersection)
+    dt: float = param(0.1, gt=0, le=10)   # s per env step = replanning interval
+    dtc: float = param(0.02, gt=0, le=10)  # s, Euler step of the robot and the cost
+    dto: float = param(0.4, gt=0, le=10)  # s between pedestrian measurements
+    max_steps: int | None = param(None, ge=1, le=10**6)  # env steps; None: the scene's (measurements · dto / dt)
+    control_limit: float = param(5.0, gt=0, le=1e3)      # m/s², ‖u‖₂ bound
+    position_weight: float = param(0.5, ge=0, le=1e6)
+    control_weight: float = param(0.2, gt=0, le=1e6)
+    collision_weight: float = param(100.0, ge=0, le=1e6)   # α
+    collision_scale: float = param(0.2, gt=0, le=1e4)      # λ, m²
+    terminal_weight: float = param(0.1, ge=0, le=1e6)      # β for position and pedestrian terms
+    goal_noise: float | None = param(None, ge=0, le=1e3)  # m, std of the per-episode goal shift; None: 1 (0 intersection)
+    replan_error: float | None = param(None, gt=0, le=1e4)  # m; None: the scene's (2 m, 5 m intersection)
     synthetic_pedestrians: int = param(36, ge=0, le=1000)  # synthetic scene: pedestrians per episode (≈ 12.9 at once)
-    num_observed: int = param(16, ge=1)            # K nearest pedestrians in the RL observation
-    collision_distance: float = param(0.4, gt=0)   # m, centre to centre
-    intrusion_distance: float = param(0.8, gt=0)   # m, CrowdNav's discomfort distance
-    success_radius: float = param(0.5, gt=0)       # m from the goal at the end
-    prediction_noise: float = param(0.1, ge=0)     # constant-velocity predictor's velocity random walk, m/s
-    crossing_velocity: tuple[float, float] = param((0.0, 1.0), length=2)       # intersection: mean, m/s
-    crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, length=2)  # (m/s)² per step
-    crossing_start: tuple[float, float] = param((0.0, -5.0), length=2)          # m
+    num_observed: int = param(16, ge=1, le=1000)   # K nearest pedestrians in the RL observation (7 + 5K entries)
+    collision_distance: float = param(0.4, gt=0, le=1e3)   # m, centre to centre
+    intrusion_distance: float = param(0.8, gt=0, le=1e3)   # m, CrowdNav's discomfort distance
+    success_radius: float = param(0.5, gt=0, le=1e4)       # m from the goal at the end
+    prediction_noise: float = param(0.1, ge=0, le=100)     # constant-velocity predictor's velocity random walk, m/s
+    crossing_velocity: tuple[float, float] = param((0.0, 1.0), ge=-100, le=100, length=2)  # intersection: mean, m/s
+    crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, le=1e4, length=2)  # (m/s)² per step
+    crossing_start: tuple[float, float] = param((0.0, -5.0), ge=-1e4, le=1e4, length=2)          # m
 
     def check(self) -> None:
-        for name in ("dt", "dto"):
-            ratio = getattr(self, name) / self.dtc
-            if abs(ratio - round(ratio)) > 1e-6:
-                raise ValueError(f"{name}={getattr(self, name)} must be a multiple of dtc={self.dtc}")
-        ratio = self.dto / self.dt
-        if abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"dto={self.dto} must be a multiple of dt={self.dt}")
+        whole_ratio(self, "dt", "dtc", 1, 10_000, " (Euler steps per env step)")
+        whole_ratio(self, "dto", "dt", 1, 10_000, " (env steps per pedestrian measurement)")
         horizon = self.spec.steps * self.dto
         if self.max_steps is not None and self.max_steps * self.dt > horizon + 1e-9:
             raise ValueError(f"max_steps={self.max_steps} ({self.max_steps * self.dt:g} s) exceeds scene "

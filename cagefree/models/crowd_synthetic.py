@@ -36,23 +36,25 @@ from cagefree.config import Validated, param
 class SyntheticCrowdParams(Validated):
     """Crowd and social-force settings (SI units)."""
 
+    # Ranges keep a crowd bounded in time (<= 1e3 s warm-up in steps >= 0.01 s) and the social force finite
+    # (exp((2·radius − d)/B) <= exp(100) by the radius / repulsion_range rule of ``check``).
     num_pedestrians: int = param(36, ge=0, le=10_000)   # total simulated, entering at random times
     half_width: float = param(6.0, gt=0, le=1e3)        # m, the square is [-w, w]²
-    speed_mean: float = param(1.2, gt=0)                # m/s, desired speed ~ N(mean, std) clipped to speed_clip
-    speed_std: float = param(0.2, ge=0)
-    speed_clip: tuple[float, float] = param((0.5, 2.0), gt=0)   # m/s
+    speed_mean: float = param(1.2, gt=0, le=20)         # m/s, desired speed ~ N(mean, std) clipped to speed_clip
+    speed_std: float = param(0.2, ge=0, le=20)
+    speed_clip: tuple[float, float] = param((0.5, 2.0), gt=0, le=20)   # m/s
     opposite_probability: float = param(0.6, ge=0, le=1)        # exit on the opposite side, else adjacent
     side_fraction: float = param(0.9, gt=0, le=1)       # entry/exit points uniform on the central part of a side
     margin: float = param(1.0, gt=0, le=100)            # m, spawn/goal distance outside the square
-    goal_tolerance: float = param(0.5, gt=0)            # m, a pedestrian this close to its goal is removed
+    goal_tolerance: float = param(0.5, gt=0, le=100)    # m, a pedestrian this close to its goal is removed
     warm_up: float = param(12.0, ge=0, le=1e3)          # s, simulated before the first sample
-    relaxation_time: float = param(0.5, gt=0)           # s, τ
-    repulsion: float = param(2.0, ge=0)                 # m/s², A
-    repulsion_range: float = param(0.3, gt=0)           # m, B
-    radius: float = param(0.3, gt=0)                    # m, each pedestrian
+    relaxation_time: float = param(0.5, gt=0, le=1e3)   # s, τ
+    repulsion: float = param(2.0, ge=0, le=1e3)         # m/s², A
+    repulsion_range: float = param(0.3, ge=0.01, le=10)  # m, B
+    radius: float = param(0.3, gt=0, le=10)             # m, each pedestrian
     anisotropy: float = param(0.5, ge=0, le=1)          # λ, weight of interactions from behind (1: isotropic)
-    max_speed_factor: float = param(1.3, ge=1)          # speed cap / desired speed
-    sim_dt: float = param(0.1, gt=0, le=1)              # s, integration step
+    max_speed_factor: float = param(1.3, ge=1, le=10)   # speed cap / desired speed
+    sim_dt: float = param(0.1, ge=0.01, le=1)           # s, integration step
 
     def check(self) -> None:
         lo, hi = self.speed_clip
@@ -61,6 +63,9 @@ class SyntheticCrowdParams(Validated):
         if self.goal_tolerance >= self.margin:
             raise ValueError(f"goal_tolerance={self.goal_tolerance} must be below margin={self.margin} "
                              f"(pedestrians must leave the square before they are removed)")
+        if 2 * self.radius / self.repulsion_range > 100:
+            raise ValueError(f"2·radius={2 * self.radius} / repulsion_range={self.repulsion_range} exceeds 100: the "
+                             f"social force A·exp((2·radius − d)/B) would overflow")
 
 
 def _side_points(side: np.ndarray, along: np.ndarray, distance: float) -> np.ndarray:

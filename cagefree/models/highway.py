@@ -29,13 +29,14 @@ class EgoParams(Validated):
     """The ego's kinematics as a highway-env config sets them (defaults: highway-env's ``Vehicle`` and
     ``ContinuousAction``)."""
 
-    length: float = param(5.0, gt=0)                                   # m, Vehicle.LENGTH
-    acceleration_range: tuple[float, float] = param((-5.0, 5.0))       # m/s², ContinuousAction.ACCELERATION_RANGE
-    steering_range: tuple[float, float] = param((-math.pi / 4, math.pi / 4))  # rad, STEERING_RANGE
-    min_speed: float = param(-40.0)                                    # m/s, Vehicle.MIN_SPEED
-    max_speed: float = param(40.0)                                     # m/s, Vehicle.MAX_SPEED
-    simulation_frequency: int = param(15, ge=1)                        # Hz, sub-steps per second
-    policy_frequency: int = param(1, ge=1)                             # Hz, env steps per second
+    length: float = param(5.0, ge=0.1, le=100)                         # m, Vehicle.LENGTH
+    acceleration_range: tuple[float, float] = param((-5.0, 5.0), ge=-1e3, le=1e3)  # m/s², ACCELERATION_RANGE
+    steering_range: tuple[float, float] = param((-math.pi / 4, math.pi / 4), ge=-math.pi / 2,
+                                                le=math.pi / 2)        # rad, STEERING_RANGE (tan finite)
+    min_speed: float = param(-40.0, ge=-1e3, le=1e3)                   # m/s, Vehicle.MIN_SPEED
+    max_speed: float = param(40.0, ge=-1e3, le=1e3)                    # m/s, Vehicle.MAX_SPEED
+    simulation_frequency: int = param(15, ge=1, le=10_000)             # Hz, sub-steps per second
+    policy_frequency: int = param(1, ge=1, le=10_000)                  # Hz, env steps per second
 
     def check(self) -> None:
         for name in ("acceleration_range", "steering_range"):
@@ -112,18 +113,18 @@ FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term va
 class HighwayParams(Validated):
     """The adapter's own keys (highway-env's keys go to highway-env). Defaults are ours (*chosen*)."""
 
-    max_steps: int = param(10**6, ge=1)                  # the adapter truncates here (highway-env's duration first)
+    max_steps: int = param(10**6, ge=1, le=10**6)        # the adapter truncates here (highway-env's duration first)
     vehicles: int = param(5, ge=2, le=50)                # rows of the Kinematics observation, the ego included
     reference_points: int = param(6, ge=3, le=100)       # points of the route in the observation
-    reference_spacing: float = param(6.0, gt=0)          # m between them (the first one spacing behind the ego)
-    target_speed: float = param(10.0, ge=0)              # m/s
-    tracking_weight: float = param(1.0, ge=0)            # on the (soft) squared distance to the route's segments, 1/m²
-    speed_weight: float = param(0.5, ge=0)               # on (v − target)², s²/m²
-    control_weights: tuple[float, float] = param((0.2, 0.2), gt=0)   # on the [-1, 1] actions (throttle, steering)
-    collision_weight: float = param(50.0, ge=0)          # Σ_j w exp(−d_j² / (2 s²)) over the other vehicles
-    collision_scale: float = param(3.0, gt=0)            # s, m
-    softmin_temperature: float = param(0.25, gt=0)       # m², of the squared distances to the route's segments
-    speed_noise: float = param(1.0, gt=0)                # m/s per step: the others' constant-velocity noise (std)
+    reference_spacing: float = param(6.0, ge=0.1, le=1e3)  # m between them (the first one spacing behind the ego)
+    target_speed: float = param(10.0, ge=0, le=1e3)      # m/s
+    tracking_weight: float = param(1.0, ge=0, le=1e6)    # on the (soft) squared distance to the route's segments, 1/m²
+    speed_weight: float = param(0.5, ge=0, le=1e6)       # on (v − target)², s²/m²
+    control_weights: tuple[float, float] = param((0.2, 0.2), gt=0, le=1e6)  # on the [-1, 1] actions (throttle, steer)
+    collision_weight: float = param(50.0, ge=0, le=1e6)  # Σ_j w exp(−d_j² / (2 s²)) over the other vehicles
+    collision_scale: float = param(3.0, ge=0.01, le=1e3)  # s, m
+    softmin_temperature: float = param(0.25, ge=1e-3, le=1e6)  # m², of the squared distances to the route's segments
+    speed_noise: float = param(1.0, ge=1e-3, le=100)     # m/s per step: the others' constant-velocity noise (std)
 
     @property
     def others(self) -> int:

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.config import Validated, param
+from cagefree.config import Validated, param, whole_ratio
 from cagefree.filters import (GaussianBelief, cd_ekf_predict, cd_ekf_sample_update, cd_ekf_update, flat_size,
                               flatten, unflatten)
 from cagefree.jax_setup import shared_jit
@@ -46,43 +46,49 @@ _NOT_THETA = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])  # the pose entries other 
 class ManipulationParams(Validated):
     """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §2)."""
 
-    plate_width: float = param(1.0, gt=0)            # m, along the body x axis (the authors' b)
-    plate_height: float = param(0.5, gt=0)           # m, along the body y axis (the authors' a)
-    mass: float = param(2.0, gt=0)                   # kg, true m
-    moment: float = param(2.5 / 3.0, gt=0)           # kg·m², true J = (1/3)·m·(a² + b²) as the authors
-    attachment: tuple[float, float] = (0.25, 0.25)   # m, true r in the body frame (within the plate)
-    friction: float = param(4.0, ge=0)               # N·s/m, true µ (linear, at the centre of mass)
-    u_max: float = param(3.0, gt=0)                  # N and N·m, box [−u_max, u_max]³
-    dto: float = param(0.2, gt=0, le=10)             # s, observation / control interval (one env step)
-    dtc: float = param(0.01, gt=0, le=10)            # s, pymunk sub-step and the planners' discretisation
-    max_steps: int = param(100, ge=1, le=10**7)      # 20 s, then truncated
-    start: tuple[float, float, float, float, float, float] = (1.5, 1.0, 11 * math.pi / 6, 0.0, 0.0, 0.0)
-    goal: tuple[float, float, float, float, float, float] = (0.0, 0.0, math.pi, 0.0, 0.0, 0.0)  # x*, θ in [0, 2π)
+    # Ranges: lengths 0.01-100 m, positions within ±1e4 m, masses 0.01-1e4 kg, forces <= 1e3 N, weights <= 1e6,
+    # variances <= 1e4, 2 to 10_000 pymunk sub-steps per env step, episodes <= 1e6 steps.
+    plate_width: float = param(1.0, ge=0.01, le=100)    # m, along the body x axis (the authors' b)
+    plate_height: float = param(0.5, ge=0.01, le=100)   # m, along the body y axis (the authors' a)
+    mass: float = param(2.0, ge=0.01, le=1e4)           # kg, true m
+    moment: float = param(2.5 / 3.0, ge=1e-4, le=1e6)   # kg·m², true J = (1/3)·m·(a² + b²) as the authors
+    attachment: tuple[float, float] = param((0.25, 0.25), ge=-50, le=50)  # m, true r in the body frame (on the plate)
+    friction: float = param(4.0, ge=0, le=1e4)          # N·s/m, true µ (linear, at the centre of mass)
+    u_max: float = param(3.0, gt=0, le=1e3)             # N and N·m, box [−u_max, u_max]³
+    dto: float = param(0.2, gt=0, le=10)                # s, observation / control interval (one env step)
+    dtc: float = param(0.01, gt=0, le=10)               # s, pymunk sub-step and the planners' discretisation
+    max_steps: int = param(100, ge=1, le=10**6)         # 20 s, then truncated
+    start: tuple[float, float, float, float, float, float] = param((1.5, 1.0, 11 * math.pi / 6, 0.0, 0.0, 0.0),
+                                                                   ge=-1e4, le=1e4)
+    goal: tuple[float, float, float, float, float, float] = param((0.0, 0.0, math.pi, 0.0, 0.0, 0.0),
+                                                                  ge=-1e4, le=1e4)  # x*, θ in [0, 2π)
     # R: variances of the 9 sensor entries (m², rad², (m/s)², (rad/s)², (m/s²)², (rad/s²)²); 0 = noise-free
     sensor_noise: tuple[float, ...] = param((0.1, 0.1, 5 * DEG, 0.1, 0.1, 5 * DEG, 0.2, 0.2, 10 * DEG),
-                                            ge=0, length=SENSOR_DIM)
+                                            ge=0, le=1e4, length=SENSOR_DIM)
     # Q: the filter's continuous process noise (per second) on the 11 states; the truth has none
     process_noise: tuple[float, ...] = param((0.05, 0.05, DEG, 0.05, 0.05, DEG, 0.0, 0.0, 0.0, 0.0, 0.0),
-                                             ge=0, length=STATE_DIM)
+                                             ge=0, le=1e4, length=STATE_DIM)
     prior_mean: tuple[float, ...] = param((4.0, 4.0, math.pi / 4, 0.1, -0.1, math.pi / 10, 6.0, 2.0, 0.3, 0.1, 7.0),
-                                          length=STATE_DIM)
+                                          ge=-1e4, le=1e4, length=STATE_DIM)
     prior_variance: tuple[float, ...] = param((10.0, 10.0, (math.pi / 2) ** 2, 2.0, 2.0, (math.pi / 4) ** 2,
-                                               1.0, 1.0, 1.0, 1.0, 5.0), gt=0, length=STATE_DIM)
+                                               1.0, 1.0, 1.0, 1.0, 5.0), ge=1e-8, le=1e4, length=STATE_DIM)
     state_cost: tuple[float, ...] = param((20.0, 20.0, 20.0, 15.0, 15.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-                                          ge=0, length=STATE_DIM)   # diagonal of Cx
-    control_cost: float = param(0.1, gt=0)           # Cu = control_cost·I₃
+                                          ge=0, le=1e6, length=STATE_DIM)   # diagonal of Cx
+    control_cost: float = param(0.1, gt=0, le=1e6)      # Cu = control_cost·I₃
     # True (m, J, rx, ry, µ) drawn per episode from the prior's marginals, truncated to m ≥ random_min_mass,
     # J ≥ random_min_moment, µ ≥ 0 and r inside the plate (redrawn until valid), with the reset seed.
     randomize_parameters: bool = False
-    random_min_mass: float = param(0.2, gt=0)        # kg
-    random_min_moment: float = param(0.05, gt=0)     # kg·m²
-    success_residual: float = param(0.5, gt=0)       # is_success: final residual_norm below this (our choice)
+    random_min_mass: float = param(0.2, ge=0.01, le=1e4)      # kg
+    random_min_moment: float = param(0.05, ge=1e-4, le=1e6)   # kg·m²
+    success_residual: float = param(0.5, gt=0, le=1e4)        # is_success: final residual_norm below this (our choice)
 
     def check(self) -> None:
-        ratio = self.dto / self.dtc
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 2:
-            raise ValueError(f"dto ({self.dto}) must be a multiple of dtc ({self.dtc}), at least 2·dtc "
-                             "(the env's acceleration estimate uses the last two sub-steps)")
+        whole_ratio(self, "dto", "dtc", 2, 10_000,
+                    " (pymunk sub-steps per env step; the env's acceleration estimate uses the last two)")
+        if self.friction * self.dtc > self.mass:
+            raise ValueError(f"friction={self.friction} · dtc={self.dtc} = {self.friction * self.dtc:g} kg exceeds "
+                             f"mass={self.mass}: the explicit friction step of the simulation would diverge "
+                             f"(need friction·dtc <= mass)")
         rx, ry = self.attachment
         if abs(rx) > self.plate_width / 2 or abs(ry) > self.plate_height / 2:
             raise ValueError(f"attachment {self.attachment} must lie on the plate: |rx| <= plate_width/2 = "

@@ -38,29 +38,33 @@ from cagefree.jax_setup import shared_jit
 class MotionCommunicationParams(Validated):
     """Scenario settings; defaults are the thesis' values (Table 2.1, 2.6.1) or the spec's *chosen* ones."""
 
+    # Ranges: lengths <= 100 m, variances <= 1e4 (px² <= 1e6), at most 100 classes, 1000 waypoints per lap and
+    # 10_000 actions, episodes <= 1e6 steps.
     codebook_semi_axes: tuple[tuple[float, float], ...] = param(
-        ((1.0, 1.0), (0.7, 1.0), (0.5, 1.0)), gt=0)      # m, (a_x, a_z) per class
-    waypoints_per_lap: int = param(6, ge=3)               # waypoints per ellipse = sender steps per lap
-    max_steps: int = param(30, ge=1)                      # controlled steps: receiver actions after the first lap
-    image_width: int = param(640, ge=1)                   # px
-    image_height: int = param(480, ge=1)                  # px
+        ((1.0, 1.0), (0.7, 1.0), (0.5, 1.0)), gt=0, le=100, max_length=100)  # m, (a_x, a_z) per class
+    waypoints_per_lap: int = param(6, ge=3, le=1000)      # waypoints per ellipse = sender steps per lap
+    max_steps: int = param(30, ge=1, le=10**6)            # controlled steps: receiver actions after the first lap
+    image_width: int = param(640, ge=1, le=100_000)       # px
+    image_height: int = param(480, ge=1, le=100_000)      # px
     hfov_deg: float = param(80.1, gt=0, lt=180)           # horizontal field of view
     vfov_deg: float = param(64.5, gt=0, lt=180)           # vertical field of view
-    measurement_noise_var: tuple[float, float] = param((10.0, 10.0), gt=0)      # px², R = diag
-    process_noise_attitude: tuple[float, float, float] = param((1e-3, 1e-3, 1e-2), gt=0)  # Q_r, rad²
-    process_noise_position: tuple[float, float, float] = param((5e-2, 5e-2, 1e-3), gt=0)  # Q_t, m²
-    process_noise_sender: tuple[float, float, float] = param((1e-4, 1e-3, 1e-3), gt=0)    # Q_x, m²
-    initial_distance: float = param(4.2, gt=0)            # m, receiver to trajectory centre
+    measurement_noise_var: tuple[float, float] = param((10.0, 10.0), gt=0, le=1e6)      # px², R = diag
+    process_noise_attitude: tuple[float, float, float] = param((1e-3, 1e-3, 1e-2), gt=0, le=1e4)  # Q_r, rad²
+    process_noise_position: tuple[float, float, float] = param((5e-2, 5e-2, 1e-3), gt=0, le=1e4)  # Q_t, m²
+    process_noise_sender: tuple[float, float, float] = param((1e-4, 1e-3, 1e-3), gt=0, le=1e4)    # Q_x, m²
+    initial_distance: float = param(4.2, gt=0, le=1e3)    # m, receiver to trajectory centre
     azimuth_range_deg: float = param(60.0, ge=0, lt=90)   # ψ ~ U[-range, range]
     yaw_error_deg: float = param(10.0, ge=0, le=90)       # yaw error ~ U[-range, range]
-    prior_std_attitude: float = param(0.05, gt=0)         # rad, per axis of ω
-    prior_std_position: float = param(0.3, gt=0)          # m, per axis of t
-    prior_std_sender: float = param(0.1, gt=0)            # m, per axis of x
-    weight_sigma: float = param(100.0, gt=0)              # σ of φ_0 ∝ exp(-residual / (2σ²))
-    lateral_actions: tuple[float, ...] = param((-1.0, -0.5, 0.0, 0.5, 1.0))          # m, along body y (left)
-    yaw_actions_deg: tuple[float, ...] = param((-45.0, -25.0, -10.0, 0.0, 10.0, 25.0, 45.0))  # about body z
-    step_duration: float = param(7.0, gt=0)               # s per sender transition = env step (thesis)
-    entropy_floor: float = param(1e-6, gt=0)              # nats; H is floored here in the reward log H(b) - log H(b')
+    prior_std_attitude: float = param(0.05, gt=0, le=100)  # rad, per axis of ω
+    prior_std_position: float = param(0.3, gt=0, le=100)   # m, per axis of t
+    prior_std_sender: float = param(0.1, gt=0, le=100)     # m, per axis of x
+    weight_sigma: float = param(100.0, gt=0, le=1e6)      # σ of φ_0 ∝ exp(-residual / (2σ²))
+    lateral_actions: tuple[float, ...] = param((-1.0, -0.5, 0.0, 0.5, 1.0), ge=-100, le=100,
+                                               max_length=10_000)  # m, along body y (left)
+    yaw_actions_deg: tuple[float, ...] = param((-45.0, -25.0, -10.0, 0.0, 10.0, 25.0, 45.0), ge=-360, le=360,
+                                               max_length=10_000)  # about body z
+    step_duration: float = param(7.0, gt=0, le=1e4)       # s per sender transition = env step (thesis)
+    entropy_floor: float = param(1e-6, ge=1e-30, le=1)    # nats; H is floored here in the reward log H(b) - log H(b')
     class_sampling: str = param("random", choices=("random", "seed"))  # "seed": true class = reset seed mod M
 
     def check(self) -> None:
@@ -68,6 +72,9 @@ class MotionCommunicationParams(Validated):
             raise ValueError(f"codebook_semi_axes needs at least 2 classes, got {self.codebook_semi_axes}")
         if not self.lateral_actions or not self.yaw_actions_deg:
             raise ValueError("lateral_actions and yaw_actions_deg must not be empty")
+        if self.num_actions > 10_000:
+            raise ValueError(f"len(lateral_actions)={len(self.lateral_actions)} × len(yaw_actions_deg)="
+                             f"{len(self.yaw_actions_deg)} = {self.num_actions} actions exceeds the limit 10000")
 
     @property
     def num_classes(self) -> int:

@@ -26,26 +26,30 @@ from cagefree.config import Validated, param
 class PedestrianCrossingParams(Validated):
     """Scenario settings; defaults are the thesis' values or the spec's documented choices."""
 
+    # Ranges: positions within ±1e4 m, speeds ±100 m/s, weights <= 1e6, variances <= 1e4 (per s). With
+    # collision_offset >= 0.1 and collision_power <= 20 the collision cost stays below 1e6·0.1^-20 = 1e26 and
+    # its derivatives finite in float32.
     dt: float = param(0.1, gt=0, le=10)                 # s, Euler step
     max_steps: int = param(80, ge=1, le=10**6)          # episode length (8 s), then truncated
-    kl: float = param(32.02, ge=0)                      # KL(true || model) of the noise over kl_horizon steps
-    kl_horizon: int = param(20, ge=1)                   # N + 1 noise steps the KL bound refers to
+    kl: float = param(32.02, ge=0, le=1e3)              # nats, KL(true || model) of the noise over kl_horizon steps
+    kl_horizon: int = param(20, ge=1, le=10**4)         # N + 1 noise steps the KL bound refers to
     terminate_on_collision: bool = False
-    action_low: tuple[float, float] = (-3.0, -2.0)      # (m/s², rad/s)
-    action_high: tuple[float, float] = (3.0, 2.0)
-    robot_start: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0)  # rx, ry, v, heading
-    pedestrian_start_low: tuple[float, float] = (3.5, -4.5)                # px0, py0 ~ U[low, high]
-    pedestrian_start_high: tuple[float, float] = (4.5, -3.5)
-    pedestrian_velocity: tuple[float, float] = (0.0, 1.0)                  # m/s, nominal
-    reference_speed: float = 1.0                                           # r(t) = (speed·t, 0)
-    noise_variance: tuple[float, ...] = param((1e-10, 1e-10, 1e-3, 1e-4, 2e-2, 2e-2), gt=0, length=6)  # W / dt
-    tracking_weights: tuple[float, float, float, float] = param((1.0, 1.0, 1.0, 1.0), ge=0)  # Q on (ex, ey, ev, eθ)
-    control_weights: tuple[float, float] = param((0.1, 0.1), gt=0)                           # R on (a, b)
-    collision_weight: float = param(10.0, ge=0)  # c_coll = weight / (scale·dist + offset)^power (eq. 5.34)
-    collision_scale: float = param(0.2, gt=0)
-    collision_offset: float = param(0.9, gt=0)
-    collision_power: float = param(10.0, gt=0)
-    radius: float = param(0.25, gt=0)            # m, both agents are discs
+    action_low: tuple[float, float] = param((-3.0, -2.0), ge=-1e3, le=1e3)  # (m/s², rad/s)
+    action_high: tuple[float, float] = param((3.0, 2.0), ge=-1e3, le=1e3)
+    robot_start: tuple[float, float, float, float] = param((0.0, 0.0, 1.0, 0.0), ge=-1e4, le=1e4)  # rx, ry, v, heading
+    pedestrian_start_low: tuple[float, float] = param((3.5, -4.5), ge=-1e4, le=1e4)  # px0, py0 ~ U[low, high]
+    pedestrian_start_high: tuple[float, float] = param((4.5, -3.5), ge=-1e4, le=1e4)
+    pedestrian_velocity: tuple[float, float] = param((0.0, 1.0), ge=-100, le=100)   # m/s, nominal
+    reference_speed: float = param(1.0, ge=-100, le=100)                            # m/s, r(t) = (speed·t, 0)
+    noise_variance: tuple[float, ...] = param((1e-10, 1e-10, 1e-3, 1e-4, 2e-2, 2e-2), gt=0, le=1e4,
+                                              length=6)  # W / dt
+    tracking_weights: tuple[float, float, float, float] = param((1.0, 1.0, 1.0, 1.0), ge=0, le=1e6)  # Q, (ex, ey, ev, eθ)
+    control_weights: tuple[float, float] = param((0.1, 0.1), gt=0, le=1e6)                   # R on (a, b)
+    collision_weight: float = param(10.0, ge=0, le=1e6)  # c_coll = weight / (scale·dist + offset)^power (eq. 5.34)
+    collision_scale: float = param(0.2, gt=0, le=100)   # 1/m
+    collision_offset: float = param(0.9, ge=0.1, le=100)
+    collision_power: float = param(10.0, gt=0, le=20)
+    radius: float = param(0.25, gt=0, le=100)            # m, both agents are discs
 
     def check(self) -> None:
         if any(lo >= hi for lo, hi in zip(self.action_low, self.action_high)):

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.config import Validated, param
+from cagefree.config import Validated, param, whole_ratio
 from cagefree.filters import GaussianBelief, UKFParams, flat_size, flatten, ukf_update_augmented, unflatten
 from cagefree.jax_setup import shared_jit
 
@@ -29,24 +29,25 @@ PER_TARGET = flat_size(2)  # mean (2) and Σ11, Σ12, Σ22 in the belief observa
 
 @dataclass(frozen=True)
 class TargetTrackingParams(Validated):
+    # Ranges: positions within ±1e4 m, 1 to 10_000 sub-steps dtc per env step, episodes <= 1e6 steps.
     num_targets: int = param(20, ge=1, le=1000)
-    dto: float = param(0.2, gt=0)              # s, observation / control interval (one env step)
-    dtc: float = param(0.01, gt=0)             # s, control discretisation of the planners
-    max_steps: int = param(1000, ge=1, le=10**7)  # 200 s
-    robot_start: tuple[float, float] = (12.0, 12.0)
-    u_max: float = param(2.0, gt=0)            # m/s, box [−u_max, u_max]²
-    target_diffusion: float = param(0.1, ge=0)  # Q = target_diffusion·I (m²/s)
-    layout_seed: int = param(1234, ge=0)        # initial target positions, fixed across episodes
+    dto: float = param(0.2, gt=0, le=10)         # s, observation / control interval (one env step)
+    dtc: float = param(0.01, gt=0, le=10)        # s, control discretisation of the planners
+    max_steps: int = param(1000, ge=1, le=10**6)  # 200 s
+    robot_start: tuple[float, float] = param((12.0, 12.0), ge=-1e4, le=1e4)  # m
+    u_max: float = param(2.0, gt=0, le=1e3)      # m/s, box [−u_max, u_max]²
+    target_diffusion: float = param(0.1, ge=0, le=1e4)  # Q = target_diffusion·I (m²/s)
+    layout_seed: int = param(1234, ge=0, le=2**63 - 1)  # initial target positions, fixed across episodes
     randomize_layout: bool = False              # draw the layout from the reset seed instead
-    group_corners: tuple[tuple[float, float], ...] = ((0.0, 0.0), (20.0, 20.0))  # groups of U(corner + [0,w]²)
-    group_width: float = param(10.0, gt=0)
+    group_corners: tuple[tuple[float, float], ...] = param(((0.0, 0.0), (20.0, 20.0)), ge=-1e4, le=1e4,
+                                                           max_length=1000)  # m, groups of U(corner + [0,w]²)
+    group_width: float = param(10.0, gt=0, le=1e4)  # m
     noise: str = param("code", choices=("code", "thesis"))  # sensor noise law, see the module docstring
-    prior_variance: float = param(300.0, gt=0)  # prior Σ = prior_variance·I, mean 0
-    control_cost: float = param(0.1, gt=0)      # Cu = control_cost·I
+    prior_variance: float = param(300.0, ge=1e-6, le=1e6)   # m², prior Σ = prior_variance·I, mean 0
+    control_cost: float = param(0.1, gt=0, le=1e6)   # Cu = control_cost·I
 
     def check(self) -> None:
-        if abs(self.dto / self.dtc - round(self.dto / self.dtc)) > 1e-9 or self.dtc > self.dto:
-            raise ValueError(f"dto ({self.dto}) must be a multiple of dtc ({self.dtc})")
+        whole_ratio(self, "dto", "dtc", 1, 10_000, " (control sub-steps per env step)")
         if not self.group_corners:
             raise ValueError("group_corners must name at least one group corner")
 
