@@ -72,8 +72,9 @@ def whole_ratio(params: Any, numerator: str, denominator: str, low: int, high: i
     n = round(ratio)
     if abs(ratio - n) > 1e-6 * max(1.0, ratio) or not low <= n <= high:
         name = type(params).__name__
-        raise ValueError(f"{name}.{numerator}={value!r} / {name}.{denominator}={step!r} = {ratio:.6g} is invalid: "
-                         f"expected a whole number in [{low}, {high}]{why}")
+        raise ValueError(f"{name}.{numerator}={value!r} is invalid: expected a multiple of {denominator} "
+                         f"({name}.{denominator}={step!r}), at least {low} and at most {high} times it{why}; "
+                         f"got {ratio:.6g} times")
     return int(n)
 
 

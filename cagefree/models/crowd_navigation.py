@@ -74,7 +74,7 @@ class CrowdNavigationParams(Validated):
     position_weight: float = param(0.5, ge=0, le=1e6)
     control_weight: float = param(0.2, gt=0, le=1e6)
     collision_weight: float = param(100.0, ge=0, le=1e6)   # α
-    collision_scale: float = param(0.2, gt=0, le=1e4)      # λ, m²
+    collision_scale: float = param(0.2, ge=1e-4, le=1e4)   # λ, m²
     terminal_weight: float = param(0.1, ge=0, le=1e6)      # β for position and pedestrian terms
     goal_noise: float | None = param(None, ge=0, le=1e3)  # m, std of the per-episode goal shift; None: 1 (0 intersection)
     replan_error: float | None = param(None, gt=0, le=1e4)  # m; None: the scene's (2 m, 5 m intersection)

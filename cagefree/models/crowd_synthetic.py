@@ -48,7 +48,7 @@ class SyntheticCrowdParams(Validated):
     margin: float = param(1.0, gt=0, le=100)            # m, spawn/goal distance outside the square
     goal_tolerance: float = param(0.5, gt=0, le=100)    # m, a pedestrian this close to its goal is removed
     warm_up: float = param(12.0, ge=0, le=1e3)          # s, simulated before the first sample
-    relaxation_time: float = param(0.5, gt=0, le=1e3)   # s, τ
+    relaxation_time: float = param(0.5, ge=0.01, le=1e3)  # s, τ
     repulsion: float = param(2.0, ge=0, le=1e3)         # m/s², A
     repulsion_range: float = param(0.3, ge=0.01, le=10)  # m, B
     radius: float = param(0.3, gt=0, le=10)             # m, each pedestrian
