@@ -202,6 +202,25 @@ def missing_members(obj: Any, protocol: type) -> list[str]:
     return [name for name in protocol_members(protocol) if not hasattr(obj, name)]
 
 
+def belief_observation_error(model: Any, observation_space: Any) -> str | None:
+    """Why observations of ``observation_space`` are not belief observations of ``model`` (a
+    ``BeliefTransitionModel``), or None: the space must be a Box that ``model.split_belief_observation``
+    accepts (it raises ValueError on a bad shape; it is tried on the box's centre, 0 clipped into the box
+    along unbounded axes)."""
+    low, high = getattr(observation_space, "low", None), getattr(observation_space, "high", None)
+    if low is None or high is None or np.shape(low) != getattr(observation_space, "shape", None):
+        return f"the observation space {observation_space} is not a Box"
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    bounded = np.isfinite(low) & np.isfinite(high)
+    point = np.where(bounded, (np.where(bounded, low, 0) + np.where(bounded, high, 0)) / 2, np.clip(0.0, low, high))
+    try:
+        with np.errstate(all="ignore"):
+            model.split_belief_observation(point.astype(np.float32))
+    except ValueError as err:
+        return f"{type(model).__name__}.split_belief_observation rejects its observations ({err})"
+    return None
+
+
 def check_model(model: Any, protocol: type, who: str) -> None:
     """Raise ValueError unless ``model`` has every member of ``protocol``; the message says what ``who``
     needs and what the model provides instead."""

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -37,11 +38,35 @@ def register(name: str, factory: Callable[..., Agent], overwrite: bool = False) 
         raise ValueError(f"an agent name must be a non-empty string, got {name!r}")
     if name in REGISTRY and not overwrite:
         raise ValueError(f"agent {name!r} is registered already (pass overwrite=True to replace it)")
+    if not (hasattr(factory, "from_env") if isinstance(factory, type) else callable(factory)):
+        raise ValueError(f"agent {name!r}: expected an Agent class with from_env or a factory(env, **settings), "
+                         f"got {factory!r}")
     REGISTRY[name] = factory
 
 
 def _settings_class(factory: Callable) -> type | None:
     return getattr(factory, "Settings", None)
+
+
+def _check_factory_settings(name: str, factory: Callable, settings: Mapping[str, Any]) -> None:
+    """Settings of an agent without a ``Settings`` class: none for an Agent class; for a factory function
+    the keyword parameters after ``env`` (any with ``**kwargs``), its required ones included."""
+    if isinstance(factory, type):
+        if settings:
+            raise ValueError(f"agent {name!r} takes no settings (it has no Settings class), got {sorted(settings)}")
+        return
+    params = list(inspect.signature(factory).parameters.values())[1:]  # after env
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return
+    named = [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    allowed = [p.name for p in named]
+    unknown = sorted(set(settings) - set(allowed), key=str)
+    if unknown:
+        raise ValueError(f"unknown {name} setting key(s) {unknown}; allowed keys are {sorted(allowed)}"
+                         if allowed else f"agent {name!r} takes no settings, got {sorted(settings)}")
+    missing = [p.name for p in named if p.default is p.empty and p.name not in settings]
+    if missing:
+        raise ValueError(f"agent {name!r} needs the setting(s) {missing}")
 
 
 def agent_defaults(name: str, env: gym.Env, agent_configs: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -59,12 +84,15 @@ def agent_defaults(name: str, env: gym.Env, agent_configs: Mapping[str, Any] | N
 def resolve_settings(name: str, env: gym.Env, overrides: Mapping[str, Any] | None = None,
                      agent_configs: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Every setting agent ``name`` would run with on ``env``: its dataclass defaults, then the config's
-    (``agent_defaults``), then ``overrides``; validated. Agents without a settings class return the merge."""
+    (``agent_defaults``), then ``overrides``; validated. An agent without a settings class returns the merge
+    after checking its keys: an Agent class takes none (ValueError on any), a factory function the keyword
+    parameters of its signature."""
     if name not in REGISTRY:
         raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
     merged = {**agent_defaults(name, env, agent_configs), **(overrides or {})}
     settings_cls = _settings_class(REGISTRY[name])
     if settings_cls is None:
+        _check_factory_settings(name, REGISTRY[name], merged)
         return merged
     return dataclasses.asdict(merge_config(settings_cls(), merged, what=f"{name} setting"))
 

@@ -16,7 +16,7 @@ import numpy as np
 from cagefree.actions import clip_action
 from cagefree.config import merge_config
 from cagefree.jax_setup import configure_jax
-from cagefree.protocols import BeliefModel, TrajectoryModel, check_model
+from cagefree.protocols import BeliefModel, TrajectoryModel, belief_observation_error, check_model
 
 
 @runtime_checkable
@@ -166,28 +166,59 @@ class MPCAgent(BaseAgent):
 
 class BeliefAgent(BaseAgent):
     """A planner on a belief env (``BeliefModel``): checks and splits the belief observation, times ``decide`` into ``last_info["compute_time"]`` and clips its action.
-    A non-finite decision is replaced by the zero action and reported as ``failed``."""
+    A non-finite decision is replaced by the zero action and reported as ``failed`` (with ``failure``, the
+    reason). The observation space must be the model's belief observation (ValueError otherwise: e.g. the raw
+    POMDP env instead of its belief env)."""
 
     Model = BeliefModel
 
     def __init__(self, model, action_space, observation_space):
         super().__init__(action_space, observation_space, model)
+        error = belief_observation_error(model, observation_space)
+        if error:
+            raise ValueError(f"{type(self).__name__} plans on a belief env, but {error}")
         configure_jax()
         self._build()
+
+    @classmethod
+    def from_env(cls, env: gym.Env, **overrides: Any):
+        """``BaseAgent.from_env``, first checking that ``env`` is a belief env (its observation the belief
+        ``env.unwrapped.model`` splits); the ValueError names the belief env id to use where one is registered."""
+        model = getattr(env.unwrapped, "model", None)
+        if cls.Model is not None:
+            check_model(model, cls.Model, cls.__name__)
+        error = belief_observation_error(model, env.observation_space)
+        if error:
+            raise ValueError(f"{cls.__name__} plans on a belief env, but {error}; {_belief_env_hint(env)}")
+        return super().from_env(env, **overrides)
 
     def act(self, observation, info=None) -> np.ndarray:
         robot, belief, t = self.model.split_belief_observation(self.check_observation(observation))
         start = time.perf_counter()
         action, diagnostics = self.decide(robot, belief, t)
         action = np.asarray(action, np.float64)
-        if not np.all(np.isfinite(action)):
-            action, diagnostics = np.zeros(self.action_space.shape), {**diagnostics, "failed": True}
-        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
+        failed = not np.all(np.isfinite(action))
+        if failed:
+            diagnostics = {**diagnostics, "failure": f"non-finite action {action.tolist()}: acted 0"}
+            action = np.zeros(self.action_space.shape)
+        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics, "failed": failed}
         return clip_action(action, self.action_space)
 
     def decide(self, robot, belief, t: float) -> tuple[np.ndarray, dict[str, Any]]:
         """The action for this belief and diagnostics for ``last_info``."""
         raise NotImplementedError
+
+
+def _belief_env_hint(env: gym.Env) -> str:
+    """What to build instead of ``env``: the registered belief id of its POMDP id (``cagefree.BELIEF_IDS``),
+    else the wrapper."""
+    from cagefree import BELIEF_IDS
+
+    env_id = env.spec.id if env.spec is not None else None
+    ids = [belief_id for belief_id, (raw_id, _) in BELIEF_IDS.items() if raw_id == env_id]
+    if ids:
+        return f"use gym.make({ids[0]!r}), the belief env of {env_id}"
+    return "wrap the env in cagefree.wrappers.belief.BeliefWrapper with its filter"
 
 
 class RandomAgent(BaseAgent):

@@ -22,8 +22,8 @@ from cagefree.protocols import BufferedCellModel
 
 @dataclass(frozen=True)
 class BICSettings(Validated):
-    min_distance: float = param(0.8, gt=0)  # m; each cell is retracted by min_distance / 2
-    lq_steps: int = param(12, ge=1)         # N, the LQ horizon in steps of dto
+    min_distance: float = param(0.8, gt=0, le=100)  # m; each cell is retracted by min_distance / 2
+    lq_steps: int = param(12, ge=1, le=1000)        # N, the LQ horizon in steps of dto
 
 
 def double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -26,19 +26,25 @@ from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel
 
 
+MAX_SCORED_COSTS = 10**7  # sequences · num_samples sampled costs per replan
+
+
 @dataclass(frozen=True)
 class ExhaustiveSearchSettings(Validated):
     depth: int = param(4, ge=1, le=8)                 # tree depth (intervals of dto)
-    amplitude: float = param(3.0, ge=0)               # control magnitude of the primitives
-    directions: int = param(8, ge=1)
-    num_samples: int = param(30, ge=1)
-    theta: float = param(0.0, ge=0)                   # risk sensitivity of the score
-    replan_interval: float | None = param(None, gt=0)  # s; None: the model's dto
+    amplitude: float = param(3.0, ge=0, le=1000)      # control magnitude of the primitives
+    directions: int = param(8, ge=1, le=360)
+    num_samples: int = param(30, ge=1, le=10_000)
+    theta: float = param(0.0, ge=0, le=1e6)           # risk sensitivity of the score
+    replan_interval: float | None = param(None, gt=0)  # s; None: the model's dto (at most depth · dto)
 
     def check(self) -> None:
-        if (self.directions + 1) ** self.depth > 10**6:
-            raise ValueError(f"(directions + 1)^depth = {(self.directions + 1) ** self.depth} sequences is too "
-                             f"many (at most 10^6)")
+        sequences = (self.directions + 1) ** self.depth
+        if sequences > 10**6:
+            raise ValueError(f"(directions + 1)^depth = {sequences} sequences is too many (at most 10^6)")
+        if sequences * self.num_samples > MAX_SCORED_COSTS:
+            raise ValueError(f"ExhaustiveSearchSettings needs (directions + 1)^depth · num_samples <= "
+                             f"{MAX_SCORED_COSTS:.0e} sampled costs per replan, got {sequences} · {self.num_samples}")
 
 
 def primitive_sequences(settings: ExhaustiveSearchSettings) -> np.ndarray:

@@ -24,8 +24,11 @@ from cagefree.protocols import BeliefModel, BeliefTransitionModel, check_model
 
 @dataclass(frozen=True)
 class GreedySettings(Validated):
-    speed: float = param(1.0, gt=0)             # Box actions: norm of the action (m/s for a velocity-controlled robot)
-    samples_per_action: int = param(10, ge=1)   # Discrete actions: belief_transition draws per action
+    speed: float = param(1.0, gt=0, le=1000)    # Box actions: norm of the action (m/s for a velocity-controlled robot)
+    samples_per_action: int = param(10, ge=1, le=10_000)  # Discrete actions: belief_transition draws per action
+
+
+MAX_DRAWS = 10**6  # Discrete actions: actions · samples_per_action belief_transition draws per step
 
 
 def greedy_gradient(model, robot, belief):
@@ -63,6 +66,9 @@ class Greedy(BeliefAgent):
         self.discrete = isinstance(action_space, gym.spaces.Discrete)
         if not self.discrete:
             check_model(model, BeliefModel, "Greedy (Box actions)")
+        elif action_space.n * self.settings.samples_per_action > MAX_DRAWS:
+            raise ValueError(f"Greedy needs actions · samples_per_action <= {MAX_DRAWS:.0e} draws per step, got "
+                             f"{action_space.n} · {self.settings.samples_per_action}")
         super().__init__(model, action_space, observation_space)
 
     def _build(self) -> None:

@@ -33,16 +33,29 @@ from cagefree.protocols import BeliefTransitionModel
 
 @dataclass(frozen=True)
 class DPWSettings(Validated):
-    depth: int = param(10, ge=1)
-    n_iterations: int = param(25, ge=1)
-    exploration_constant: float = param(10.0, ge=0)
-    k_action: float = param(10.0, gt=0)
+    depth: int = param(10, ge=1, le=100)    # the search recurses once per level
+    n_iterations: int = param(25, ge=1, le=100_000)
+    exploration_constant: float = param(10.0, ge=0, le=1e6)
+    k_action: float = param(10.0, gt=0, le=1e4)
     alpha_action: float = param(0.3, ge=0, le=1)
-    k_state: float = param(3.0, gt=0)
+    k_state: float = param(3.0, gt=0, le=1e4)
     alpha_state: float = param(0.1, ge=0, le=1)
     discount: float = param(1.0, gt=0, le=1)
-    grid_points: int = param(5, ge=2)       # actions per axis when the action space is a continuous box
+    grid_points: int = param(5, ge=2, le=1000)  # actions per axis when the action space is a continuous box
     rollout: str = param("random", choices=("random", "model"))  # "model": the model's nominal_policy
+
+
+MAX_ACTIONS = 10_000              # size of the action set (grid_points ** action dims for a Box)
+MAX_NODE_ENTRIES = 10**7          # n_iterations · actions: every new state node lists its untried actions
+
+
+def action_count(space: gym.Space, grid_points: int) -> int:
+    """The size of ``action_set(space, grid_points)`` without building it (0 for unsupported spaces)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.n)
+    if isinstance(space, gym.spaces.Box) and space.is_bounded():
+        return grid_points ** int(space.low.size)
+    return 0
 
 
 class GenerativeModel(Protocol):
@@ -213,6 +226,14 @@ class MCTSDPW(BeliefAgent):
         if self.settings.rollout == "model" and not hasattr(model, "nominal_policy"):
             raise ValueError(f"MCTS-DPW rollout='model' needs a model with nominal_policy(robot, belief) -> "
                              f"action; {type(model).__name__} has none")
+        s, count = self.settings, action_count(action_space, self.settings.grid_points)
+        if count > MAX_ACTIONS:
+            raise ValueError(f"MCTS-DPW needs at most {MAX_ACTIONS} actions, got {count}"
+                             + (f" (grid_points {s.grid_points} ** {action_space.low.size} action dims)"
+                                if isinstance(action_space, gym.spaces.Box) else ""))
+        if count * s.n_iterations > MAX_NODE_ENTRIES:
+            raise ValueError(f"MCTS-DPW needs n_iterations · actions <= {MAX_NODE_ENTRIES:.0e} (each new node lists "
+                             f"its untried actions), got {s.n_iterations} · {count}")
         super().__init__(model, action_space, observation_space)
 
     def _build(self) -> None:

@@ -21,20 +21,28 @@ from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
+MAX_ROLLOUT_STEPS = 10**7  # num_sequences · num_particles · horizon: rollout states of one CEM iteration
+
+
 @dataclass(frozen=True)
 class PETSSettings(Validated):
-    horizon: int = param(20, ge=1, le=10_000)
-    iterations: int = param(5, ge=1, le=1000)            # CEM iterations
-    num_sequences: int = param(25, ge=2, le=100_000)     # control sequences per iteration
-    num_particles: int = param(50, ge=1, le=100_000)     # noise trajectories per sequence
+    horizon: int = param(20, ge=1, le=1000)
+    iterations: int = param(5, ge=1, le=100)             # CEM iterations
+    num_sequences: int = param(25, ge=2, le=10_000)     # control sequences per iteration
+    num_particles: int = param(50, ge=1, le=10_000)     # noise trajectories per sequence
     num_elite: int = param(5, ge=2)
     smoothing: float = param(0.1, ge=0, lt=1)            # α
-    init_std_fraction: float = param(0.5, gt=0)          # initial std = fraction × (high − low)
+    init_std_fraction: float = param(0.5, gt=0, le=10)        # initial std = fraction × (high − low)
 
     def check(self) -> None:
         if self.num_elite > self.num_sequences:
             raise ValueError(f"PETSSettings needs num_elite ({self.num_elite}) <= num_sequences "
                              f"({self.num_sequences})")
+        steps = self.num_sequences * self.num_particles * self.horizon  # rollout states held per iteration
+        if steps > MAX_ROLLOUT_STEPS:
+            raise ValueError(f"PETSSettings needs num_sequences · num_particles · horizon <= {MAX_ROLLOUT_STEPS:.0e} "
+                             f"(the states one CEM iteration holds), got {self.num_sequences} · "
+                             f"{self.num_particles} · {self.horizon} = {steps}")
 
 
 def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):

@@ -29,13 +29,13 @@ from cagefree.protocols import CurvatureModel
 class ILEQGSettings(Validated):
     """iLEQG settings (reference-code defaults; horizon 20 controls = the thesis' N = 19)."""
 
-    theta: float = param(0.0, ge=0)           # risk sensitivity; 0 = iLQG
-    horizon: int = param(20, ge=1, le=10_000)
-    max_iterations: int = param(100, ge=1, le=100_000)
-    tolerance: float = param(1e-2, gt=0)
-    mu_min: float = param(1e-6, gt=0)
-    delta0: float = param(2.0, gt=1)
-    eps_min: float = param(1e-6, gt=0, lt=1)
+    theta: float = param(0.0, ge=0, le=1e6)   # risk sensitivity; 0 = iLQG
+    horizon: int = param(20, ge=1, le=1000)
+    max_iterations: int = param(100, ge=1, le=1000)
+    tolerance: float = param(1e-2, gt=0, le=1e3)
+    mu_min: float = param(1e-6, gt=0, le=1e6)
+    delta0: float = param(2.0, gt=1, le=100)
+    eps_min: float = param(1e-6, ge=1e-12, lt=1)
     psd_cost_hessian: bool = True   # see cagefree.agents.ileqg
     clip_controls: bool = True      # plan inside the env's action box
 
@@ -48,16 +48,16 @@ class ILEQGSettings(Validated):
 class RATiLQRSettings(ILEQGSettings):
     """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
 
-    kl_bound: float | None = param(None, ge=0)  # d; required (agents.make takes it from configs/<scenario>.yaml)
-    num_samples: int = param(10, ge=1, le=10_000)   # ms
+    kl_bound: float | None = param(None, ge=0, le=1e4)  # d; required (agents.make takes it from configs/<scenario>.yaml)
+    num_samples: int = param(10, ge=1, le=1000)     # ms
     num_elite: int = param(3, ge=1)                 # me
-    cem_iterations: int = param(5, ge=1, le=1000)   # M
-    mu_init: float = param(1.0, gt=0)
-    sigma_init: float = param(2.0, gt=0)
+    cem_iterations: int = param(5, ge=1, le=100)    # M
+    mu_init: float = param(1.0, gt=0, le=1e6)
+    sigma_init: float = param(2.0, gt=0, le=1e6)
     valid_fraction: float = param(0.5, gt=0, le=1)  # λ: need max(me, λ·ms) valid samples
     use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
-    max_redraws: int = param(20, ge=1, le=1000)     # cap on redraws of a CEM batch
-    sample_max_evaluations: int | None = param(8, ge=1, le=100_000)  # cap per CEM sample solve (None: none)
+    max_redraws: int = param(20, ge=1, le=100)      # cap on redraws of a CEM batch
+    sample_max_evaluations: int | None = param(8, ge=1, le=10_000)  # cap per CEM sample solve (None: none)
 
     def check(self) -> None:
         if self.num_elite > self.num_samples:

@@ -42,22 +42,27 @@ from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel
 
 EPSILONS = (0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08)
+MAX_EPSILONS, MAX_AMPLITUDES = 64, 16  # ε candidates; nominal candidates 1 + amplitudes · directions <= 1025
+MAX_CELLS = 10_000                     # horizon / dtc
+MAX_SAMPLE_CELLS = 10**7               # num_samples · horizon / dtc: the sampled costs of one candidate
 
 
 @dataclass(frozen=True)
 class RSSACSettings(Validated):
-    horizon: float = param(4.8, gt=0)                  # s
-    num_samples: int = param(30, ge=1)                 # M world samples per replan
-    theta: float = param(0.0, ge=0)                    # risk sensitivity θ (0: risk neutral)
+    horizon: float = param(4.8, gt=0, le=1000)         # s
+    num_samples: int = param(30, ge=1, le=10_000)      # M world samples per replan
+    theta: float = param(0.0, ge=0, le=1e6)            # risk sensitivity θ (0: risk neutral)
     tcalc: float = param(0.1, ge=0)                    # s, computation time the nominal window and τ skip
-    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched
-    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0)  # nominal-search controls a·(cos b, sin b)
-    directions: int = param(8, ge=1)                   # b = 0, 360°/directions, ...
+    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched (1..64 of them)
+    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0, le=1000)  # nominal-search controls a·(cos b, sin b) (<= 16)
+    directions: int = param(8, ge=1, le=64)            # b = 0, 360°/directions, ...
     perturb: bool = True                               # False: nominal search only
 
     def check(self) -> None:
-        if not self.epsilons:
-            raise ValueError("epsilons must hold at least one duration")
+        if not 1 <= len(self.epsilons) <= MAX_EPSILONS:
+            raise ValueError(f"epsilons must hold 1 to {MAX_EPSILONS} durations, got {len(self.epsilons)}")
+        if len(self.amplitudes) > MAX_AMPLITUDES:
+            raise ValueError(f"amplitudes must hold at most {MAX_AMPLITUDES} values, got {len(self.amplitudes)}")
         if self.tcalc + max(self.epsilons) >= self.horizon:
             raise ValueError(f"tcalc + max(epsilons) = {self.tcalc + max(self.epsilons)} s must be below the "
                              f"horizon {self.horizon} s")
@@ -165,6 +170,10 @@ class RSSAC(BaseAgent):
         if self._T < 1 or self._per < 1 or self._T < self._per:
             raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= env step ({model.dt} s) <= "
                              f"horizon ({s.horizon} s)")
+        if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
+            raise ValueError(f"{type(self).__name__} needs horizon / dtc <= {MAX_CELLS} cells and num_samples · "
+                             f"horizon / dtc <= {MAX_SAMPLE_CELLS:.0e}, got {self._T} cells (horizon {s.horizon} s, "
+                             f"dtc {model.dtc} s) and num_samples {s.num_samples}")
         self._build()
         self.reset()
 

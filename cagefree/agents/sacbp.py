@@ -30,12 +30,16 @@ from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
+MAX_CELLS = 100_000          # horizon / dtc
+MAX_SAMPLE_CELLS = 10**6     # num_samples · horizon / dtc: belief states kept for the adjoint
+
+
 @dataclass(frozen=True)
 class SACBPSettings(Validated):
-    horizon: float = param(2.0, gt=0)            # s
-    num_samples: int = param(10, ge=1)           # N Monte Carlo observation sequences
-    epsilon: float = param(0.16, gt=0)           # s, perturbation duration
-    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window
+    horizon: float = param(2.0, gt=0, le=1000)   # s
+    num_samples: int = param(10, ge=1, le=10_000)  # N Monte Carlo observation sequences
+    epsilon: float = param(0.16, gt=0)           # s, perturbation duration (<= horizon)
+    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window (< horizon)
 
     def check(self) -> None:
         if self.epsilon > self.horizon or self.tcalc >= self.horizon:
@@ -107,9 +111,13 @@ class SACBP(BeliefAgent):
         self.settings = s = settings or SACBPSettings()
         super().__init__(model, action_space, observation_space)
         self._T, self._per = steps(s.horizon, model.dtc), steps(model.dto, model.dtc)
-        if self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dto:
-            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a multiple of dto ({model.dto} s) and "
+        if self._T < self._per or self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dto:
+            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a positive multiple of dto ({model.dto} s) and "
                              f"dtc ({model.dtc} s) <= epsilon ({s.epsilon} s) < dto")
+        if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
+            raise ValueError(f"SACBP needs horizon / dtc <= {MAX_CELLS} cells and num_samples · horizon / dtc <= "
+                             f"{MAX_SAMPLE_CELLS:.0e} (the belief states the adjoint keeps), got {self._T} cells "
+                             f"(horizon {s.horizon} s, dtc {model.dtc} s) and num_samples {s.num_samples}")
         self.reset()
 
     def _build(self) -> None:
