@@ -11,6 +11,7 @@ import time
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
+import jax
 import numpy as np
 
 from cagefree.actions import clip_action
@@ -123,11 +124,30 @@ class BaseAgent:
         return np.stack([self.act(o) for o in obs]), state
 
 
+def check_finite_inputs(tree: Any, what: str, info: Any = None) -> None:
+    """Raise ValueError naming the first float leaf of ``tree`` (a pytree, e.g. a planner's context) with a
+    non-finite entry, and the float fields of ``info`` (the env's info it was read from) that have one."""
+    bad = _nonfinite_fields(tree)
+    if bad:
+        found = _nonfinite_fields(info) if info is not None else []
+        source = f"; non-finite fields of info: {', '.join('info' + f for f in found)}" if found else ""
+        raise ValueError(f"{what}{bad[0]} must be finite{source}")
+
+
+def _nonfinite_fields(tree: Any) -> list[str]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [jax.tree_util.keystr(path) for path, leaf in leaves
+            if isinstance(leaf, float | np.ndarray | np.generic | jax.Array)
+            and np.asarray(leaf).dtype.kind in "fc" and not np.all(np.isfinite(leaf))]
+
+
 class MPCAgent(BaseAgent):
     """Receding-horizon planner over a ``TrajectoryModel``.
 
     Keeps the plan ``U`` (horizon, m) between calls, shifted by one step as the next warm start, times
-    each call into ``last_info["compute_time"]`` and clips the first control into the action box.
+    each call into ``last_info["compute_time"]`` and clips the first control into the action box. A
+    non-finite plan, or a ``failure`` reason in ``plan``'s diagnostics (e.g. a non-finite cost-to-go), falls
+    back to the shifted previous plan; ``last_info["failed"]`` says so and ``failure`` gives the reason.
     """
 
     Model = TrajectoryModel
@@ -152,15 +172,17 @@ class MPCAgent(BaseAgent):
         start = time.perf_counter()
         plan, diagnostics = self.plan(x, t, self.warm_start())
         plan = np.asarray(plan, np.float32)
-        if not np.all(np.isfinite(plan)):  # never execute garbage: fall back to the shifted plan
-            diagnostics["failed"] = True
+        failure = diagnostics.pop("failure", None) or (None if np.all(np.isfinite(plan)) else "non-finite plan")
+        if failure:  # never execute garbage: fall back to the shifted plan
+            diagnostics["failure"] = f"{failure}: kept the shifted previous plan"
             plan = self.warm_start()
         self._plan = plan
-        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
+        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics, "failed": bool(failure)}
         return clip_action(plan[0], self.action_space)
 
     def plan(self, x: np.ndarray, t: float, warm_start: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """Return the new control plan (horizon, m) and diagnostics for ``last_info``."""
+        """Return the new control plan (horizon, m) and diagnostics for ``last_info`` (with ``failure``, a
+        reason string, where the plan must not be executed)."""
         raise NotImplementedError
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from cagefree.actions import clip_action
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.config import Validated, param
 from cagefree.protocols import BufferedCellModel
 
@@ -100,7 +100,10 @@ class BIC(BaseAgent):
     next position inside the robot's buffered Voronoi cell among the others (replanned every call).
 
     ``last_info``: ``compute_time`` (s), ``infeasible`` (the cell is empty: the robot brakes instead),
-    ``projected`` (the LQ input was outside the cell), ``num_constraints`` (others used).
+    ``projected`` (the LQ input was outside the cell), ``num_constraints`` (others used), ``failed`` (a
+    numerical failure of the LQ input: the robot brakes; ``failure`` gives the reason). A non-finite position,
+    velocity or reference from ``cell_inputs`` raises ValueError; others' rows with a non-finite entry are
+    skipped (see ``buffered_input_cell``).
     """
 
     Settings = BICSettings
@@ -117,6 +120,8 @@ class BIC(BaseAgent):
         m, dt = self.model, float(self.model.dto)
         position, velocity, others, reference = (np.asarray(x, np.float64)
                                                  for x in m.cell_inputs(obs, {} if info is None else info))
+        check_finite_inputs({"position": position, "velocity": velocity, "reference": reference},
+                            "BIC: cell_inputs ", info)
         steps = self.settings.lq_steps  # the horizon: the first lq_steps rows, the last one held if fewer
         reference = reference.reshape(-1, 2)[:steps]
         if not len(reference):
@@ -128,15 +133,17 @@ class BIC(BaseAgent):
                                 m.control_weight)
         except np.linalg.LinAlgError:
             u0 = np.full(2, np.nan)
-        u, projected = (None, False) if not np.all(np.isfinite(u0)) else project_onto_cell(u0, G, h)
+        failure = None if np.all(np.isfinite(u0)) else f"non-finite LQ input {u0.tolist()}: braked"
+        u, projected = (None, False) if failure else project_onto_cell(u0, G, h)
         infeasible = u is None or not np.all(np.isfinite(u))
         if infeasible:  # empty cell (or a numerical failure): brake
             u = -velocity / dt
         norm = np.linalg.norm(u)
-        if not np.isfinite(norm):  # a non-finite state from the model: never act on it
-            u, norm, infeasible = np.zeros(2), 0.0, True
+        if not np.isfinite(norm):  # overflow (a huge state): never act on it
+            u, norm, infeasible, failure = np.zeros(2), 0.0, True, f"non-finite input {u.tolist()}: acted 0"
         if norm > m.control_limit:
             u = u * (m.control_limit / norm)
         self.last_info = {"compute_time": time.perf_counter() - start, "infeasible": bool(infeasible),
-                          "projected": bool(projected), "num_constraints": len(h)}
+                          "projected": bool(projected), "num_constraints": len(h), "failed": failure is not None,
+                          **({"failure": failure} if failure else {})}
         return clip_action(u, self.action_space)

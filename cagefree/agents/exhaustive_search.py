@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.agents.rssac import entropic_risk
 from cagefree.agents.sac import steps
 from cagefree.config import Validated, param
@@ -70,7 +70,9 @@ def search_step(model, settings: ExhaustiveSearchSettings, x, t, context, sample
 
 class ExhaustiveSearch(BaseAgent):
     """Exhaustive search on a ``SampledCostModel`` env; ``act(observation, info)``. ``last_info``:
-    ``compute_time`` (long on replanning steps, ~0 in between), ``replanned``, ``risk``."""
+    ``compute_time`` (long on replanning steps, ~0 in between), ``replanned``, ``risk``, ``failed`` (a
+    non-finite plan or risk: the old plan goes on; ``failure`` gives the reason). Non-finite planner inputs
+    (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = ExhaustiveSearchSettings
     Model = SampledCostModel
@@ -100,18 +102,21 @@ class ExhaustiveSearch(BaseAgent):
     def act(self, observation, info=None) -> np.ndarray:
         start = time.perf_counter()
         x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
+        check_finite_inputs({"x": x, "t": t, "context": context}, "ExhaustiveSearch: plan_inputs ", info)
         replanned = self._plan is None or self._cursor >= self._interval
-        diagnostics: dict[str, Any] = {}
+        diagnostics: dict[str, Any] = {"failed": False}
         if replanned:
             key = jax.random.PRNGKey(self._rng.integers(2**31))
             samples = self.model.sample_world(key, context, self.settings.num_samples)
             plan, risk, _ = self._search(x, t, context, samples, self._sequences)
-            plan = np.asarray(plan)
-            if np.all(np.isfinite(plan)):
+            plan, risk = np.asarray(plan), float(risk)
+            if np.all(np.isfinite(plan)) and np.isfinite(risk):
                 self._plan, self._cursor = plan, 0
-                diagnostics["risk"] = float(risk)
+                diagnostics["risk"] = risk
             else:  # numerical failure: keep executing the old plan, or stop accelerating
                 diagnostics["failed"] = True
+                diagnostics["failure"] = (f"non-finite {'plan' if np.isfinite(risk) else f'risk {risk}'}: "
+                                          f"kept the old plan (zero control once it runs out)")
                 if self._plan is None:
                     self._plan, self._cursor = np.zeros((self._interval, 2), np.float32), 0
         cells = self._plan[self._cursor:self._cursor + self._per_step]

@@ -98,4 +98,7 @@ class PETS(MPCAgent):
     def plan(self, x, t, warm_start):
         key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))
         mean, best_cost = self._solve(key, x, np.float32(t), warm_start)
-        return np.asarray(mean), {"best_sampled_cost": float(best_cost)}
+        info = {"best_sampled_cost": float(best_cost)}
+        if not np.isfinite(info["best_sampled_cost"]):
+            info["failure"] = f"every sampled cost was non-finite (best_sampled_cost {info['best_sampled_cost']})"
+        return np.asarray(mean), info

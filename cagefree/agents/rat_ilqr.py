@@ -262,10 +262,17 @@ class RATiLQR(ILEQGAgent):
                 "cem_sigma": float(r.sigma), "cem_evaluations": int(r.evaluations),
                 "cem_batch_evaluations": int(r.batch_evaluations),
                 "objective": value + (d / theta if theta > 0 else np.inf), **_solution_info(r.solution)}
+        if np.isnan(info["objective"]) and "failure" not in info:
+            info["failure"] = f"objective {info['objective']}"
         return np.asarray(r.solution.U), info
 
 
 def _solution_info(sol) -> dict[str, Any]:
-    return {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
+    """``last_info`` entries of an iLEQG solution; ``failure`` where its cost-to-go is not finite (a breakdown
+    even at θ = 0, or a non-finite model)."""
+    info = {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
             "evaluations": int(sol.evaluations), "planned_states": np.asarray(sol.X)}
+    if not np.isfinite(info["cost_to_go"]):
+        info["failure"] = f"cost_to_go {info['cost_to_go']}"
+    return info
 

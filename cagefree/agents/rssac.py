@@ -36,7 +36,7 @@ import numpy as np
 
 from cagefree.agents import sac
 from cagefree.agents.sac import steps
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.config import Validated, param
 from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel
@@ -156,7 +156,9 @@ class RSSAC(BaseAgent):
     """RSSAC on an env whose model is a ``SampledCostModel``; ``act(observation, info)`` (the model may need
     ``info``, e.g. for measured histories). ``last_info``: ``compute_time``, ``risk`` (after),
     ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau`` (s after now), ``inserted``,
-    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed``."""
+    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed`` (a
+    non-finite schedule or risk: the shifted previous schedule is executed; ``failure`` gives the reason).
+    Non-finite planner inputs (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = RSSACSettings
     Model = SampledCostModel
@@ -187,17 +189,21 @@ class RSSAC(BaseAgent):
     def act(self, observation, info=None) -> np.ndarray:
         start = time.perf_counter()
         x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
+        check_finite_inputs({"x": x, "t": t, "context": context}, f"{type(self).__name__}: plan_inputs ", info)
         key = jax.random.PRNGKey(self._rng.integers(2**31))
         samples = self.model.sample_world(key, context, self.settings.num_samples)
         U, diagnostics = self._plan(x, t, self._schedule, context, samples)
         U = np.asarray(U)
-        failed = not np.all(np.isfinite(U))
-        if failed:  # keep the previous schedule rather than execute garbage
+        diag = {key_: float(value) for key_, value in diagnostics.items()}
+        failure = ("non-finite schedule" if not np.all(np.isfinite(U)) else
+                   f"non-finite risk {diag['risk']}" if not np.isfinite(diag["risk"]) else None)
+        if failure:  # keep the previous schedule rather than execute garbage (no non-finite number reported)
             U = self._schedule
+            diag = {k: v for k, v in diag.items() if np.isfinite(v) and k not in ("epsilon", "tau", "score")}
+            diag["failure"] = f"{failure}: kept the shifted previous schedule"
         action = np.asarray(self.model.project_control(U[: self._per].mean(axis=0)), np.float32)
         self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, U.shape[1]), np.float32)])
-        diag = {key_: float(value) for key_, value in diagnostics.items()}
-        self.last_info = {**diag, "inserted": diag.get("epsilon", 0.0) > 0, "failed": failed,
+        self.last_info = {**diag, "inserted": not failure and diag.get("epsilon", 0.0) > 0, "failed": bool(failure),
                           "nominal_candidate": int(diag["nominal_candidate"]),
                           "predictions": np.asarray(jax.tree_util.tree_leaves(samples)[0][:5]),
                           "compute_time": time.perf_counter() - start}
