@@ -45,12 +45,12 @@ def test_huge_settings_raise_naming_the_limit(settings_cls, key, value):
         settings_cls(**{key: value})
 
 
-@pytest.mark.parametrize("settings", [
-    dict(num_sequences=10_000, num_particles=10_000),                          # PETS rollout states
-])
-def test_pets_rollout_product_is_bounded(settings):
+@pytest.mark.parametrize("settings", [dict(num_sequences=10_000, num_particles=10_000)])
+def test_sampling_planner_products_are_bounded(settings):
     with pytest.raises(ValueError, match=r"num_sequences · num_particles · horizon <="):
         PETSSettings(**settings)
+    with pytest.raises(ValueError, match=r"num_samples · horizon <= 100000"):
+        RATiLQRSettings(kl_bound=1.0, num_samples=1000, horizon=1000)
 
 
 def test_settings_lists_and_sequence_counts_are_bounded():
@@ -119,8 +119,10 @@ def test_env_dependent_products_are_bounded_at_construction():
         Greedy(Chain(), gym.spaces.Discrete(10_000), BELIEF_OBS, Greedy.Settings(samples_per_action=1000))
 
 
-def test_rssac_cells_are_bounded():
+def test_crowd_planner_cells_are_bounded():
     env = gym.make(CROWD)
+    with pytest.raises(ValueError, match="replan_interval a positive multiple of the env step"):
+        agents.make("exhaustive_search", env, replan_interval=1e-9)  # 0 cells used to be accepted
     with pytest.raises(ValueError, match=r"horizon / dtc <= 10000 cells"):
         agents.make("rssac", env, horizon=900.0, tcalc=0.0)
     with pytest.raises(ValueError, match=r"num_samples · horizon / dtc <="):

@@ -84,9 +84,10 @@ class ExhaustiveSearch(BaseAgent):
         configure_jax()
         self._per_step = steps(model.dt, model.dtc)
         self._interval = steps(s.replan_interval or model.dto, model.dtc)
-        if self._per_step < 1 or self._interval % self._per_step or self._interval > s.depth * steps(model.dto, model.dtc):
-            raise ValueError(f"ExhaustiveSearch needs replan_interval a multiple of the env step ({model.dt} s) "
-                             f"and at most depth · dto ({s.depth * model.dto} s)")
+        if (self._per_step < 1 or self._interval < self._per_step or self._interval % self._per_step
+                or self._interval > s.depth * steps(model.dto, model.dtc)):
+            raise ValueError(f"ExhaustiveSearch needs replan_interval a positive multiple of the env step ({model.dt} s) "
+                             f"and at most depth · dto ({s.depth * model.dto} s), got {s.replan_interval} s")
         self._sequences = jnp.asarray(primitive_sequences(s))
         self._build()
         self.reset()

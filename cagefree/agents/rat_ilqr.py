@@ -44,6 +44,9 @@ class ILEQGSettings(Validated):
                             delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian)
 
 
+MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon: the knots (linearisations) of one CEM batch
+
+
 @dataclass(frozen=True)
 class RATiLQRSettings(ILEQGSettings):
     """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
@@ -63,6 +66,9 @@ class RATiLQRSettings(ILEQGSettings):
         if self.num_elite > self.num_samples:
             raise ValueError(f"RATiLQRSettings needs num_elite ({self.num_elite}) <= num_samples "
                              f"({self.num_samples})")
+        if self.num_samples * self.horizon > MAX_SAMPLE_KNOTS:
+            raise ValueError(f"RATiLQRSettings needs num_samples · horizon <= {MAX_SAMPLE_KNOTS} (the knots its "
+                             f"vmapped θ solves hold), got {self.num_samples} · {self.horizon}")
 
     def cem_options(self) -> CEMOptions:
         return CEMOptions(self.num_samples, self.num_elite, self.cem_iterations,
