@@ -11,12 +11,13 @@ import time
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
+import jax
 import numpy as np
 
 from cagefree.actions import clip_action
 from cagefree.config import merge_config
 from cagefree.jax_setup import configure_jax
-from cagefree.protocols import BeliefModel, TrajectoryModel, check_model
+from cagefree.protocols import BeliefModel, TrajectoryModel, belief_observation_error, check_model
 
 
 @runtime_checkable
@@ -123,11 +124,30 @@ class BaseAgent:
         return np.stack([self.act(o) for o in obs]), state
 
 
+def check_finite_inputs(tree: Any, what: str, info: Any = None) -> None:
+    """Raise ValueError naming the first float leaf of ``tree`` (a pytree, e.g. a planner's context) with a
+    non-finite entry, and the float fields of ``info`` (the env's info it was read from) that have one."""
+    bad = _nonfinite_fields(tree)
+    if bad:
+        found = _nonfinite_fields(info) if info is not None else []
+        source = f"; non-finite fields of info: {', '.join('info' + f for f in found)}" if found else ""
+        raise ValueError(f"{what}{bad[0]} must be finite{source}")
+
+
+def _nonfinite_fields(tree: Any) -> list[str]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [jax.tree_util.keystr(path) for path, leaf in leaves
+            if isinstance(leaf, float | np.ndarray | np.generic | jax.Array)
+            and np.asarray(leaf).dtype.kind in "fc" and not np.all(np.isfinite(leaf))]
+
+
 class MPCAgent(BaseAgent):
     """Receding-horizon planner over a ``TrajectoryModel``.
 
     Keeps the plan ``U`` (horizon, m) between calls, shifted by one step as the next warm start, times
-    each call into ``last_info["compute_time"]`` and clips the first control into the action box.
+    each call into ``last_info["compute_time"]`` and clips the first control into the action box. A
+    non-finite plan, or a ``failure`` reason in ``plan``'s diagnostics (e.g. a non-finite cost-to-go), falls
+    back to the shifted previous plan; ``last_info["failed"]`` says so and ``failure`` gives the reason.
     """
 
     Model = TrajectoryModel
@@ -152,42 +172,75 @@ class MPCAgent(BaseAgent):
         start = time.perf_counter()
         plan, diagnostics = self.plan(x, t, self.warm_start())
         plan = np.asarray(plan, np.float32)
-        if not np.all(np.isfinite(plan)):  # never execute garbage: fall back to the shifted plan
-            diagnostics["failed"] = True
+        failure = diagnostics.pop("failure", None) or (None if np.all(np.isfinite(plan)) else "non-finite plan")
+        if failure:  # never execute garbage: fall back to the shifted plan
+            diagnostics["failure"] = f"{failure}: kept the shifted previous plan"
             plan = self.warm_start()
         self._plan = plan
-        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
+        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics, "failed": bool(failure)}
         return clip_action(plan[0], self.action_space)
 
     def plan(self, x: np.ndarray, t: float, warm_start: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """Return the new control plan (horizon, m) and diagnostics for ``last_info``."""
+        """Return the new control plan (horizon, m) and diagnostics for ``last_info`` (with ``failure``, a
+        reason string, where the plan must not be executed)."""
         raise NotImplementedError
 
 
 class BeliefAgent(BaseAgent):
     """A planner on a belief env (``BeliefModel``): checks and splits the belief observation, times ``decide`` into ``last_info["compute_time"]`` and clips its action.
-    A non-finite decision is replaced by the zero action and reported as ``failed``."""
+    A non-finite decision is replaced by the zero action and reported as ``failed`` (with ``failure``, the
+    reason). The observation space must be the model's belief observation (ValueError otherwise: e.g. the raw
+    POMDP env instead of its belief env)."""
 
     Model = BeliefModel
 
     def __init__(self, model, action_space, observation_space):
         super().__init__(action_space, observation_space, model)
+        error = belief_observation_error(model, observation_space)
+        if error:
+            raise ValueError(f"{type(self).__name__} plans on a belief env, but {error}")
         configure_jax()
         self._build()
+
+    @classmethod
+    def from_env(cls, env: gym.Env, **overrides: Any):
+        """``BaseAgent.from_env``, first checking that ``env`` is a belief env (its observation the belief
+        ``env.unwrapped.model`` splits); the ValueError names the belief env id to use where one is registered."""
+        model = getattr(env.unwrapped, "model", None)
+        if cls.Model is not None:
+            check_model(model, cls.Model, cls.__name__)
+        error = belief_observation_error(model, env.observation_space)
+        if error:
+            raise ValueError(f"{cls.__name__} plans on a belief env, but {error}; {_belief_env_hint(env)}")
+        return super().from_env(env, **overrides)
 
     def act(self, observation, info=None) -> np.ndarray:
         robot, belief, t = self.model.split_belief_observation(self.check_observation(observation))
         start = time.perf_counter()
         action, diagnostics = self.decide(robot, belief, t)
         action = np.asarray(action, np.float64)
-        if not np.all(np.isfinite(action)):
-            action, diagnostics = np.zeros(self.action_space.shape), {**diagnostics, "failed": True}
-        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics}
+        failed = not np.all(np.isfinite(action))
+        if failed:
+            diagnostics = {**diagnostics, "failure": f"non-finite action {action.tolist()}: acted 0"}
+            action = np.zeros(self.action_space.shape)
+        self.last_info = {"compute_time": time.perf_counter() - start, **diagnostics, "failed": failed}
         return clip_action(action, self.action_space)
 
     def decide(self, robot, belief, t: float) -> tuple[np.ndarray, dict[str, Any]]:
         """The action for this belief and diagnostics for ``last_info``."""
         raise NotImplementedError
+
+
+def _belief_env_hint(env: gym.Env) -> str:
+    """What to build instead of ``env``: the registered belief id of its POMDP id (``cagefree.BELIEF_IDS``),
+    else the wrapper."""
+    from cagefree import BELIEF_IDS
+
+    env_id = env.spec.id if env.spec is not None else None
+    ids = [belief_id for belief_id, (raw_id, _) in BELIEF_IDS.items() if raw_id == env_id]
+    if ids:
+        return f"use gym.make({ids[0]!r}), the belief env of {env_id}"
+    return "wrap the env in cagefree.wrappers.belief.BeliefWrapper with its filter"
 
 
 class RandomAgent(BaseAgent):

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.agents.rssac import entropic_risk
 from cagefree.agents.sac import steps
 from cagefree.config import Validated, param
@@ -26,19 +26,25 @@ from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel
 
 
+MAX_SCORED_COSTS = 10**7  # sequences · num_samples sampled costs per replan
+
+
 @dataclass(frozen=True)
 class ExhaustiveSearchSettings(Validated):
     depth: int = param(4, ge=1, le=8)                 # tree depth (intervals of dto)
-    amplitude: float = param(3.0, ge=0)               # control magnitude of the primitives
-    directions: int = param(8, ge=1)
-    num_samples: int = param(30, ge=1)
-    theta: float = param(0.0, ge=0)                   # risk sensitivity of the score
-    replan_interval: float | None = param(None, gt=0)  # s; None: the model's dto
+    amplitude: float = param(3.0, ge=0, le=1000)      # control magnitude of the primitives
+    directions: int = param(8, ge=1, le=360)
+    num_samples: int = param(30, ge=1, le=10_000)
+    theta: float = param(0.0, ge=0, le=1e6)           # risk sensitivity of the score
+    replan_interval: float | None = param(None, gt=0)  # s; None: the model's dto (at most depth · dto)
 
     def check(self) -> None:
-        if (self.directions + 1) ** self.depth > 10**6:
-            raise ValueError(f"(directions + 1)^depth = {(self.directions + 1) ** self.depth} sequences is too "
-                             f"many (at most 10^6)")
+        sequences = (self.directions + 1) ** self.depth
+        if sequences > 10**6:
+            raise ValueError(f"(directions + 1)^depth = {sequences} sequences is too many (at most 10^6)")
+        if sequences * self.num_samples > MAX_SCORED_COSTS:
+            raise ValueError(f"ExhaustiveSearchSettings needs (directions + 1)^depth · num_samples <= "
+                             f"{MAX_SCORED_COSTS:.0e} sampled costs per replan, got {sequences} · {self.num_samples}")
 
 
 def primitive_sequences(settings: ExhaustiveSearchSettings) -> np.ndarray:
@@ -64,7 +70,9 @@ def search_step(model, settings: ExhaustiveSearchSettings, x, t, context, sample
 
 class ExhaustiveSearch(BaseAgent):
     """Exhaustive search on a ``SampledCostModel`` env; ``act(observation, info)``. ``last_info``:
-    ``compute_time`` (long on replanning steps, ~0 in between), ``replanned``, ``risk``."""
+    ``compute_time`` (long on replanning steps, ~0 in between), ``replanned``, ``risk``, ``failed`` (a
+    non-finite plan or risk: the old plan goes on; ``failure`` gives the reason). Non-finite planner inputs
+    (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = ExhaustiveSearchSettings
     Model = SampledCostModel
@@ -76,9 +84,10 @@ class ExhaustiveSearch(BaseAgent):
         configure_jax()
         self._per_step = steps(model.dt, model.dtc)
         self._interval = steps(s.replan_interval or model.dto, model.dtc)
-        if self._per_step < 1 or self._interval % self._per_step or self._interval > s.depth * steps(model.dto, model.dtc):
-            raise ValueError(f"ExhaustiveSearch needs replan_interval a multiple of the env step ({model.dt} s) "
-                             f"and at most depth · dto ({s.depth * model.dto} s)")
+        if (self._per_step < 1 or self._interval < self._per_step or self._interval % self._per_step
+                or self._interval > s.depth * steps(model.dto, model.dtc)):
+            raise ValueError(f"ExhaustiveSearch needs replan_interval a positive multiple of the env step ({model.dt} s) "
+                             f"and at most depth · dto ({s.depth * model.dto} s), got {s.replan_interval} s")
         self._sequences = jnp.asarray(primitive_sequences(s))
         self._build()
         self.reset()
@@ -94,18 +103,21 @@ class ExhaustiveSearch(BaseAgent):
     def act(self, observation, info=None) -> np.ndarray:
         start = time.perf_counter()
         x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
+        check_finite_inputs({"x": x, "t": t, "context": context}, "ExhaustiveSearch: plan_inputs ", info)
         replanned = self._plan is None or self._cursor >= self._interval
-        diagnostics: dict[str, Any] = {}
+        diagnostics: dict[str, Any] = {"failed": False}
         if replanned:
             key = jax.random.PRNGKey(self._rng.integers(2**31))
             samples = self.model.sample_world(key, context, self.settings.num_samples)
             plan, risk, _ = self._search(x, t, context, samples, self._sequences)
-            plan = np.asarray(plan)
-            if np.all(np.isfinite(plan)):
+            plan, risk = np.asarray(plan), float(risk)
+            if np.all(np.isfinite(plan)) and np.isfinite(risk):
                 self._plan, self._cursor = plan, 0
-                diagnostics["risk"] = float(risk)
+                diagnostics["risk"] = risk
             else:  # numerical failure: keep executing the old plan, or stop accelerating
                 diagnostics["failed"] = True
+                diagnostics["failure"] = (f"non-finite {'plan' if np.isfinite(risk) else f'risk {risk}'}: "
+                                          f"kept the old plan (zero control once it runs out)")
                 if self._plan is None:
                     self._plan, self._cursor = np.zeros((self._interval, 2), np.float32), 0
         cells = self._plan[self._cursor:self._cursor + self._per_step]

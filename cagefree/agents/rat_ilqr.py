@@ -29,13 +29,13 @@ from cagefree.protocols import CurvatureModel
 class ILEQGSettings(Validated):
     """iLEQG settings (reference-code defaults; horizon 20 controls = the thesis' N = 19)."""
 
-    theta: float = param(0.0, ge=0)           # risk sensitivity; 0 = iLQG
-    horizon: int = param(20, ge=1, le=10_000)
-    max_iterations: int = param(100, ge=1, le=100_000)
-    tolerance: float = param(1e-2, gt=0)
-    mu_min: float = param(1e-6, gt=0)
-    delta0: float = param(2.0, gt=1)
-    eps_min: float = param(1e-6, gt=0, lt=1)
+    theta: float = param(0.0, ge=0, le=1e6)   # risk sensitivity; 0 = iLQG
+    horizon: int = param(20, ge=1, le=1000)
+    max_iterations: int = param(100, ge=1, le=1000)
+    tolerance: float = param(1e-2, gt=0, le=1e3)
+    mu_min: float = param(1e-6, gt=0, le=1e6)
+    delta0: float = param(2.0, gt=1, le=100)
+    eps_min: float = param(1e-6, ge=1e-12, lt=1)
     psd_cost_hessian: bool = True   # see cagefree.agents.ileqg
     clip_controls: bool = True      # plan inside the env's action box
 
@@ -44,25 +44,31 @@ class ILEQGSettings(Validated):
                             delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian)
 
 
+MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon: the knots (linearisations) of one CEM batch
+
+
 @dataclass(frozen=True)
 class RATiLQRSettings(ILEQGSettings):
     """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
 
-    kl_bound: float | None = param(None, ge=0)  # d; required (agents.make takes it from configs/<scenario>.yaml)
-    num_samples: int = param(10, ge=1, le=10_000)   # ms
+    kl_bound: float | None = param(None, ge=0, le=1e4)  # d; required (agents.make takes it from configs/<scenario>.yaml)
+    num_samples: int = param(10, ge=1, le=1000)     # ms
     num_elite: int = param(3, ge=1)                 # me
-    cem_iterations: int = param(5, ge=1, le=1000)   # M
-    mu_init: float = param(1.0, gt=0)
-    sigma_init: float = param(2.0, gt=0)
+    cem_iterations: int = param(5, ge=1, le=100)    # M
+    mu_init: float = param(1.0, gt=0, le=1e6)
+    sigma_init: float = param(2.0, gt=0, le=1e6)
     valid_fraction: float = param(0.5, gt=0, le=1)  # λ: need max(me, λ·ms) valid samples
     use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
-    max_redraws: int = param(20, ge=1, le=1000)     # cap on redraws of a CEM batch
-    sample_max_evaluations: int | None = param(8, ge=1, le=100_000)  # cap per CEM sample solve (None: none)
+    max_redraws: int = param(20, ge=1, le=100)      # cap on redraws of a CEM batch
+    sample_max_evaluations: int | None = param(8, ge=1, le=10_000)  # cap per CEM sample solve (None: none)
 
     def check(self) -> None:
         if self.num_elite > self.num_samples:
             raise ValueError(f"RATiLQRSettings needs num_elite ({self.num_elite}) <= num_samples "
                              f"({self.num_samples})")
+        if self.num_samples * self.horizon > MAX_SAMPLE_KNOTS:
+            raise ValueError(f"RATiLQRSettings needs num_samples · horizon <= {MAX_SAMPLE_KNOTS} (the knots its "
+                             f"vmapped θ solves hold), got {self.num_samples} · {self.horizon}")
 
     def cem_options(self) -> CEMOptions:
         return CEMOptions(self.num_samples, self.num_elite, self.cem_iterations,
@@ -262,10 +268,17 @@ class RATiLQR(ILEQGAgent):
                 "cem_sigma": float(r.sigma), "cem_evaluations": int(r.evaluations),
                 "cem_batch_evaluations": int(r.batch_evaluations),
                 "objective": value + (d / theta if theta > 0 else np.inf), **_solution_info(r.solution)}
+        if np.isnan(info["objective"]) and "failure" not in info:
+            info["failure"] = f"objective {info['objective']}"
         return np.asarray(r.solution.U), info
 
 
 def _solution_info(sol) -> dict[str, Any]:
-    return {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
+    """``last_info`` entries of an iLEQG solution; ``failure`` where its cost-to-go is not finite (a breakdown
+    even at θ = 0, or a non-finite model)."""
+    info = {"iterations": int(sol.iterations), "cost_to_go": float(sol.value), "converged": bool(sol.converged),
             "evaluations": int(sol.evaluations), "planned_states": np.asarray(sol.X)}
+    if not np.isfinite(info["cost_to_go"]):
+        info["failure"] = f"cost_to_go {info['cost_to_go']}"
+    return info
 

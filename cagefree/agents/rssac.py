@@ -36,28 +36,33 @@ import numpy as np
 
 from cagefree.agents import sac
 from cagefree.agents.sac import steps
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.config import Validated, param
 from cagefree.jax_setup import configure_jax, shared_jit
 from cagefree.protocols import SampledCostModel
 
 EPSILONS = (0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08)
+MAX_EPSILONS, MAX_AMPLITUDES = 64, 16  # ε candidates; nominal candidates 1 + amplitudes · directions <= 1025
+MAX_CELLS = 10_000                     # horizon / dtc
+MAX_SAMPLE_CELLS = 10**7               # num_samples · horizon / dtc: the sampled costs of one candidate
 
 
 @dataclass(frozen=True)
 class RSSACSettings(Validated):
-    horizon: float = param(4.8, gt=0)                  # s
-    num_samples: int = param(30, ge=1)                 # M world samples per replan
-    theta: float = param(0.0, ge=0)                    # risk sensitivity θ (0: risk neutral)
+    horizon: float = param(4.8, gt=0, le=1000)         # s
+    num_samples: int = param(30, ge=1, le=10_000)      # M world samples per replan
+    theta: float = param(0.0, ge=0, le=1e6)            # risk sensitivity θ (0: risk neutral)
     tcalc: float = param(0.1, ge=0)                    # s, computation time the nominal window and τ skip
-    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched
-    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0)  # nominal-search controls a·(cos b, sin b)
-    directions: int = param(8, ge=1)                   # b = 0, 360°/directions, ...
+    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched (1..64 of them)
+    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0, le=1000)  # nominal-search controls a·(cos b, sin b) (<= 16)
+    directions: int = param(8, ge=1, le=64)            # b = 0, 360°/directions, ...
     perturb: bool = True                               # False: nominal search only
 
     def check(self) -> None:
-        if not self.epsilons:
-            raise ValueError("epsilons must hold at least one duration")
+        if not 1 <= len(self.epsilons) <= MAX_EPSILONS:
+            raise ValueError(f"epsilons must hold 1 to {MAX_EPSILONS} durations, got {len(self.epsilons)}")
+        if len(self.amplitudes) > MAX_AMPLITUDES:
+            raise ValueError(f"amplitudes must hold at most {MAX_AMPLITUDES} values, got {len(self.amplitudes)}")
         if self.tcalc + max(self.epsilons) >= self.horizon:
             raise ValueError(f"tcalc + max(epsilons) = {self.tcalc + max(self.epsilons)} s must be below the "
                              f"horizon {self.horizon} s")
@@ -151,7 +156,9 @@ class RSSAC(BaseAgent):
     """RSSAC on an env whose model is a ``SampledCostModel``; ``act(observation, info)`` (the model may need
     ``info``, e.g. for measured histories). ``last_info``: ``compute_time``, ``risk`` (after),
     ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau`` (s after now), ``inserted``,
-    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed``."""
+    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed`` (a
+    non-finite schedule or risk: the shifted previous schedule is executed; ``failure`` gives the reason).
+    Non-finite planner inputs (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = RSSACSettings
     Model = SampledCostModel
@@ -165,6 +172,10 @@ class RSSAC(BaseAgent):
         if self._T < 1 or self._per < 1 or self._T < self._per:
             raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= env step ({model.dt} s) <= "
                              f"horizon ({s.horizon} s)")
+        if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
+            raise ValueError(f"{type(self).__name__} needs horizon / dtc <= {MAX_CELLS} cells and num_samples · "
+                             f"horizon / dtc <= {MAX_SAMPLE_CELLS:.0e}, got {self._T} cells (horizon {s.horizon} s, "
+                             f"dtc {model.dtc} s) and num_samples {s.num_samples}")
         self._build()
         self.reset()
 
@@ -178,17 +189,21 @@ class RSSAC(BaseAgent):
     def act(self, observation, info=None) -> np.ndarray:
         start = time.perf_counter()
         x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
+        check_finite_inputs({"x": x, "t": t, "context": context}, f"{type(self).__name__}: plan_inputs ", info)
         key = jax.random.PRNGKey(self._rng.integers(2**31))
         samples = self.model.sample_world(key, context, self.settings.num_samples)
         U, diagnostics = self._plan(x, t, self._schedule, context, samples)
         U = np.asarray(U)
-        failed = not np.all(np.isfinite(U))
-        if failed:  # keep the previous schedule rather than execute garbage
+        diag = {key_: float(value) for key_, value in diagnostics.items()}
+        failure = ("non-finite schedule" if not np.all(np.isfinite(U)) else
+                   f"non-finite risk {diag['risk']}" if not np.isfinite(diag["risk"]) else None)
+        if failure:  # keep the previous schedule rather than execute garbage (no non-finite number reported)
             U = self._schedule
+            diag = {k: v for k, v in diag.items() if np.isfinite(v) and k not in ("epsilon", "tau", "score")}
+            diag["failure"] = f"{failure}: kept the shifted previous schedule"
         action = np.asarray(self.model.project_control(U[: self._per].mean(axis=0)), np.float32)
         self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, U.shape[1]), np.float32)])
-        diag = {key_: float(value) for key_, value in diagnostics.items()}
-        self.last_info = {**diag, "inserted": diag.get("epsilon", 0.0) > 0, "failed": failed,
+        self.last_info = {**diag, "inserted": not failure and diag.get("epsilon", 0.0) > 0, "failed": bool(failure),
                           "nominal_candidate": int(diag["nominal_candidate"]),
                           "predictions": np.asarray(jax.tree_util.tree_leaves(samples)[0][:5]),
                           "compute_time": time.perf_counter() - start}
