@@ -94,7 +94,7 @@ def test_observation_state_cost_and_route_follow_highway_env(env_id):
     obs, reward, *_, info = env.step(np.array([0.2, 0.0]))
     x1, t1 = model.split_observation(obs)
     assert t1 == pytest.approx(env.unwrapped.dt)
-    assert info["cost"] == pytest.approx(float(hw.stage_cost(x1.astype(float), np.array([0.2, 0.0]), p, np)), rel=1e-5)
+    assert info["stage_cost"] == pytest.approx(float(hw.stage_cost(x1.astype(float), np.array([0.2, 0.0]), p, np)), rel=1e-5)
     predicted = np.asarray(model.dynamics(jnp.asarray(x), jnp.array([0.2, 0.0]), 0.0))
     np.testing.assert_allclose(predicted[:4], x1[:4], atol=2e-3)  # the ego part is exact (float32)
     assert reward == info["rewards"] if isinstance(info.get("rewards"), float) else np.isfinite(reward)

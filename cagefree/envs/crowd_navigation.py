@@ -3,7 +3,8 @@ pedestrians who do not react to it (thesis chapter 4; model in ``cagefree.models
 
 ``config["scene"]``: ``"synthetic"`` (default: a built-in social-force crowd, new each episode),
 ``"eth"``, ``"hotel"`` or ``"univ"`` (the thesis' windows of the ETH/UCY test files, replayed; needs
-``config["data_dir"]``, a folder with the Trajectron++ ``raw/<scene>/test/*.txt`` layout). The intersection
+``config["data_dir"]`` (a str or os.PathLike; None: the environment variable ``CAGEFREE_DATA``), a folder with
+the Trajectron++ ``raw/<scene>/test/*.txt`` layout). The intersection
 id has one pedestrian crossing at y = 0 with Gaussian per-step velocities.
 
 Observation (7 + 5K,) float32, K = ``num_observed`` (16): robot ``(px, py, vx, vy)`` (m, m/s), goal ``(gx, gy)``,
@@ -19,14 +20,17 @@ measurements, oldest first (the first one repeated before a pedestrian was seen)
 many are real (1-8), ``.time`` of the last measurement (s); ``reference`` = {``start``,
 ``start_time``, ``goal``, ``speed``} (the line the cost tracks, re-planned from the robot when it is more
 than 2 m off); ``distance`` (min centre distance over this step's 0.02-s sub-steps), ``min_distance`` (so
-far), ``collision`` (distance < 0.4 m), ``intrusion`` (distance < 0.8 m), ``goal_distance``,
+far), ``collision`` (distance < 0.4 m), ``cost`` (the constraint cost as in Safety-Gymnasium: ``collision``,
+1.0 or 0.0), ``intrusion`` (distance < 0.8 m), ``goal_distance``,
 ``normalized_goal_distance``, ``path_length``, ``state`` (the robot); ``is_success`` at the end (within
 0.5 m of the goal, no collision); intersection: ``yielded`` (the pedestrian crossed y = 0 before the robot
 crossed x = 0).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 from functools import cached_property
 from typing import Any
 
@@ -35,6 +39,7 @@ from gymnasium import spaces
 
 from cagefree.actions import box_action
 from cagefree.envs._base import CagefreeEnv
+from cagefree.envs.rendering import trail
 from cagefree.models import crowd_navigation as cn
 from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd
 
@@ -53,14 +58,17 @@ class CrowdNavigationEnv(CagefreeEnv):
         if p.scene not in self.scenes:
             raise ValueError(f"scene={p.scene!r} is invalid for {type(self).__name__}: expected one of "
                              f"{list(self.scenes)}")
-        self.model = cn.CrowdNavigationModel(p)
         self._replay = None
         if p.scene in cn.DATA_SCENES:
             if p.data_dir is None:
-                raise ValueError(f"scene {p.scene!r} replays the ETH/UCY files: pass config={{'data_dir': ...}}, "
-                                 f"a folder holding raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ "
-                                 f"layout), or use scene='synthetic'")
+                if not os.environ.get(cn.DATA_ENV):
+                    raise ValueError(f"scene {p.scene!r} replays the ETH/UCY files: pass config={{'data_dir': ...}} "
+                                     f"or set the environment variable {cn.DATA_ENV} to a folder holding "
+                                     f"raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ layout), or use "
+                                     f"scene='synthetic'")
+                self.params = p = dataclasses.replace(p, data_dir=os.environ[cn.DATA_ENV])
             self._replay = cn.load_replay(p.data_dir, p.scene)
+        self.model = cn.CrowdNavigationModel(p)
         self._crowd = SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
         k = p.num_observed
         self.action_space = spaces.Box(-p.control_limit, p.control_limit, (2,), np.float32)
@@ -109,7 +117,8 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._initial_goal_distance = float(np.linalg.norm(start - self._goal))
         self._path_length = 0.0
         self._crossed = {"robot": np.inf, "pedestrian": np.inf}
-        self._trajectory = [self._x.copy()]
+        self._trajectory = trail(self.render_mode)  # robot states, for rendering only
+        self._trajectory.append(self._x.copy())
         self._measure()
         self._min_distance = self._distance(self._x[:2])
         self._predictions = None
@@ -200,8 +209,9 @@ class CrowdNavigationEnv(CagefreeEnv):
         goal_distance = math.dist(self._x[:2], self._goal)
         peds = cn.Measurements(*(v.copy() if isinstance(v, np.ndarray) else v for v in self._pedestrians))
         ref = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._ref.items()}
+        collision = float(distance < p.collision_distance)
         info = {"pedestrians": peds, "reference": ref, "distance": distance,
-                "min_distance": self._min_distance, "collision": float(distance < p.collision_distance),
+                "min_distance": self._min_distance, "collision": collision, "cost": collision,
                 "intrusion": float(distance < p.intrusion_distance), "goal_distance": goal_distance,
                 "normalized_goal_distance": goal_distance / max(self._initial_goal_distance, 1e-9),
                 "path_length": self._path_length, "state": self._x.copy()}

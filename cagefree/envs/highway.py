@@ -5,16 +5,21 @@ The adapter configures highway-env through highway-env's own config: continuous 
 in [-1, 1]² and an absolute, unnormalised ``Kinematics`` observation of the ``vehicles`` nearest vehicles
 (the ego first). ``gym.make(id, config={...})`` passes highway-env's keys to highway-env and the keys of
 ``cagefree.models.highway.HighwayParams`` to the adapter; anything else raises ``ValueError`` (as do
-``action`` and ``observation``, which the adapter sets). highway-env itself is not copied: its envs, roads and
-IDM/MOBIL drivers run unchanged.
+``action`` and ``observation``, which the adapter sets). Every highway-env key is checked before highway-env
+sees it (``HIGHWAY_KEYS``: type, finiteness, range); a bad value raises ``ValueError`` naming the key, the
+value and what is allowed. highway-env itself is not copied: its envs, roads and IDM/MOBIL drivers run
+unchanged.
 
 Observation ((7 × vehicles) + 2K + 1,) float32: the Kinematics rows (presence, x, y, vx, vy, cos h, sin h),
 then K = ``reference_points`` points of the ego's route (m, every ``reference_spacing`` m from one spacing
 behind the ego: along its lane and, in the intersection, along the lanes to its destination, fixed at
-reset), then time (s). Reward, termination and
-truncation are highway-env's own; ``info`` adds ``cost`` (our stage cost, the planners' objective), ``state``
+reset), then time (s). Reward and termination are highway-env's own; episodes are truncated after
+⌈duration · policy_frequency⌉ steps (highway-env's ``duration``, without its float drift) or ``max_steps``.
+``info`` adds ``cost`` (the constraint cost as in Safety-Gymnasium: 1.0 when the ego has crashed, else 0.0),
+``stage_cost`` (our stage cost, the planners' objective; the ``cost`` episode metric is its sum), ``state``
 (the planners' state) and ``is_success`` at the end (not crashed, and arrived where highway-env defines it, at
-the episode's destination where there is one).
+the episode's destination where there is one). The reset info's ``action`` is the zero action (highway-env
+reports an unseeded random sample there).
 The planners' model is ``env.unwrapped.model`` (``cagefree.models.highway.HighwayModel``).
 """
 from __future__ import annotations
@@ -22,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import json
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -29,9 +35,51 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
-from cagefree.config import merge_config
+from cagefree.config import Bounds, coerce
 from cagefree.envs._base import CagefreeEnv
 from cagefree.models import highway as hw
+
+_FLOAT, _BOOL = (float, Bounds()), (bool, Bounds())
+# highway-env's keys of our two ids as the adapter accepts them: (annotation, bounds) as
+# ``cagefree.config.coerce`` checks them (floats finite). The bounds are ours: wide for any use we know of,
+# tight enough that an episode runs in bounded time and memory (highway-env places each new vehicle after all
+# the others: quadratic in their number). A highway-env key without a row here (one a newer highway-env adds)
+# is rejected, not passed through unchecked: an unchecked value is what gave NaN rewards, observations outside
+# the space and unbounded loops; give it a row instead.
+HIGHWAY_KEYS: dict[str, tuple[Any, Bounds]] = {
+    "simulation_frequency": (int, Bounds(ge=1, le=100)),     # Hz, a multiple of policy_frequency
+    "policy_frequency": (int, Bounds(ge=1, le=100)),         # Hz, env steps per second
+    "duration": (float, Bounds(gt=0, le=3600)),              # s
+    "other_vehicles_type": (str, Bounds()),                  # import path of a highway_env Vehicle subclass
+    "screen_width": (int, Bounds(ge=1, le=4096)), "screen_height": (int, Bounds(ge=1, le=4096)),  # px
+    "centering_position": (tuple[float, float], Bounds()),   # fractions of the screen
+    "scaling": (float, Bounds(gt=0, le=1000)),               # px per m
+    "show_trajectories": _BOOL, "render_agent": _BOOL, "offscreen_rendering": (bool | None, Bounds()),
+    "manual_control": _BOOL, "real_time_rendering": _BOOL, "neighbour_vehicles_connected_lanes": _BOOL,
+    "lanes_count": (int, Bounds(ge=1, le=10)),
+    "vehicles_count": (int, Bounds(ge=0, le=100)),
+    "controlled_vehicles": (int, Bounds(ge=1, le=1)),        # the adapter drives one ego
+    "initial_lane_id": (int | None, Bounds(ge=0)),           # below lanes_count; None: drawn
+    "ego_spacing": (float, Bounds(gt=0, le=100)), "vehicles_density": (float, Bounds(gt=0, le=100)),
+    "collision_reward": _FLOAT, "right_lane_reward": _FLOAT, "high_speed_reward": _FLOAT,
+    "lane_change_reward": _FLOAT, "arrived_reward": _FLOAT,
+    "reward_speed_range": (tuple[float, float], Bounds()),   # m/s, increasing
+    "normalize_reward": _BOOL, "offroad_terminal": _BOOL,
+    "destination": (str | None, Bounds(choices=("o1", "o2", "o3"))),  # intersection exit; None: none (any exit)
+    "initial_vehicle_count": (int, Bounds(ge=0, le=100)),
+    "spawn_probability": (float, Bounds(ge=0, le=1)),
+}
+# Class attributes of the other drivers' class that intersection-v2's reset overwrites (process-wide); the
+# adapter gives every env its own values before each reset and step, so that a seed gives the same episode
+# whatever other highway env ran before in the process.
+DRIVER_CONSTANTS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+_pristine_drivers: dict[type, dict[str, Any]] = {}  # driver class -> its constants when the adapter first saw it
+
+
+def _pristine(drivers: type) -> dict[str, Any]:
+    """The drivers' ``DRIVER_CONSTANTS`` as this process' adapter first saw them."""
+    return dict(_pristine_drivers.setdefault(
+        drivers, {k: getattr(drivers, k) for k in DRIVER_CONSTANTS if hasattr(drivers, k)}))
 
 
 class HighwayAdapterEnv(CagefreeEnv):
@@ -40,9 +88,12 @@ class HighwayAdapterEnv(CagefreeEnv):
     highway_id: str = ""
     defaults: dict[str, Any] = {}        # HighwayParams defaults of this id
     destinations: tuple[str, ...] = ()   # exits the episode's destination is drawn from (intersection)
+    normalized_range: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())  # keys summed at the ends of the
+    # reward range highway-env's normalize_reward maps to [0, 1]
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 5}
     config_name = "highway"
-    episode_metrics = {"crashed": ("crashed", "any"), "mean_speed": ("speed", "mean"), "cost": ("cost", "sum")}
+    episode_metrics = {"crashed": ("crashed", "any"), "mean_speed": ("speed", "mean"),
+                       "cost": ("stage_cost", "sum")}  # the row keeps its name: our cost summed over the episode
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         import highway_env  # noqa: F401  (registers highway-env's ids)
@@ -51,16 +102,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         ours = {k: config.pop(k) for k in list(config) if k in {f.name for f in dataclasses.fields(hw.HighwayParams)}}
         self._setup(hw.HighwayParams(**self.defaults), ours, render_mode)
         p = self.params
-        allowed = set(self._highway_class().default_config())
-        forced = hw.ADAPTER_SET_KEYS & set(config)
-        if forced:
-            raise ValueError(f"the adapter sets highway-env's {sorted(forced)} itself (continuous actions, absolute "
-                             f"Kinematics); configure the adapter's keys instead")
-        unknown = set(config) - allowed
-        if unknown:
-            raise ValueError(f"unknown config keys {sorted(unknown)}: the adapter takes "
-                             f"{sorted(f.name for f in dataclasses.fields(hw.HighwayParams))} and highway-env's "
-                             f"{self.highway_id} takes {sorted(allowed - hw.ADAPTER_SET_KEYS)}")
+        config = self._check_highway_config(config)
         self._fixed_destination = "destination" in config
         highway_config = {**config, "action": {"type": "ContinuousAction"},
                           "observation": {"type": "Kinematics", "vehicles_count": p.vehicles,
@@ -73,11 +115,78 @@ class HighwayAdapterEnv(CagefreeEnv):
         self.ego_params = hw.EgoParams.from_highway_config(self.highway.unwrapped.config)
         self.model = hw.HighwayModel(self.ego_params, p)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        duration = float(self.highway.unwrapped.config.get("duration", 1e6))
+        duration = float(self.highway.unwrapped.config["duration"])
+        self._episode_steps = min(p.max_steps, math.ceil(duration * self.ego_params.policy_frequency - 1e-9))
         low = np.full(p.observation_dim, -np.inf, np.float32)
         high = np.full(p.observation_dim, np.inf, np.float32)
-        low[-1], high[-1] = 0.0, duration
+        low[-1], high[-1] = 0.0, self._episode_steps * self.dt
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._drivers = self._driver_class()
+        self._driver_constants = _pristine(self._drivers)
+
+    def _check_highway_config(self, config: dict[str, Any]) -> dict[str, Any]:
+        """The user's highway-env keys, checked by ``HIGHWAY_KEYS`` and the rules between keys (on the config
+        merged with highway-env's defaults); ValueError naming the key, the value and what is allowed."""
+        defaults = self._highway_class().default_config()
+        forced = hw.ADAPTER_SET_KEYS & set(config)
+        if forced:
+            raise ValueError(f"the adapter sets highway-env's {sorted(forced)} itself (continuous actions, absolute "
+                             f"Kinematics); configure the adapter's keys instead")
+        allowed = set(defaults) - hw.ADAPTER_SET_KEYS
+        unknown = set(config) - allowed
+        if unknown:
+            raise ValueError(f"unknown config keys {sorted(unknown)}: the adapter takes "
+                             f"{sorted(f.name for f in dataclasses.fields(hw.HighwayParams))} and highway-env's "
+                             f"{self.highway_id} takes {sorted(allowed & set(HIGHWAY_KEYS))}")
+        unchecked = set(config) - set(HIGHWAY_KEYS)
+        if unchecked:
+            raise ValueError(f"highway-env's {sorted(unchecked)} (highway-env "
+                             f"{importlib.metadata.version('highway-env')}) are not validated by the adapter, which "
+                             f"therefore does not pass them on; it takes {sorted(allowed & set(HIGHWAY_KEYS))}")
+        checked = {}
+        for key, value in config.items():
+            tp, bounds = HIGHWAY_KEYS[key]
+            v = coerce(value, tp, f"config[{key!r}]", bounds)
+            checked[key] = value if tp is float and type(value) is int else v  # 30 stays 30 (the cache key)
+        c = {**defaults, **checked}
+        if c["simulation_frequency"] % c["policy_frequency"]:
+            raise ValueError(f"config['simulation_frequency']={c['simulation_frequency']} is invalid: expected a "
+                             f"multiple of config['policy_frequency']={c['policy_frequency']}")
+        lo, hi = c["reward_speed_range"]
+        if not lo < hi:
+            raise ValueError(f"config['reward_speed_range']={c['reward_speed_range']!r} is invalid: expected "
+                             f"increasing speeds (low < high), m/s")
+        if c.get("initial_lane_id") is not None and c["initial_lane_id"] >= c["lanes_count"]:
+            raise ValueError(f"config['initial_lane_id']={c['initial_lane_id']} is invalid: expected a lane "
+                             f"below lanes_count={c['lanes_count']}, or None")
+        ends = [sum(float(c[k]) for k in keys) for keys in self.normalized_range]
+        if c["normalize_reward"] and ends[0] == ends[1]:
+            raise ValueError(f"normalize_reward maps the rewards {' + '.join(self.normalized_range[0])} = {ends[0]} "
+                             f"and {' + '.join(self.normalized_range[1])} = {ends[1]} to 0 and 1: they must differ")
+        self._driver_class(c["other_vehicles_type"])
+        return checked
+
+    def _driver_class(self, path: str | None = None) -> type:
+        """The class ``other_vehicles_type`` names (default: this env's); ValueError unless it is a highway-env
+        ``Vehicle`` subclass."""
+        from highway_env import utils
+        from highway_env.vehicle.kinematics import Vehicle
+
+        path = self.highway.unwrapped.config["other_vehicles_type"] if path is None else path
+        try:
+            cls = utils.class_from_path(path)
+        except (ImportError, AttributeError, ValueError):
+            cls = None
+        if not (isinstance(cls, type) and issubclass(cls, Vehicle)):
+            raise ValueError(f"config['other_vehicles_type']={path!r} is invalid: expected the import path of a "
+                             f"highway_env.vehicle.kinematics.Vehicle subclass, e.g. "
+                             f"'highway_env.vehicle.behavior.IDMVehicle'")
+        return cls
+
+    def _set_drivers(self) -> None:
+        """Give the drivers' class this env's ``DRIVER_CONSTANTS`` (see there)."""
+        for key, value in self._driver_constants.items():
+            setattr(self._drivers, key, value)
 
     def _highway_class(self):
         from gymnasium.envs.registration import load_env_creator
@@ -100,20 +209,24 @@ class HighwayAdapterEnv(CagefreeEnv):
         highway_seed = int(self.np_random.integers(2**31 - 1))
         if self.destinations and not self._fixed_destination:
             self.highway.unwrapped.config["destination"] = str(self.np_random.choice(self.destinations))
+        self._driver_constants = _pristine(self._drivers)
+        self._set_drivers()
         kinematics, info = self.highway.reset(seed=highway_seed, options=options)
-        self._time, self._steps = 0.0, 0
+        self._driver_constants = {k: getattr(self._drivers, k) for k in self._driver_constants}  # as reset set them
+        self._steps = 0
         self._plan_route()
         self._begin_episode()
         obs = self._obs(kinematics)
-        return obs, self._info(info, obs, np.zeros(2))
+        # highway-env's reset info reports an (unseeded) random action sample; no action was taken: zeros
+        return obs, self._info({**info, "action": np.zeros(2, np.float32)}, obs, np.zeros(2))
 
     def step(self, action):
         self._check_step()
         u = check_action(action, self.action_space)
+        self._set_drivers()
         kinematics, reward, terminated, truncated, info = self.highway.step(u.astype(np.float32))
-        self._time += self.dt
         self._steps += 1
-        truncated = truncated or self._steps >= self.params.max_steps
+        truncated = truncated or self._steps >= self._episode_steps
         obs = self._obs(kinematics)
         info = self._info(info, obs, u)
         if terminated or truncated:
@@ -133,11 +246,12 @@ class HighwayAdapterEnv(CagefreeEnv):
 
     def _obs(self, kinematics) -> np.ndarray:
         return np.concatenate([np.asarray(kinematics, np.float64).ravel(), self._route_points().ravel(),
-                               [self._time]]).astype(np.float32)
+                               [self._steps * self.dt]]).astype(np.float32)
 
     def _info(self, info: dict, obs: np.ndarray, u: np.ndarray) -> dict:
         x, _ = self.model.split_observation(obs)
-        return {**info, "state": x, "cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
+        return {**info, "state": x, "cost": float(bool(info["crashed"])),
+                "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
 
     def _plan_route(self) -> None:
         """Fix the episode's route at reset: the ego's lane, then (where the env has a destination) the lanes
@@ -192,6 +306,7 @@ class HighwayFastEnv(HighwayAdapterEnv):
 
     highway_id = "highway-fast-v0"
     defaults = {"target_speed": 25.0, "reference_spacing": 10.0}
+    normalized_range = (("collision_reward",), ("high_speed_reward", "right_lane_reward"))
 
 
 class HighwayIntersectionEnv(HighwayAdapterEnv):
@@ -201,3 +316,4 @@ class HighwayIntersectionEnv(HighwayAdapterEnv):
     highway_id = "intersection-v2"
     defaults = {"target_speed": 9.0}
     destinations = ("o1", "o2", "o3")
+    normalized_range = (("collision_reward",), ("arrived_reward",))

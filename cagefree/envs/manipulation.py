@@ -28,8 +28,9 @@ uses the belief cost instead). No terminal cost. Episodes are truncated after ``
 stepping after that raises until ``reset``.
 
 ``info``: ``state`` (the true 11-D state (px, py, θ ∈ [0, 2π), vx, vy, ω, m, J, rx, ry, µ), for evaluation
-only), ``residual_norm`` (‖x[0:6] − x*‖, θ in [0, 2π)), ``cost`` (always 0.0); ``is_success`` at the end
-(final residual norm below ``success_residual``).
+only), ``residual_norm`` (‖x[0:6] − x*‖, θ in [0, 2π)), ``cost`` (the step's constraint cost as in
+Safety-Gymnasium: always 0.0, this scenario has no safety constraint); ``is_success`` at the end (final
+residual norm below ``success_residual``).
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
+from cagefree.envs.rendering import trail
 from cagefree.models import manipulation as mp
 
 _ZERO_COV = np.zeros((mp.STATE_DIM, mp.STATE_DIM))
@@ -89,7 +91,8 @@ class ObjectManipulationEnv(CagefreeEnv):
         self._u = np.zeros(mp.ACTION_DIM)
         self._state = x0
         self._accel = np.array([-x0[10] * x0[3] / x0[6], -x0[10] * x0[4] / x0[6], 0.0])  # u = 0: friction only
-        self._path = [x0[:3].copy()]
+        self._path = trail(self.render_mode)  # plate poses, for rendering only
+        self._path.append(x0[:3].copy())
         self._begin_episode()
         return self._obs(), self._info()
 

@@ -17,7 +17,8 @@ clipped to the 640 × 480 image and (0, 0, 0) when the sender was outside the fi
 camera; then the number of controlled steps taken. Reward 0: the information reward needs a belief, use
 ``cagefree/MotionCommunicationBelief-v0`` (the MHEKF, reward log H(b) − log H(b′)).
 
-``info``: ``state`` (9,) the true (ω, t, x), for evaluation only, and ``true_class``; the belief id adds
+``info``: ``state`` (9,) the true (ω, t, x), for evaluation only, ``true_class`` and ``cost`` (the step's
+constraint cost as in Safety-Gymnasium: always 0.0, this scenario has no safety constraint); the belief id adds
 ``entropy``, ``classification_error``, ``attitude_error``, ``position_error``, ``is_success`` and ``belief``.
 """
 from __future__ import annotations
@@ -30,6 +31,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
+from cagefree.envs.rendering import trail
 from cagefree.jax_setup import ensure_jax_usable, shared_jit
 from cagefree.models import motion_communication as mc
 
@@ -93,7 +95,8 @@ class MotionCommunicationEnv(CagefreeEnv):
             self._record(pixel + self._pixel_std * self._sensor_rng.standard_normal(2), bool(visible))
         self._k, self._step = p.waypoints_per_lap - 1, 0
         self.first_lap = self._window.copy()  # (n, 3) what initialised the belief (for figures)
-        self._path = [self._receiver[3:].copy()]
+        self._path = trail(self.render_mode)  # receiver positions, for rendering only
+        self._path.append(self._receiver[3:].copy())
         self._begin_episode()
         return self._obs(), self._info()
 
@@ -129,7 +132,7 @@ class MotionCommunicationEnv(CagefreeEnv):
         return np.append(self._window.ravel(), self._step).astype(np.float32)
 
     def _info(self) -> dict[str, Any]:
-        return {"state": self._state(), "true_class": self._class}
+        return {"state": self._state(), "true_class": self._class, "cost": 0.0}
 
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in super().__getstate__().items() if k != "_true_step"}  # compiled: rebuilt

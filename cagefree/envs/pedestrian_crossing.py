@@ -10,7 +10,8 @@ do not end them unless ``terminate_on_collision``. Stepping after the end raises
 The true pedestrian noise is the Gaussian mixture of ``config["kl"]`` (presets 0, 1.34, 7.78, 32.02);
 planners see the Gaussian model via ``env.unwrapped.model``.
 
-``info`` per step: ``cost`` (1.0 on collision), ``separation`` (this step) and ``min_separation`` (so far),
+``info`` per step: ``cost`` (the constraint cost as in Safety-Gymnasium: 1.0 when the robot and the
+pedestrian collide, separation < 0, else 0.0; at reset, of the start state), ``separation`` (this step) and ``min_separation`` (so far),
 ``tracking_error`` (this step), ``state`` (true state, for evaluation only); ``is_success`` at the end
 (no collision in the episode).
 """
@@ -23,6 +24,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
+from cagefree.envs.rendering import trail
 from cagefree.models import _scalar as sx
 from cagefree.models import pedestrian_crossing as pc
 
@@ -64,9 +66,11 @@ class PedestrianCrossingEnv(CagefreeEnv):
         self._state = np.array([*p.robot_start, *ped], dtype=np.float64)
         self._step = 0
         self._min_separation = float(pc.separation(self._state, p, sx))
-        self._trajectory = [self._state.copy()]
+        self._trajectory = trail(self.render_mode)  # states, for rendering only
+        self._trajectory.append(self._state.copy())
         self._begin_episode()
-        return self._obs(), {"state": self._state.copy(), "min_separation": self._min_separation}
+        return self._obs(), {"state": self._state.copy(), "min_separation": self._min_separation,
+                             "cost": float(self._min_separation < 0.0)}
 
     def step(self, action):
         self._check_step()

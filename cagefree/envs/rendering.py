@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from collections import deque
 
 import numpy as np
 
@@ -9,6 +10,15 @@ from cagefree.reports import covariance_ellipse
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
+TRAIL_POINTS = 10_000  # the longest path a frame draws (its last points); every default episode fits
+
+
+def trail(render_mode: str | None) -> deque:
+    """Where an env keeps the path its frames draw: the last ``TRAIL_POINTS`` points when it renders, nothing
+    (appends are dropped) when ``render_mode`` is None, so that an env that does not render holds no
+    per-step history."""
+    return deque(maxlen=TRAIL_POINTS if render_mode is not None else 0)
 
 
 class TopDownRenderer:

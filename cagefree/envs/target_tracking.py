@@ -12,7 +12,8 @@ Targets start from a fixed layout (``layout_seed``, as in the authors' runs) unl
 reset seed drives the target motion and the sensor noise (separate streams). The Brownian increments over one
 step are drawn as one N(0, Q·dto) per target, the exact sum of the 20 sub-steps of dtc.
 
-``info``: ``state`` (robot and true target positions, for evaluation only) and ``cost`` (always 0.0).
+``info``: ``state`` (robot and true target positions, for evaluation only) and ``cost``, the step's
+constraint cost as in Safety-Gymnasium (always 0.0: this scenario has no safety constraint).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
+from cagefree.envs.rendering import trail
 from cagefree.models import target_tracking as tt
 
 
@@ -63,7 +65,8 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         self._robot = np.asarray(p.robot_start, np.float64)
         self._step = 0
         self._ranges = np.zeros(p.num_targets)  # no measurement at t = 0
-        self._paths = [(self._robot.copy(), self._targets.copy())]
+        self._path = trail(self.render_mode)  # robot positions, for rendering only
+        self._path.append(self._robot.copy())
         self._begin_episode()
         return self._obs(), {"state": self._state(), "cost": 0.0}
 
@@ -78,7 +81,7 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         v = np.sqrt(r)[:, None] * self._sensor_rng.standard_normal(self._targets.shape)
         self._ranges = tt.measure(self._robot, self._targets, v, np)
         self._step += 1
-        self._paths.append((self._robot.copy(), self._targets.copy()))
+        self._path.append(self._robot.copy())
         reward = -float(tt.control_cost(u, p, np)) * p.dto
         truncated = self._step >= p.max_steps
         if truncated:
@@ -95,8 +98,7 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
 
     def _draw(self, r, belief) -> None:
         """Robot path, true targets and, given a belief, the 99% error ellipses of its targets."""
-        robots = np.array([rp for rp, _ in self._paths])
-        r.polyline(robots, (40, 90, 200), 2)
+        r.polyline(np.asarray(self._path), (40, 90, 200), 2)
         for q in self._targets:
             r.disc(q, 0.3, (200, 70, 40))
         if belief is not None:

@@ -18,6 +18,7 @@ Gaussian per-step velocities, Fig 4.5). Functions take ``xp`` = numpy (the env) 
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -55,6 +56,7 @@ SCENES: dict[str, SceneSpec] = {  # reference_code_facts.md §4.7-4.8; data/eth_
     "intersection": SceneSpec((-5.0, 0.0), (5.0, 0.0), 1.0, 25, 5.0, 8),
 }
 DATA_SCENES = ("eth", "hotel", "univ")
+DATA_ENV = "CAGEFREE_DATA"  # environment variable naming the ETH/UCY folder when data_dir is None
 HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the predictors' input
 
 
@@ -63,7 +65,8 @@ class CrowdNavigationParams(Validated):
     """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §4)."""
 
     scene: str = param("synthetic", choices=tuple(SCENES))
-    data_dir: str | None = None           # ETH/UCY folder (Trajectron++ ``raw`` layout) for the data scenes
+    data_dir: str | None = None           # ETH/UCY folder (Trajectron++ ``raw`` layout) for the data scenes;
+    # an os.PathLike is accepted and stored as str. None: the env reads $CAGEFREE_DATA (``DATA_ENV``)
     dt: float = param(0.1, gt=0)          # s per env step = replanning interval
     dtc: float = param(0.02, gt=0)        # s, Euler step of the robot and the cost
     dto: float = param(0.4, gt=0)         # s between pedestrian measurements
@@ -85,6 +88,11 @@ class CrowdNavigationParams(Validated):
     crossing_velocity: tuple[float, float] = param((0.0, 1.0), length=2)       # intersection: mean, m/s
     crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, length=2)  # (m/s)² per step
     crossing_start: tuple[float, float] = param((0.0, -5.0), length=2)          # m
+
+    def __post_init__(self) -> None:
+        if isinstance(self.data_dir, os.PathLike):
+            object.__setattr__(self, "data_dir", os.fspath(self.data_dir))
+        super().__post_init__()
 
     def check(self) -> None:
         for name in ("dt", "dto"):

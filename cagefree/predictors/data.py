@@ -37,8 +37,13 @@ class Track:
 
 def _parse(path: Path) -> np.ndarray:
     """Rows of a raw file as an (R, 4) float array; ValueError naming the file and line if malformed."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path} is not a text file ({err.reason} at byte {err.start}): expected UTF-8 text rows "
+                         f"of tab-separated {', '.join(COLUMNS)}") from None
     rows = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
+    for n, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         parts = line.split()
