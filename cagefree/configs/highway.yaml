@@ -15,7 +15,7 @@ summary_columns:
   - {key: is_success, title: "successes (arrived / not crashed)", format: count}
   - {key: mean_speed, title: "mean speed (m/s)", format: mean_std}
   - {key: return, title: "highway-env return", format: mean_std, digits: 2}
-  - {key: cost, title: "our cost (sum)", format: mean_std, digits: 1}
+  - {key: cost, title: "our cost (sum)", format: mean_std, digits: 1}   # Σ info["stage_cost"] (info["cost"] is the crash indicator)
   - {key: step_time_median, title: "step time median (s)", format: median}
   - {key: step_time_p95, title: "step time p95 (s)", format: median}
 experiments:
