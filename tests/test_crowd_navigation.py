@@ -47,7 +47,8 @@ def test_replayed_windows_are_the_thesis_scenes(scene, total, low, high):
     assert env.unwrapped.data_fingerprint == cn.replay_fingerprint(DATA, scene)
 
 
-def test_missing_or_malformed_data_is_a_clear_error(tmp_path):
+def test_missing_or_malformed_data_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.delenv("CAGEFREE_DATA", raising=False)
     with pytest.raises(ValueError, match="data_dir"):
         _env(scene="eth")
     with pytest.raises(FileNotFoundError, match=r"raw/eth/test"):
