@@ -111,13 +111,16 @@ class ManipulationParams(Validated):
 
     def draw_parameters(self, rng: np.random.Generator) -> np.ndarray:
         """Random true (m, J, rx, ry, µ) (5,): the prior marginals truncated to physical values (rejection,
-        64 candidates per entry at a time; clipped if none of 640 is valid)."""
+        64 candidates per entry at a time; clipped if none of 640 is valid); µ also to µ·dtc ≤ m, the drawn
+        mass, where the explicit friction step stays stable (the rule ``check`` applies to ``friction``)."""
         mean, sd = np.asarray(self.prior_mean[6:]), np.sqrt(np.asarray(self.prior_variance[6:]))
         low = np.array([self.random_min_mass, self.random_min_moment, -self.plate_width / 2,
                         -self.plate_height / 2, 0.0])
         high = np.array([np.inf, np.inf, self.plate_width / 2, self.plate_height / 2, np.inf])
         out = np.empty(5)
         for i in range(5):
+            if i == 4:
+                high[4] = out[0] / self.dtc
             for _ in range(10):
                 c = mean[i] + sd[i] * rng.standard_normal(64)
                 ok = np.flatnonzero((c >= low[i]) & (c <= high[i]))
