@@ -10,9 +10,12 @@ import logging
 import os
 import sys
 import tempfile
+import threading
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 logger = logging.getLogger(__name__)
 
@@ -101,17 +104,150 @@ def configure_jax(cache_dir: str | os.PathLike | None = None) -> None:
 def shared_jit(fn: Callable, *static) -> Callable:
     """``jax.jit(partial(fn, *static))``, made once per (fn, static) so that agents with equal (hashable)
     models and settings share one compiled function instead of tracing and compiling their own. Unhashable
-    static arguments (a user's mutable model) get a jitted function of their own."""
+    static arguments (a user's mutable model) get a jitted function of their own. The function returned is a
+    ``LoggedJit``: its compiles are logged (see there)."""
     try:
         return _shared_jit(fn, *static)
     except TypeError:  # unhashable
         import jax
 
-        return jax.jit(functools.partial(fn, *static))
+        return LoggedJit(jax.jit(functools.partial(fn, *static)), _describe(fn, static))
 
 
 @functools.lru_cache(maxsize=64)
 def _shared_jit(fn: Callable, *static) -> Callable:
     import jax
 
-    return jax.jit(functools.partial(fn, *static))
+    return LoggedJit(jax.jit(functools.partial(fn, *static)), _describe(fn, static))
+
+
+def _describe(fn: Callable, static: tuple) -> str:
+    """A name for log records: ``module.qualname`` of ``fn`` and the class of its first static argument."""
+    name = f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
+    return f"{name} ({type(static[0]).__name__})" if static else name
+
+
+# -- compile logging --------------------------------------------------------------------------------------
+
+SLOW_COMPILE_NOTICE_S = 5.0  # a first call still running after this long gets the one-time notice
+# JAX's monitoring events (jax._src.dispatch, jax._src.compiler) whose durations a compile record sums up
+_COMPILE_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+                   "/jax/core/compile/backend_compile_duration": "XLA"}
+_CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+_collector = threading.local()  # .events: the (phase, seconds) list of the LoggedJit call running in this thread
+_listeners_registered = False
+_notice_given = False
+_notice_lock = threading.Lock()
+
+
+def _on_duration(event: str, duration: float, **kwargs) -> None:
+    events = getattr(_collector, "events", None)
+    if events is not None and event in _COMPILE_EVENTS:
+        events.append((_COMPILE_EVENTS[event], duration))
+
+
+def _on_event(event: str, **kwargs) -> None:
+    events = getattr(_collector, "events", None)
+    if events is not None and event == _CACHE_HIT_EVENT:
+        events.append(("cache hit", 0.0))
+
+
+def _register_listeners() -> None:
+    global _listeners_registered
+    if _listeners_registered:
+        return
+    from jax import monitoring
+
+    monitoring.register_event_duration_secs_listener(_on_duration)
+    monitoring.register_event_listener(_on_event)
+    _listeners_registered = True
+
+
+def _cache_note() -> str:
+    if active_cache_dir:
+        return f"the persistent compilation cache at {active_cache_dir} makes the next process fast"
+    return "the persistent compilation cache is off (set CAGEFREE_JAX_CACHE to a directory to keep compiles)"
+
+
+def _slow_notice(name: str, given: threading.Event) -> None:
+    """Once per process: a WARNING (shown without any logging set-up) that a first call is compiling; sets
+    ``given`` if this call gave it."""
+    global _notice_given
+    with _notice_lock:
+        if _notice_given:
+            return
+        _notice_given = True
+    given.set()
+    logger.warning("compiling %s for the first time; this can take up to a minute; %s. Every compile is logged "
+                   "at INFO on the %r logger (logging.basicConfig(level=logging.INFO) shows them; "
+                   "python -m cagefree.precompile fills the cache ahead)", name, _cache_note(), logger.name)
+
+
+class LoggedJit:
+    """A jitted function that logs its compiles on the ``cagefree.jax_setup`` logger: its first call logs
+    a start record and the duration (INFO; split into trace / lower / XLA compile from JAX's monitoring
+    events), a later call only when JAX compiled again (new argument shapes). A first call still running
+    after ``SLOW_COMPILE_NOTICE_S`` gives, once per process, a WARNING that it is compiling (its duration is
+    then logged at WARNING too). Attributes (``lower``, ``trace``, ...) are the jitted function's."""
+
+    def __init__(self, jitted: Callable, name: str):
+        self._jitted = jitted
+        self.name = name
+        self._called = False
+        self.__wrapped__ = jitted
+
+    def __getattr__(self, attribute: str) -> Any:
+        return getattr(self._jitted, attribute)
+
+    def __call__(self, *args, **kwargs):
+        if not self._called and not _tracing(args, kwargs):
+            return self._first_call(args, kwargs)
+        outer = getattr(_collector, "events", None)
+        _collector.events = events = []
+        try:
+            return self._jitted(*args, **kwargs)
+        finally:
+            _collector.events = outer
+            if events:
+                logger.info("recompiled %s (new argument shapes or types) in %s", self.name, _phases(events))
+
+    def _first_call(self, args, kwargs):
+        _register_listeners()
+        logger.info("first call of %s: tracing and compiling (%s)", self.name, _cache_note())
+        timer, noticed = None, threading.Event()
+        if not _notice_given:
+            timer = threading.Timer(SLOW_COMPILE_NOTICE_S, _slow_notice, (self.name, noticed))
+            timer.daemon = True
+            timer.start()
+        outer = getattr(_collector, "events", None)
+        _collector.events = events = []
+        start = time.perf_counter()
+        try:
+            out = self._jitted(*args, **kwargs)
+        finally:
+            _collector.events = outer
+            if timer is not None:
+                timer.cancel()
+        self._called = True
+        elapsed = time.perf_counter() - start
+        logger.log(logging.WARNING if noticed.is_set() else logging.INFO, "first call of %s took %.2f s (%s)", self.name,
+                   elapsed, _phases(events) if events else "no compile: compiled already")
+        return out
+
+
+def _phases(events: list[tuple[str, float]]) -> str:
+    """'trace 1.20 s, lower 0.30 s, XLA 9.10 s[, persistent cache hit]' from collected events."""
+    totals: dict[str, float] = {}
+    for phase, seconds in events:
+        totals[phase] = totals.get(phase, 0.0) + seconds
+    hit = totals.pop("cache hit", None) is not None
+    text = ", ".join(f"{phase} {seconds:.2f} s" for phase, seconds in totals.items())
+    return text + (", persistent cache hit" if hit else "")
+
+
+def _tracing(args: tuple, kwargs: dict) -> bool:
+    """Whether any argument is a JAX tracer (called inside another trace: nothing compiles here)."""
+    import jax
+
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((args, kwargs)))
