@@ -95,6 +95,8 @@ class _SolveState(NamedTuple):
     evals: jax.Array
     done: jax.Array
     converged: jax.Array
+    first: jax.Array      # the next pass evaluates the initial nominal
+    breakdown: jax.Array  # W⁻¹ − θS was not PD at the initial nominal
 
 
 def _max_trials(opt: ILEQGOptions) -> int:
@@ -230,21 +232,33 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
     return BackwardPass(L, dl, jnp.where(ok, s0, jnp.inf), ok_H, ok_M)
 
 
+_backward_pass_jit = jax.jit(backward_pass)  # one trace per argument shapes, shared by every solve
+
+
+def _placeholder(f: Callable, *args):
+    """Zeros shaped like ``f(*args)`` (a loop carry to be overwritten by the loop's first pass)."""
+    return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(f, *args))
+
+
 def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, active=True):
     """Backward pass, raising μ (μ ← max(μ_min, μΔ), Δ ← max(Δ0, ΔΔ0)) until every H is PD (only while
-    ``active``: a finished vmap lane must not keep the loop running)."""
+    ``active``: a finished vmap lane must not keep the loop running). The first pass is the loop's first
+    iteration, so the backward pass is compiled once."""
 
     def cond(c):
-        bp, mu, _ = c
-        return active & ~bp.ok_H & (mu < opt.mu_max)
+        bp, mu, _, first = c
+        return first | (active & ~bp.ok_H & (mu < opt.mu_max))
 
     def body(c):
-        _, mu, delta = c
-        delta = jnp.maximum(opt.delta0, delta * opt.delta0)
-        mu = jnp.maximum(opt.mu_min, mu * delta)
-        return backward_pass(lin, W, theta, mu), mu, delta
+        _, mu, delta, first = c
+        raised_delta = jnp.maximum(opt.delta0, delta * opt.delta0)
+        mu = jnp.where(first, mu, jnp.maximum(opt.mu_min, mu * raised_delta))
+        delta = jnp.where(first, delta, raised_delta)
+        return _backward_pass_jit(lin, W, theta, mu), mu, delta, jnp.zeros((), bool)
 
-    return jax.lax.while_loop(cond, body, (backward_pass(lin, W, theta, mu), mu, delta))
+    bp0 = _placeholder(_backward_pass_jit, lin, W, theta, mu)
+    bp, mu, delta, _ = jax.lax.while_loop(cond, body, (bp0, mu, delta, jnp.ones((), bool)))
+    return bp, mu, delta
 
 
 def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
@@ -274,7 +288,8 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
     ts = t0 + dt * jnp.arange(U0.shape[0])
 
-    def evaluate(X, U, mu, delta, active):
+    @jax.jit  # traced once for the placeholder below and the loop body
+    def evaluate(X, U, mu, delta, active, W, theta, t0):
         lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian, cost_hessian,
                         terminal_cost_hessian)
         return _regularized_backward_pass(lin, W, theta, mu, delta, opt, active)
@@ -294,19 +309,24 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
 
     U0 = jnp.clip(U0, lo, hi)
     X0 = rollout(dynamics, x0, U0, t0, dt)
-    bp0, mu0, delta0 = evaluate(X0, U0, jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype), True)
-    breakdown = ~bp0.ok_M
-    first_converged = bp0.ok_M & (dl_norm(bp0) < opt.tolerance)
     max_evaluations = 1 + opt.max_iterations * _max_trials(opt)
     if opt.max_evaluations is not None:
         max_evaluations = min(max_evaluations, opt.max_evaluations)
+    mu0, delta0, yes = jnp.asarray(0.0, U0.dtype), jnp.asarray(opt.delta0, U0.dtype), jnp.ones((), bool)
 
     def cond(c):
-        return ~c.done & (c.evals < max_evaluations)
+        return c.first | (~c.done & (c.evals < max_evaluations))
 
     def body(c: _SolveState) -> _SolveState:
-        Xn, Un = forward(c.X, c.U, c.bp, c.eps)
-        bpn, mun, deltan = evaluate(Xn, Un, c.mu, c.delta, ~c.done)
+        # the first pass evaluates the initial nominal (X0, U0), later ones a line-search candidate: one
+        # evaluation in the compiled program instead of two
+        Xn, Un = jax.tree_util.tree_map(lambda p, q: jnp.where(c.first, p, q), (c.X, c.U),
+                                        forward(c.X, c.U, c.bp, c.eps))
+        bpn, mun, deltan = evaluate(Xn, Un, c.mu, c.delta, ~c.done, W, theta, t0)
+        first_converged = bpn.ok_M & (dl_norm(bpn) < opt.tolerance)
+        initial = _SolveState(Xn, Un, bpn, mun, deltan, jnp.ones_like(c.eps), jnp.zeros_like(c.it),
+                              jnp.ones_like(c.evals), ~bpn.ok_M | first_converged, first_converged,
+                              jnp.zeros((), bool), ~bpn.ok_M)
         good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= c.bp.value + 1e-6 * jnp.abs(c.bp.value))
         # accepted: converged when the update moved no control by the tolerance, or when the next line
         # search could not (its first step ε = 1 is too small); μ decreases (Tassa et al. 2012)
@@ -320,13 +340,14 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
         tiny = eps * dl_norm(c.bp) < opt.tolerance
         pick = lambda a, b: jax.tree_util.tree_map(lambda p, q: jnp.where(good, p, q), a, b)
         X, U, bp, mu, delta = pick((Xn, Un, bpn, mun, deltan), (c.X, c.U, c.bp, c.mu, c.delta))
-        return _SolveState(X, U, bp, mu, delta, jnp.where(good, 1.0, eps).astype(c.eps.dtype), it,
-                           c.evals + 1,
+        step = _SolveState(X, U, bp, mu, delta, jnp.where(good, 1.0, eps).astype(c.eps.dtype), it, c.evals + 1,
                            jnp.where(good, conv_accept | (it >= opt.max_iterations), tiny | (eps < opt.eps_min)),
-                           jnp.where(good, conv_accept, tiny))
+                           jnp.where(good, conv_accept, tiny), jnp.zeros((), bool), c.breakdown)
+        return jax.tree_util.tree_map(lambda p, q: jnp.where(c.first, p, q), initial, step)
 
+    bp0, _, _ = _placeholder(evaluate, X0, U0, mu0, delta0, yes, W, theta, t0)
     init = _SolveState(X0, U0, bp0, mu0, delta0, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
-                       jnp.asarray(1, jnp.int32), ~bp0.ok_M | first_converged, first_converged)
+                       jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
     c = jax.lax.while_loop(cond, body, init)
-    value = jnp.where(breakdown, jnp.inf, c.bp.value)
-    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, breakdown, c.converged, c.evals)
+    value = jnp.where(c.breakdown, jnp.inf, c.bp.value)
+    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals)
