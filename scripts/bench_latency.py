@@ -12,7 +12,10 @@ skipped with a note where those files are missing.
 Each planner acts along an episode of the env (replanning every step, as in the benchmark) so the timings
 include warm starts of realistic difficulty. XLA runs single-threaded unless XLA_FLAGS is set already:
 on two cores that is faster for these small problems (see README). Compile time = first ``act`` call in
-this process (the persistent compilation cache makes a second process faster: run the script twice).
+this process (the persistent compilation cache makes a second process faster: run the script twice;
+``CAGEFREE_JAX_CACHE=off`` measures cold compiles). ``--compile-only``: one timed call per planner and no
+env-throughput tables, for a quick look at compile times (the median/p95 columns are then one call). The
+machine line gives the load average at the start and the end (compile times grow with it).
 """
 from __future__ import annotations
 
@@ -248,6 +251,8 @@ def communication_rows(steps: int, env_steps: int, resets: int = 50) -> list[str
         start = time.perf_counter()
         env.reset(seed=seed)
         times.append(time.perf_counter() - start)
+    if env_steps <= 0:  # --compile-only
+        return rows
     rows += ["", f"First-lap initialisation (belief-env reset, {resets} seeds): median {np.median(times):.4f} s, "
              f"p95 {np.percentile(times, 95):.4f} s.", "", "| env | steps/s (resets included) | target |",
              "|---|---|---|"]
@@ -268,6 +273,8 @@ def highway_rows(steps: int, env_steps: int) -> list[str]:
             r = planner_latency(env_id, name, {}, steps)
             rows.append(f"| {env_id} | {name} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} |")
             print(rows[-1], flush=True)
+    if env_steps <= 0:  # --compile-only
+        return rows
     rows += ["", "| env | steps/s (zero actions, resets included) |", "|---|---|"]
     for env_id in HIGHWAY_IDS:
         rows.append(f"| {env_id} | {env_throughput(env_id, env_steps, zero_actions=True):,.1f} |")
@@ -293,15 +300,22 @@ def main() -> None:
     parser.add_argument("--highway-steps", type=int, default=30, help="timed act calls per highway-env planner")
     parser.add_argument("--highway-env-steps", type=int, default=300, help="env steps per highway-env throughput row")
     parser.add_argument("--scaling-calls", type=int, default=20, help="timed RSSAC calls per (P, M) of the scaling table")
+    parser.add_argument("--compile-only", action="store_true",
+                        help="one timed call per planner, env-throughput tables and rows left out")
     args = parser.parse_args()
+    if args.compile_only:
+        args.steps = args.crowd_steps = args.comm_steps = args.highway_steps = args.crowd_replans = 1
+        args.scaling_calls, args.env_steps, args.highway_env_steps = 1, 0, 0
     sections = set()
     for name in args.sections:
         sections |= set(SECTIONS if name == "all" else CROWD_SECTIONS if name == "crowd" else (name,))
     data_dir = resolve_data_dir(args.data_dir)
     import jax
 
+    load = os.getloadavg()[0]
     lines = [f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-             f"jax {jax.__version__}, XLA_FLAGS=`{os.environ.get('XLA_FLAGS', '')}`\n"]
+             f"jax {jax.__version__}, XLA_FLAGS=`{os.environ.get('XLA_FLAGS', '')}`, "
+             f"CAGEFREE_JAX_CACHE=`{os.environ.get('CAGEFREE_JAX_CACHE', '')}`, load average {load:.2f} at the start\n"]
     if "planners" in sections:
         lines += ["| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
     for env_id, planners in (PLANNERS.items() if "planners" in sections else ()):
@@ -319,6 +333,8 @@ def main() -> None:
                             env_config={"num_targets": k, "group_corners": corners})
         lines.append(f"| {k} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
         print(lines[-1], flush=True)
+    if args.compile_only:
+        sections -= {"envs", "crowd-envs"}
     if "envs" in sections:
         lines += ["", "| env | steps/s | target |", "|---|---|---|"]
     for env_id, target in (ENV_TARGETS.items() if "envs" in sections else ()):
@@ -334,6 +350,7 @@ def main() -> None:
         lines += communication_rows(args.comm_steps, args.env_steps)
     if "highway" in sections:
         lines += highway_rows(args.highway_steps, args.highway_env_steps)
+    lines.append(f"\nLoad average {os.getloadavg()[0]:.2f} at the end.")
     text = "\n".join(lines)
     print(text)
     if args.out:

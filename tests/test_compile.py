@@ -2,15 +2,21 @@
 from __future__ import annotations
 
 import logging
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from cagefree import jax_setup
+from cagefree.precompile import precompile
 
 LOGGER = "cagefree.jax_setup"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _scaled_sine(scale, x):
@@ -70,3 +76,27 @@ def test_unhashable_static_arguments_are_logged_too(caplog):
     with caplog.at_level(logging.INFO, logger=LOGGER):
         assert float(f(jnp.float32(1.0))) == 2.0
     assert any("took" in m for m in _records(caplog))
+
+
+def test_precompile_fills_the_persistent_cache(tmp_path):
+    env = {**os.environ, "CAGEFREE_JAX_CACHE": str(tmp_path / "cache")}
+    out = subprocess.run([sys.executable, "-m", "cagefree.precompile", "--env", "cagefree/PedestrianCrossing-v0",
+                          "--agents", "pets", "--config", "max_steps=5"], capture_output=True, text=True,
+                         timeout=300, cwd=ROOT, env=env, check=True).stdout
+    assert str(tmp_path / "cache") in out and "pets: first act" in out, out
+    assert any((tmp_path / "cache").iterdir())  # the compiled program was written
+
+
+def test_precompile_returns_the_first_act_times(capsys):
+    times = precompile("cagefree/PedestrianCrossing-v0", ["random"], config={"max_steps": 5})
+    assert list(times) == ["random"] and times["random"] >= 0.0
+    assert "random: first act" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("env_id, names, match", [("cagefree/NoSuchEnv-v0", None, "unknown env id"),
+                                                  ("cagefree/PedestrianCrossing-v0", ["ilqg", "nope"],
+                                                   r"unknown agent\(s\) \['nope'\]")])
+def test_precompile_rejects_unknown_names_before_compiling(env_id, names, match, capsys):
+    with pytest.raises(ValueError, match=match):
+        precompile(env_id, names)
+    assert capsys.readouterr().out == ""  # nothing built or compiled

@@ -92,8 +92,14 @@ def ego_substep(x, acceleration, steering, params: EgoParams, xp: Any = jnp):
 
 
 def ego_step(x, action, params: EgoParams, xp: Any = jnp):
-    """One env step (``substeps`` sub-steps, the action held): x (4,), action (2,) in [-1, 1] -> x⁺ (4,)."""
+    """One env step (``substeps`` sub-steps, the action held; a ``fori_loop`` in JAX): x (4,), action (2,) in
+    [-1, 1] -> x⁺ (4,)."""
     acceleration, steering = action_to_controls(action, params, xp)
+    if xp is jnp:  # a loop, not ``substeps`` copies of the sub-step in every compiled planner
+        dtype = jnp.result_type(jnp.asarray(x).dtype, acceleration.dtype, steering.dtype, jnp.float32)
+        return jax.lax.fori_loop(0, params.substeps, lambda _, x: ego_substep(x, acceleration, steering, params,
+                                                                               xp).astype(dtype),
+                                 jnp.asarray(x, dtype))
     for _ in range(params.substeps):
         x = ego_substep(x, acceleration, steering, params, xp)
     return x
