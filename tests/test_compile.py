@@ -100,3 +100,46 @@ def test_precompile_rejects_unknown_names_before_compiling(env_id, names, match,
     with pytest.raises(ValueError, match=match):
         precompile(env_id, names)
     assert capsys.readouterr().out == ""  # nothing built or compiled
+
+
+# -- compile structure: programs whose size does not grow with repeated copies of the same computation --
+
+def _equations(jaxpr) -> int:
+    """Equations of a jaxpr, those of its sub-jaxprs (loops, calls) included."""
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += 1
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    count += _equations(inner)
+    return count
+
+
+def test_ileqg_solve_traces_one_linearization(monkeypatch):
+    """The initial evaluation is the solver loop's first pass: one linearisation (and one backward pass) in
+    the compiled program, not one before the loop and one in it."""
+    import jax
+
+    from cagefree.agents import ileqg
+    from oracles import random_lqg
+
+    m, calls = random_lqg(seed=0), []
+    original = ileqg.linearize
+    monkeypatch.setattr(ileqg, "linearize", lambda *a, **k: calls.append(1) or original(*a, **k))
+    jax.make_jaxpr(lambda x0: ileqg.ileqg_solve(m.dynamics, m.cost, m.terminal_cost, m.noise_cov, x0,
+                                                jnp.zeros((4, m.action_dim)), 0.5, 0.0, m.dt))(jnp.ones(3))
+    assert len(calls) == 1
+
+
+def test_highway_ego_step_program_does_not_grow_with_the_substeps():
+    import jax
+
+    from cagefree.models import highway as hw
+
+    def size(frequency: int) -> int:
+        params = hw.EgoParams(simulation_frequency=frequency, policy_frequency=1)
+        return _equations(jax.make_jaxpr(lambda x, a: hw.ego_step(x, a, params))(jnp.ones(4), jnp.zeros(2)).jaxpr)
+
+    assert size(30) == size(5)
