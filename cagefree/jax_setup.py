@@ -62,6 +62,27 @@ def use_single_threaded_xla() -> None:
                       "applies to processes started from now on", RuntimeWarning, stacklevel=2)
 
 
+MAX_THREADS = 256
+
+
+def use_threads(n: int) -> None:
+    """Limit XLA's and torch's CPU threads to ``n`` in this process and the workers it starts (spawned
+    processes inherit the environment): ``XLA_FLAGS`` (``XLA_SINGLE_THREAD_FLAGS`` for n = 1) and
+    ``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` (read by torch when it is imported), each unless already set, and
+    ``torch.set_num_threads(n)`` if torch is imported already. Like ``use_single_threaded_xla`` the XLA part
+    only applies before JAX creates its backends."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_THREADS:
+        raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {n!r}")
+    if n == 1:
+        use_single_threaded_xla()
+    else:
+        os.environ.setdefault("XLA_FLAGS", f"intra_op_parallelism_threads={n}")
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, str(n))
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
+
+
 def configure_jax(cache_dir: str | os.PathLike | None = None) -> None:
     """Enable JAX's persistent compilation cache so a second process compiles fast (once per process).
 

@@ -24,9 +24,9 @@ import gymnasium as gym
 import numpy as np
 
 from cagefree.config import CONFIG_DIR
+from cagefree.jax_setup import MAX_THREADS  # noqa: F401  (re-exported for scripts/train_sb3.py)
 
 ALGOS = ("ppo", "sac")
-MAX_THREADS = 256
 MAX_MODEL_BYTES = 2**30  # a model zip, and the sum of its entries unpacked, are at most 1 GiB
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 

@@ -1,6 +1,8 @@
 """Benchmark and evaluation inputs: names and module references stay in their lane, cached rows are checked,
 bad arguments fail before any work, ``!path`` config values, ``--warmup``."""
 import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -273,3 +275,15 @@ def test_warmup_builds_each_run_and_acts_once(tmp_path, calls, monkeypatch, caps
     err = capsys.readouterr().err
     assert "warmup Random:" in err and "warmup Random 2:" in err and "Random again" not in err
     assert acts == ["random", "random"] and len(calls) == 2
+
+
+def test_threads_option_sets_xla_and_torch_threads_for_workers():
+    """--threads reaches the spawned workers through the environment (XLA_FLAGS, OMP_NUM_THREADS)."""
+    code = ("import os; from cagefree.benchmark import parse_args; from cagefree.jax_setup import use_threads; "
+            "_, a = parse_args(['--config', 'x', '--threads', '3']); use_threads(a.threads); "
+            "print(os.environ['XLA_FLAGS'], os.environ['OMP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["intra_op_parallelism_threads=3", "3"]
+    with pytest.raises(SystemExit):
+        benchmark.parse_args(["--config", "x", "--threads", "0"])

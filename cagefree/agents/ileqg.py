@@ -235,7 +235,7 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
 _backward_pass_jit = jax.jit(backward_pass)  # one trace per argument shapes, shared by every solve
 
 
-def _placeholder(f: Callable, *args):
+def zeros_like_result(f: Callable, *args):
     """Zeros shaped like ``f(*args)`` (a loop carry to be overwritten by the loop's first pass)."""
     return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(f, *args))
 
@@ -256,7 +256,7 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
         delta = jnp.where(first, delta, raised_delta)
         return _backward_pass_jit(lin, W, theta, mu), mu, delta, jnp.zeros((), bool)
 
-    bp0 = _placeholder(_backward_pass_jit, lin, W, theta, mu)
+    bp0 = zeros_like_result(_backward_pass_jit, lin, W, theta, mu)
     bp, mu, delta, _ = jax.lax.while_loop(cond, body, (bp0, mu, delta, jnp.ones((), bool)))
     return bp, mu, delta
 
@@ -345,7 +345,7 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
                            jnp.where(good, conv_accept, tiny), jnp.zeros((), bool), c.breakdown)
         return jax.tree_util.tree_map(lambda p, q: jnp.where(c.first, p, q), initial, step)
 
-    bp0, _, _ = _placeholder(evaluate, X0, U0, mu0, delta0, yes, W, theta, t0)
+    bp0, _, _ = zeros_like_result(evaluate, X0, U0, mu0, delta0, yes, W, theta, t0)
     init = _SolveState(X0, U0, bp0, mu0, delta0, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
                        jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
     c = jax.lax.while_loop(cond, body, init)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve
+from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve, zeros_like_result
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import CurvatureModel
@@ -125,17 +125,20 @@ def _draw(key, mu, sigma, n: int):
 def solve_with_retries(solve, theta, step):
     """``solve(θ)``; on breakdown retry at θ − step (RAT iLQR's rule; halving when step is 0 or after three
     failures) down to θ = 0, which is iLQG and cannot break down; at most 80 solves. Returns (solution, θ
-    used, failures)."""
+    used, failures). The first solve is the loop's first pass, so ``solve`` is compiled once."""
     def retry(r):
-        sol, theta, failures = r
-        failures = failures + 1
-        theta = jnp.where((step > 0) & (failures <= 3), jnp.maximum(0.0, theta - step),
-                          jnp.where(theta > 1e-6, 0.5 * theta, 0.0))
-        return solve(theta), theta, failures
+        _, theta, failures, first = r
+        retried = failures + 1
+        lowered = jnp.where((step > 0) & (retried <= 3), jnp.maximum(0.0, theta - step),
+                            jnp.where(theta > 1e-6, 0.5 * theta, 0.0))
+        theta = jnp.where(first, theta, lowered)
+        return solve(theta), theta, jnp.where(first, failures, retried), jnp.zeros((), bool)
 
     theta = jnp.asarray(theta)
-    return jax.lax.while_loop(lambda r: ~jnp.isfinite(r[0].value) & (r[1] != 0.0) & (r[2] < 79), retry,
-                              (solve(theta), theta, jnp.zeros((), jnp.int32)))
+    init = (zeros_like_result(solve, theta), theta, jnp.zeros((), jnp.int32), jnp.ones((), bool))
+    sol, theta, failures, _ = jax.lax.while_loop(
+        lambda r: r[3] | (~jnp.isfinite(r[0].value) & (r[1] != 0.0) & (r[2] < 79)), retry, init)
+    return sol, theta, failures
 
 
 def ileqg_model_solve_with_retries(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
