@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__version__ = "0.6.0"
+__version__ = "0.7.0"
 __all__ = ["ENV_IDS", "BELIEF_IDS", "__version__"]
 
 ENV_IDS: dict[str, str] = {
