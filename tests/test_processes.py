@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
 
 EVALUATE_SCRIPT = """
+import signal
 import sys
 from functools import partial
 
@@ -29,6 +30,7 @@ from cagefree.evaluation import EvaluationInterrupted, evaluate
 from process_helpers import SlowAgent
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C even if started where SIGINT is ignored
     log, delay, episodes, max_steps = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     try:
         evaluate(partial(SlowAgent, delay=delay, log=log), "cagefree/PedestrianCrossing-v0", episodes=episodes,

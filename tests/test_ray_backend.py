@@ -89,6 +89,7 @@ def test_ray_needs_an_env_id_and_an_agent_spec():
 
 
 CTRL_C_SCRIPT = """
+import signal
 import sys
 from functools import partial
 
@@ -97,6 +98,7 @@ from cagefree.evaluation import EvaluationInterrupted, evaluate
 from process_helpers import SlowAgent
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C even if started where SIGINT is ignored
     try:
         evaluate(partial(SlowAgent, delay=0.02, log=sys.argv[1]), "cagefree/PedestrianCrossing-v0", episodes=200,
                  config={"max_steps": 10}, backend="ray", n_jobs=2)
