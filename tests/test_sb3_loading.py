@@ -201,3 +201,14 @@ def test_sidecar_contents_are_validated(trained, tmp_path):
             SB3Agent.load(copy, env=env)
     copy.with_suffix(".json").write_text(json.dumps({**meta, "observation_normalization": norm}))
     assert SB3Agent.load(copy, env=env).observation_normalization is not None
+
+
+def test_an_algo_other_than_the_sidecars_fails_when_settings_resolve(tmp_path):
+    """``--set sb3.algo=td3`` on a PPO model fails while the benchmark resolves settings, before any episode."""
+    model = tmp_path / "m_ppo.zip"
+    model.write_bytes(b"not read here")
+    model.with_suffix(".json").write_text(json.dumps({"algo": "ppo"}))
+    env = gym.make("cagefree/PedestrianCrossing-v0", config={"max_steps": 8})
+    with pytest.raises(ValueError, match="algo='td3' is invalid.*'ppo' model"):
+        agents.resolve_settings("sb3", env, {"path": str(model), "algo": "td3"})
+    assert agents.resolve_settings("sb3", env, {"path": str(model), "algo": "ppo"})["algo"] == "ppo"

@@ -93,6 +93,10 @@ class SB3Settings(Validated):
     def check(self) -> None:
         if self.sha256 is not None:
             check_sha256(self.sha256, "SB3Settings.sha256")
+        trained = read_sidecar(self.path).get("algo") if self.path else None  # early, not at the first load
+        if self.algo and trained and self.algo != trained:
+            raise ValueError(f"SB3Settings.algo={self.algo!r} is invalid: {self.path} is a {trained!r} model "
+                             "(its sidecar says so)")
 
 
 class SB3Agent(BaseAgent):
