@@ -73,7 +73,7 @@ import yaml
 import cagefree
 from cagefree import evaluation, reports
 from cagefree.config import check_module, check_name, load_yaml
-from cagefree.jax_setup import MAX_THREADS, use_threads
+from cagefree.jax_setup import threads_argument, use_threads
 from cagefree.training import read_sidecar, sidecar_path, verify_model
 
 Rows = list[dict[str, Any]]
@@ -124,13 +124,6 @@ def _int_in(low: int, high: int | None = None):
 _positive_int = _int_in(1)
 
 
-def _threads(text: str) -> int:
-    value = int(text)
-    if not 1 <= value <= MAX_THREADS:
-        raise argparse.ArgumentTypeError(f"must be in [1, {MAX_THREADS}], got {text}")
-    return value
-
-
 def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argparse.Namespace]:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -156,7 +149,7 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--no-cache", action="store_true", help="recompute runs found in <out>/cache")
     parser.add_argument("--sb3", action="append", default=[], metavar="LABEL=PATH[@ENV_ID]",
                         help="add a trained SB3 model to the experiments on its env id, e.g. 'SB3 PPO=models/ppo.zip'")
-    parser.add_argument("--threads", type=_threads, default=1,
+    parser.add_argument("--threads", type=threads_argument, default=1,
                         help="XLA and torch threads per process (default 1: fastest for these small problems; "
                              "set XLA_FLAGS / OMP_NUM_THREADS yourself to override)")
     parser.add_argument("--warmup", action="store_true",

@@ -65,14 +65,30 @@ def use_single_threaded_xla() -> None:
 MAX_THREADS = 256
 
 
+def check_threads(n) -> int:
+    """``n`` if it is a thread count in [1, ``MAX_THREADS``], else ValueError naming it."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_THREADS:
+        raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {n!r}")
+    return n
+
+
+def threads_argument(text: str) -> int:
+    """argparse ``type`` for a ``--threads`` option (``check_threads``)."""
+    import argparse
+
+    try:
+        return check_threads(int(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def use_threads(n: int) -> None:
     """Limit XLA's and torch's CPU threads to ``n`` in this process and the workers it starts (spawned
     processes inherit the environment): ``XLA_FLAGS`` (``XLA_SINGLE_THREAD_FLAGS`` for n = 1) and
     ``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` (read by torch when it is imported), each unless already set, and
     ``torch.set_num_threads(n)`` if torch is imported already. Like ``use_single_threaded_xla`` the XLA part
     only applies before JAX creates its backends."""
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_THREADS:
-        raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {n!r}")
+    check_threads(n)
     if n == 1:
         use_single_threaded_xla()
     else:

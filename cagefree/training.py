@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from cagefree.config import CONFIG_DIR
-from cagefree.jax_setup import MAX_THREADS  # noqa: F401  (re-exported for scripts/train_sb3.py)
+from cagefree.jax_setup import check_threads
 
 ALGOS = ("ppo", "sac")
 MAX_MODEL_BYTES = 2**30  # a model zip, and the sum of its entries unpacked, are at most 1 GiB
@@ -186,9 +186,8 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     Returns (model, path).
     """
     hp = hyperparameters(env_id, algo, hyperparams_path)
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)
-                                or not 1 <= threads <= MAX_THREADS):
-        raise ValueError(f"threads={threads!r} is invalid: expected None or an integer in [1, {MAX_THREADS}]")
+    if threads is not None:
+        check_threads(threads)
     n_timesteps = hp.pop("n_timesteps", None)
     timesteps = int(timesteps if timesteps is not None else n_timesteps or 0)
     if timesteps < 1:

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from cagefree.training import ALGOS, MAX_THREADS, hyperparameters, train
+from cagefree.jax_setup import MAX_THREADS, threads_argument
+from cagefree.training import ALGOS, hyperparameters, train
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -21,7 +22,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default="models", help="folder for the saved .zip")
     parser.add_argument("--env-config", default=None, help='JSON env config, e.g. \'{"kl": 32.02}\'')
     parser.add_argument("--hyperparams", default=None, help="RL Zoo YAML keyed by env id (default configs/sb3/<algo>.yml)")
-    parser.add_argument("--threads", type=int, default=1,
+    parser.add_argument("--threads", type=threads_argument, default=1,
                         help=f"torch (and XLA) threads, 1..{MAX_THREADS} (default 1: fastest for these small networks)")
     args = parser.parse_args(argv)
     try:
@@ -36,8 +37,6 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--env-config must be a JSON object, got {args.env_config!r}")
     if args.timesteps is not None and args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
-    if not 1 <= args.threads <= MAX_THREADS:
-        parser.error(f"--threads must be in [1, {MAX_THREADS}], got {args.threads}")
     _, path = train(args.env, args.algo, args.timesteps, args.seed, args.out, env_config, args.hyperparams,
                     threads=args.threads)
     print(f"saved {path}")
