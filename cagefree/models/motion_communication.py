@@ -27,7 +27,7 @@ import numpy as np
 from jax.scipy.stats import norm
 
 from cagefree.config import Validated, param
-from cagefree.filters import pose_init
+from cagefree.filters import pose_fit, pose_init
 from cagefree.filters.gaussian import GaussianBelief, flat_size, flatten, unflatten
 from cagefree.filters.mhekf import (MultiHypothesisBelief, class_probabilities, entropy, init_belief,
                                     mhekf_predict, mhekf_update)
@@ -323,16 +323,32 @@ def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
 
 
 def initial_pose(rng: np.random.Generator, params: MotionCommunicationParams) -> np.ndarray:
-    """Draw the receiver's true initial pose r (6,) (NumPy, float64).
+    """Draw the receiver's true initial pose r (6,) (NumPy, float64): ``pose_from_unit_draws`` of two
+    U[−1, 1] draws (azimuth first)."""
+    return pose_from_unit_draws(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), params, np)
 
-    Azimuth ψ ~ U[−range, range] measured from the −y axis (the plane's normal on the receiver's side), positive
-    towards +x: ``t = d (sin ψ, −cos ψ, 0)`` at the trajectory's height z = 0, d = ``initial_distance``. It faces
-    the centre up to a yaw error e ~ U[−range, range] (positive = turned left): ``ω = (0, 0, π/2 + ψ + e)``.
+
+def pose_from_unit_draws(azimuth_unit, yaw_unit, params: MotionCommunicationParams, xp: Any = jnp):
+    """The receiver's initial pose r (6,) from azimuth_unit, yaw_unit ∈ [−1, 1].
+
+    Azimuth ψ = azimuth_unit · range, measured from the −y axis (the plane's normal on the receiver's side),
+    positive towards +x: ``t = d (sin ψ, −cos ψ, 0)`` at the trajectory's height z = 0, d =
+    ``initial_distance``. It faces the centre up to a yaw error e = yaw_unit · range (positive = turned left):
+    ``ω = (0, 0, π/2 + ψ + e)``.
     """
-    psi = rng.uniform(-1.0, 1.0) * math.radians(params.azimuth_range_deg)
-    err = rng.uniform(-1.0, 1.0) * math.radians(params.yaw_error_deg)
+    psi = azimuth_unit * math.radians(params.azimuth_range_deg)
+    err = yaw_unit * math.radians(params.yaw_error_deg)
     d = params.initial_distance
-    return np.array([0.0, 0.0, math.pi / 2 + psi + err, d * math.sin(psi), -d * math.cos(psi), 0.0])
+    zero = 0.0 * psi
+    return xp.stack([zero, zero, math.pi / 2 + psi + err, d * xp.sin(psi), -d * xp.cos(psi), zero])
+
+
+def measurement_row(noisy_pixel, visible, params: MotionCommunicationParams, xp: Any = jnp):
+    """One row (3,) of the raw observation: (u, v, 1) with the noisy pixel (2,) clipped to the image, or
+    (0, 0, 0) where the sender is not ``visible``."""
+    size = xp.asarray([params.image_width, params.image_height], dtype=noisy_pixel.dtype)
+    row = xp.concatenate([xp.clip(noisy_pixel, 0.0, size), xp.ones_like(noisy_pixel[:1])])
+    return xp.where(visible, row, 0.0 * row)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -451,13 +467,44 @@ def fit_class_poses(pixels, visible, params: MotionCommunicationParams) -> tuple
     return np.asarray(poses), np.asarray(residuals)
 
 
-def initial_belief(pixels, visible, params: MotionCommunicationParams) -> MultiHypothesisBelief:
-    """The MHEKF prior after the first lap: per class the fitted pose with the sender at its last waypoint,
-    covariance ``diag(prior_cov_diag)``, weights φ_0 ∝ exp(−residual / (2σ²)), σ = ``weight_sigma``."""
-    poses, residuals = fit_class_poses(pixels, visible, params)
-    mean = np.concatenate([poses, codebook_waypoints(params)[:, -1]], axis=1).astype(np.float32)
+def fit_class_poses_jax(pixels, visible, params: MotionCommunicationParams,
+                        iterations: int = pose_fit.LM_ITERATIONS) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``fit_class_poses`` in JAX (jit- and vmap-able, the dtype of ``pixels``), with the same rules: per
+    class the planar DLT (``pose_fit.planar_pose``) starts a Levenberg–Marquardt fit of ``iterations``
+    steps (``pose_fit.refine_pose``); the nominal start below 4 visible points or for a degenerate view; no
+    fit (the nominal pose, residual 0) below 3. pixels (n, 2), visible (n,) bool -> poses (M, 6), residuals
+    (M,) (px²)."""
+    pixels = jnp.asarray(pixels)
+    seen = jnp.asarray(visible, bool)
+    count = jnp.sum(seen)
+    K, sigma = camera_matrix(params), math.sqrt(float(np.mean(params.measurement_noise_var)))
+    nominal = jnp.asarray(nominal_pose(params), pixels.dtype)
+    poses, residuals = [], []
+    for points in codebook_waypoints(params):
+        start, ok = pose_fit.planar_pose(points, pixels, seen, K, BODY_TO_CAMERA)
+        start = jnp.where(ok, start, nominal)
+        fitted, residual = pose_fit.refine_pose(points, pixels, seen, start, K, BODY_TO_CAMERA, sigma, iterations)
+        good = jnp.all(jnp.isfinite(fitted)) & jnp.isfinite(residual)
+        fit = count >= 3
+        poses.append(jnp.where(fit & good, fitted, start))
+        residuals.append(jnp.where(fit & jnp.isfinite(residual), residual, 0.0))
+    return jnp.stack(poses), jnp.stack(residuals)
+
+
+def belief_from_fit(poses, residuals, params: MotionCommunicationParams, xp: Any = jnp) -> MultiHypothesisBelief:
+    """The MHEKF prior after the first lap from the per-class fit (poses (M, 6), residuals (M,) px²): per
+    class the fitted pose with the sender at its last waypoint, covariance ``diag(prior_cov_diag)``, weights
+    φ_0 ∝ exp(−residual / (2σ²)), σ = ``weight_sigma``; float32 (as the MHEKF runs)."""
+    waypoints = xp.asarray(codebook_waypoints(params)[:, -1], poses.dtype)
+    mean = xp.concatenate([poses, waypoints], axis=1).astype(np.float32)
     cov = np.broadcast_to(np.diag(params.prior_cov_diag), (params.num_classes, STATE_DIM, STATE_DIM))
-    return init_belief(mean, cov.astype(np.float32), -residuals / (2 * params.weight_sigma ** 2))
+    return init_belief(mean, xp.asarray(cov, np.float32), -residuals / (2 * params.weight_sigma ** 2))
+
+
+def initial_belief(pixels, visible, params: MotionCommunicationParams) -> MultiHypothesisBelief:
+    """The MHEKF prior after the first lap (``belief_from_fit`` of the SciPy ``fit_class_poses``)."""
+    poses, residuals = fit_class_poses(pixels, visible, params)
+    return belief_from_fit(poses, residuals, params, np)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -575,22 +622,64 @@ def _filter_initial(model: MotionCommunicationModel, belief):
     return flatten_belief(belief, 0), entropy(belief)
 
 
-def split_raw_observation(observation, params: MotionCommunicationParams):
+def split_raw_observation(observation, params: MotionCommunicationParams, xp: Any = np):
     """Raw env observation (3n + 1,) -> (pixels (n, 2), visible (n,) bool, controlled steps taken int)."""
-    obs = np.asarray(observation, np.float64)
     n = params.waypoints_per_lap
-    if obs.shape != (3 * n + 1,):
-        raise ValueError(f"observation must have shape ({3 * n + 1},), got {obs.shape}")
+    if xp is np:
+        obs = np.asarray(observation, np.float64)
+        if obs.shape != (3 * n + 1,):
+            raise ValueError(f"observation must have shape ({3 * n + 1},), got {obs.shape}")
+    else:
+        obs = xp.asarray(observation)
     rows = obs[:-1].reshape(n, 3)
-    return rows[:, :2], rows[:, 2] > 0.5, int(round(obs[-1]))
+    step = int(round(float(obs[-1]))) if xp is np else xp.round(obs[-1]).astype(xp.int32)
+    return rows[:, :2], rows[:, 2] > 0.5, step
+
+
+def _functional_initial(model: MotionCommunicationModel, observation):
+    pixels, visible, _ = split_raw_observation(observation, model.params, jnp)
+    poses, residuals = fit_class_poses_jax(jnp.asarray(pixels, float), visible, model.params)
+    belief = belief_from_fit(poses, residuals, model.params)
+    flat, H = _filter_initial(model, belief)
+    return belief, flat, {"entropy": H}
+
+
+def _functional_step(model: MotionCommunicationModel, belief, action, observation):
+    p = model.params
+    pixels, visible, step = split_raw_observation(observation, p, jnp)
+    k = waypoint_index(step - 1, p)  # the sender moved from waypoint k to k + 1 during this step
+    nxt, flat, reward, H = _filter_step(model, belief, jnp.asarray(action, jnp.int32), k,
+                                        pixels[-1].astype(jnp.float32), visible[-1], step)
+    return nxt, flat, reward, {"entropy": H}
+
+
+def estimation_errors(log_weights, mean, state, true_class, params: MotionCommunicationParams, xp: Any = jnp
+                      ) -> dict[str, Any]:
+    """The belief's errors against the truth: ``classification_error`` = 1 − P(true class), ``attitude_error``
+    (rad) and ``position_error`` (÷ the initial distance) of the true class' hypothesis, ``is_success`` (the
+    most probable class is true). log_weights (M,), mean (M, 9), state (9,) the true (ω, t, x)."""
+    p = xp.exp(log_weights - xp.max(log_weights))
+    p = p / xp.sum(p)
+    estimate = mean[true_class]
+    attitude = rotation_angle(so3_exp(state[:3], xp), so3_exp(estimate[:3], xp), xp)
+    return {"classification_error": 1.0 - p[true_class], "attitude_error": attitude,
+            "position_error": xp.linalg.norm(state[3:6] - estimate[3:6]) / params.initial_distance,
+            "is_success": xp.argmax(p) == true_class}
 
 
 @dataclass(frozen=True)
 class MotionCommunicationFilter:
     """The ``cagefree.protocols.BeliefFilter`` of ``MotionCommunication-v0``: the MHEKF (Algorithm 2.1)
-    initialised from the first lap (§2.4). Metric ``entropy`` (nats); ``evaluate`` adds
-    ``classification_error`` = 1 − P(true class), ``attitude_error`` (rad) and ``position_error`` (÷ the
-    initial distance) of the true class' hypothesis, and ``is_success`` (the most probable class is true)."""
+    initialised from the first lap (§2.4). Metric ``entropy`` (nats); ``evaluate`` adds the
+    ``estimation_errors`` (``classification_error``, ``attitude_error``, ``position_error``, ``is_success``).
+
+    ``functional_initial`` / ``functional_step`` / ``functional_evaluate`` are the pure JAX functions the
+    functional belief env composes; ``step`` jits ``functional_step`` and ``evaluate`` runs
+    ``estimation_errors`` in NumPy float64. ``initial`` fits the first lap with SciPy (``fit_class_poses``)
+    where ``functional_initial`` fits it in JAX (``fit_class_poses_jax``); both then build the belief with
+    ``belief_from_fit`` and flatten it with the same jitted function. The two fits agree to the solvers'
+    tolerance except where a wrong class' fit has two local minima (the planar pose ambiguity) and the
+    solvers' paths pick different ones."""
 
     model: MotionCommunicationModel
 
@@ -610,28 +699,40 @@ class MotionCommunicationFilter:
         high[-1] = p.max_steps
         return high
 
+    # -- pure JAX (the functional belief env) ----------------------------------------------------
+    def functional_initial(self, observation):
+        """Raw observation after the first lap (3n + 1,) -> (belief, flat (M·55 + 1,), {"entropy"})."""
+        return _functional_initial(self.model, observation)
+
+    def functional_step(self, belief, action, observation):
+        """(belief, action int, raw observation) -> (belief′, flat, reward log H(b) − log H(b′), {"entropy"})."""
+        return _functional_step(self.model, belief, action, observation)
+
+    def functional_evaluate(self, belief, info) -> dict[str, jnp.ndarray]:
+        """``estimation_errors`` against ``info["state"]`` and ``info["true_class"]`` (arrays)."""
+        return estimation_errors(belief.log_weights, belief.mean, jnp.asarray(info["state"], belief.mean.dtype),
+                                 info["true_class"], self.model.params)
+
+    # -- what BeliefWrapper calls ----------------------------------------------------------------
     def initial(self, observation):
         pixels, visible, _ = split_raw_observation(observation, self.model.params)
-        belief = initial_belief(pixels, visible, self.model.params)
+        poses, residuals = fit_class_poses(pixels, visible, self.model.params)
+        belief = belief_from_fit(poses, residuals, self.model.params, np)
         flat, H = shared_jit(_filter_initial, self.model)(belief)
         return belief, np.asarray(flat), {"entropy": float(H)}
 
     def step(self, belief, action, observation):
-        p = self.model.params
-        pixels, visible, step = split_raw_observation(observation, p)
-        k = waypoint_index(step - 1, p)  # the sender moved from waypoint k to k + 1 during this step
-        nxt, flat, reward, H = shared_jit(_filter_step, self.model)(
-            belief, np.int32(action), np.int32(k), pixels[-1].astype(np.float32), bool(visible[-1]), step)
-        return nxt, np.asarray(flat), float(reward), {"entropy": float(H)}
+        split_raw_observation(observation, self.model.params)  # checks the shape
+        nxt, flat, reward, metrics = shared_jit(_functional_step, self.model)(
+            belief, np.int32(action), np.asarray(observation, np.float32))
+        return nxt, np.asarray(flat), float(reward), {"entropy": float(metrics["entropy"])}
 
     def evaluate(self, belief, info) -> dict[str, float]:
-        state, m = np.asarray(info["state"], np.float64), int(info["true_class"])
-        p = class_probabilities_np(belief.log_weights)
-        mean = np.asarray(belief.mean[m], np.float64)
-        attitude = rotation_angle(so3_exp(state[:3], np), so3_exp(mean[:3], np), np)
-        return {"classification_error": float(1.0 - p[m]), "attitude_error": float(attitude),
-                "position_error": float(np.linalg.norm(state[3:6] - mean[3:6]) / self.model.params.initial_distance),
-                "is_success": bool(np.argmax(p) == m)}
+        errors = estimation_errors(np.asarray(belief.log_weights, np.float64), np.asarray(belief.mean, np.float64),
+                                   np.asarray(info["state"], np.float64), int(info["true_class"]),
+                                   self.model.params, np)
+        return {**{k: float(v) for k, v in errors.items() if k != "is_success"},
+                "is_success": bool(errors["is_success"])}
 
 
 def make_filter(model: MotionCommunicationModel) -> MotionCommunicationFilter:
