@@ -58,8 +58,8 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
     mask (N,) bool -> (pose (6,), ok): ``ok`` False where ``pose_init`` raises (fewer than 4 points, or the
     masked points (nearly) collinear) or the estimate is not finite.
 
-    The plane axes come from all N points (static): the normalised DLT is invariant to the in-plane frame, so
-    this is the same estimate as ``pose_init``'s (whose axes come from the masked points) for coplanar points.
+    The plane and its normal come from all N points (static; the masked ones lie on it); the in-plane axes
+    are the masked points' principal axes, as ``pose_init`` takes them.
     """
     points = np.asarray(points, np.float64)
     if not is_planar(points):
@@ -67,17 +67,22 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
     dtype = pixels.dtype
     w = mask.astype(dtype)
     Vt = np.linalg.svd(points - points.mean(axis=0))[2]
-    B = np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])], axis=1)              # plane axes e1, e2, n
+    B0 = jnp.asarray(np.stack([Vt[0], Vt[1], np.cross(Vt[0], Vt[1])], axis=1), dtype)  # plane axes, normal
     count = jnp.sum(w)
     centre = w @ jnp.asarray(points, dtype) / jnp.maximum(count, 1.0)
-    q = (jnp.asarray(points, dtype) - centre) @ jnp.asarray(B[:, :2], dtype)   # (N, 2) plane coordinates
-    # spread of the masked points (pose_init._check_spread): singular values² = eigenvalues of the 2x2 scatter
-    qc = q - w @ q / jnp.maximum(count, 1.0)
-    S = (w[:, None] * qc).T @ qc
+    q0 = (jnp.asarray(points, dtype) - centre) @ B0[:, :2]                     # (N, 2) plane coordinates
+    # the masked points' principal axes (pose_init's e1, e2 from their SVD): the 2x2 scatter's eigenvectors,
+    # its eigenvalues the squared singular values of pose_init._check_spread
+    S = (w[:, None] * q0).T @ q0
     half_trace, det = 0.5 * (S[0, 0] + S[1, 1]), S[0, 0] * S[1, 1] - S[0, 1] ** 2
     root = jnp.sqrt(jnp.maximum(half_trace ** 2 - det, 0.0))
     s0, s1 = jnp.sqrt(half_trace + root), jnp.sqrt(jnp.maximum(half_trace - root, 0.0))
     spread_ok = (s0 > 0) & (s1 > PLANAR_TOL * s0)
+    angle = 0.5 * jnp.arctan2(2 * S[0, 1], S[0, 0] - S[1, 1])
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    in_plane = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])           # columns: e1, e2 in (b1, b2)
+    q = q0 @ in_plane
+    B = jnp.concatenate([B0[:, :2] @ in_plane, B0[:, 2:]], axis=1)
     # normalised image coordinates, then the Hartley-normalised homography DLT (pose_init._normalised_dlt)
     Kinv = jnp.asarray(np.linalg.inv(np.asarray(K, np.float64)), dtype)
     m = (_homogeneous(pixels) @ Kinv.T)[:, :2]
@@ -91,7 +96,7 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
     H = jnp.where(in_front < count / 2, -H, H)
     H = H / (0.5 * (jnp.linalg.norm(H[:, 0]) + jnp.linalg.norm(H[:, 1])))
     R_plane = _nearest_rotation(jnp.stack([H[:, 0], H[:, 1], jnp.cross(H[:, 0], H[:, 1])], axis=1))
-    R_cw = R_plane @ jnp.asarray(B.T, dtype)
+    R_cw = R_plane @ B.T
     t_c = H[:, 2] - R_cw @ centre
     R_wb = R_cw.T @ jnp.asarray(C, dtype)
     pose = jnp.concatenate([Rotation.from_matrix(R_wb).as_rotvec(), -R_cw.T @ t_c]).astype(dtype)

@@ -467,6 +467,12 @@ def fit_class_poses(pixels, visible, params: MotionCommunicationParams) -> tuple
     return np.asarray(poses), np.asarray(residuals)
 
 
+_NUDGE = jnp.asarray([1e-4, 1e-4, 0.0, 0.0, 0.0, 0.0])
+"""Added to the LM start of ``fit_class_poses_jax`` (rad of roll and pitch): with exact derivatives a level
+camera's DLT start can sit on the saddle between the two tilted (planar-ambiguity) minima of a wrong class and
+stay there; SciPy's forward differences push it off, and so does this."""
+
+
 def fit_class_poses_jax(pixels, visible, params: MotionCommunicationParams,
                         iterations: int = pose_fit.LM_ITERATIONS) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``fit_class_poses`` in JAX (jit- and vmap-able, the dtype of ``pixels``), with the same rules: per
@@ -483,7 +489,8 @@ def fit_class_poses_jax(pixels, visible, params: MotionCommunicationParams,
     for points in codebook_waypoints(params):
         start, ok = pose_fit.planar_pose(points, pixels, seen, K, BODY_TO_CAMERA)
         start = jnp.where(ok, start, nominal)
-        fitted, residual = pose_fit.refine_pose(points, pixels, seen, start, K, BODY_TO_CAMERA, sigma, iterations)
+        fitted, residual = pose_fit.refine_pose(points, pixels, seen, start + _NUDGE.astype(start.dtype), K,
+                                                BODY_TO_CAMERA, sigma, iterations)
         good = jnp.all(jnp.isfinite(fitted)) & jnp.isfinite(residual)
         fit = count >= 3
         poses.append(jnp.where(fit & good, fitted, start))
