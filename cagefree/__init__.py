@@ -13,7 +13,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 __version__ = "0.7.0"
-__all__ = ["ENV_IDS", "BELIEF_IDS", "__version__"]
+__all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "__version__"]
 
 ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",
@@ -34,17 +34,44 @@ BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it 
                                               "cagefree.models.motion_communication:make_filter"),
 }
 
+FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its JAX functional env (``cagefree.functional``); the belief
+    # ids over these get one too, composed with their filter
+    "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
+}
+
+
+class VectorEntryPoint:
+    """``vector_entry_point`` of an id with a functional env: ``gym.make_vec(id, num_envs,
+    vectorization_mode="vector_entry_point", config=...)`` builds a ``cagefree.functional.FunctionalVectorEnv``
+    (imported only then: gymnax and flax load on first use)."""
+
+    def __init__(self, env_id: str):
+        self.env_id = env_id
+
+    def __call__(self, num_envs: int = 1, config=None, render_mode=None, max_episode_steps=None, **kwargs):
+        from cagefree.functional.vector import FunctionalVectorEnv
+
+        kwargs.pop("pomdp_id", None), kwargs.pop("filter", None)  # the belief ids' registration kwargs
+        if kwargs:
+            raise ValueError(f"unknown argument(s) {sorted(kwargs)} for the functional vector env of {self.env_id}; "
+                             "it takes num_envs and config")
+        return FunctionalVectorEnv(self.env_id, num_envs, config, render_mode, max_episode_steps)
+
+    def __repr__(self) -> str:
+        return f"VectorEntryPoint({self.env_id!r})"
+
 
 def _register() -> None:
-    from gymnasium.envs.registration import WrapperSpec
-
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point, disable_env_checker=True)
+            vector = VectorEntryPoint(env_id) if env_id in FUNCTIONAL_IDS else None
+            gym.register(id=env_id, entry_point=entry_point, vector_entry_point=vector, disable_env_checker=True)
     for env_id, (base, filter_factory) in BELIEF_IDS.items():
-        if env_id not in gym.registry:
-            belief = WrapperSpec("BeliefWrapper", "cagefree.wrappers.belief:BeliefWrapper", {"filter": filter_factory})
-            gym.register(id=env_id, entry_point=ENV_IDS[base], additional_wrappers=(belief,),
+        if env_id not in gym.registry:  # a factory rather than additional_wrappers: make_vec's vector_entry_point
+            # mode refuses specs with additional wrappers
+            vector = VectorEntryPoint(env_id) if base in FUNCTIONAL_IDS else None
+            gym.register(id=env_id, entry_point="cagefree.wrappers.belief:make_belief_env",
+                         vector_entry_point=vector, kwargs={"pomdp_id": base, "filter": filter_factory},
                          disable_env_checker=True)
 
 

@@ -51,3 +51,37 @@ def clip_action(action, space: spaces.Space):
     if isinstance(space, spaces.Discrete):
         return np.int64(action)
     return np.clip(np.asarray(action, np.float64), space.low, space.high).astype(space.dtype)
+
+
+def check_batch_action(actions, space: spaces.Space, num_envs: int) -> np.ndarray:
+    """A batch of ``num_envs`` actions checked like ``check_action`` checks one: Box actions clipped into the
+    box (float32, shape (num_envs, *space.shape)), Discrete ones as int32 (num_envs,).
+
+    Raises:
+        ValueError: wrong shape, non-real dtype, a non-finite entry, or a Discrete action that is not an
+            integer in range (naming the first bad env index).
+    """
+    raw = np.asarray(actions)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"actions must hold real numbers (integer or float dtype), got dtype {raw.dtype}")
+    if isinstance(space, spaces.Discrete):
+        if raw.shape not in ((num_envs,), (num_envs, 1)):
+            raise ValueError(f"actions must have shape ({num_envs},) for {num_envs} envs (got shape {raw.shape})")
+        a = raw.reshape(num_envs)
+        bad = ~np.isfinite(a) | (a != np.round(a)) | (a < space.start) | (a >= space.start + space.n)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"actions must be integers in [{space.start}, {space.start + space.n - 1}]; env {i} "
+                             f"got {a[i]!r}")
+        return a.astype(np.int32)
+    if isinstance(space, spaces.Box):
+        if raw.shape != (num_envs, *space.shape):
+            raise ValueError(f"actions must have shape {(num_envs, *space.shape)} for {num_envs} envs "
+                             f"(got shape {raw.shape})")
+        a = raw.astype(np.float64)
+        finite = np.isfinite(a).reshape(num_envs, -1).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"actions must be finite; env {i} got {a[i].tolist()}")
+        return np.clip(a, space.low, space.high).astype(np.float32)
+    raise TypeError(f"unsupported action space {space}; cagefree uses Box and Discrete")

@@ -205,7 +205,7 @@ def test_discrete_action_checks_and_action_sets():
 
 def test_belief_wrapper_takes_its_filter_from_the_registration_and_leaves_the_env_alone():
     spec = gym.spec(BELIEF)
-    assert spec.additional_wrappers[0].kwargs == {"filter": "cagefree.models.target_tracking:make_filter"}
+    assert spec.kwargs["filter"] == "cagefree.models.target_tracking:make_filter"
     env = gym.make(BELIEF, config={"max_steps": 5}, render_mode="rgb_array")
     env.reset(seed=0)
     env.step(np.zeros(2))

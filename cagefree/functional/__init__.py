@@ -19,21 +19,15 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
+from cagefree import BELIEF_IDS, FUNCTIONAL_IDS
 from cagefree.functional._base import (BeliefFunctionalEnv, BeliefState, FunctionalEnv, FunctionalParams,
                                        prepare_action)
 
 __all__ = ["FUNCTIONAL_IDS", "BeliefFunctionalEnv", "BeliefState", "FunctionalEnv", "FunctionalParams",
            "FunctionalVectorEnv", "ids", "make", "prepare_action", "sb3_vec_env"]
 
-FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its functional env class (belief ids compose these)
-    "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
-}
-
-
 def ids() -> list[str]:
     """Every id ``make`` accepts: the raw ones and the belief ids over them."""
-    from cagefree import BELIEF_IDS
-
     return [*FUNCTIONAL_IDS, *(b for b, (raw, _) in BELIEF_IDS.items() if raw in FUNCTIONAL_IDS)]
 
 
@@ -48,8 +42,6 @@ def make(env_id: str, config: Mapping[str, Any] | None = None) -> tuple[Function
     Raises:
         ValueError: an id without a functional env (the message lists those with one), or a bad config.
     """
-    from cagefree import BELIEF_IDS
-
     if not isinstance(env_id, str) or env_id not in ids():
         raise ValueError(f"no functional env for {env_id!r}; available: {ids()}")
     if env_id in BELIEF_IDS:

@@ -84,6 +84,12 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return draw(self.belief) if draw is not None and self.belief is not None else self.env.render()
 
 
+def make_belief_env(pomdp_id: str, filter: Any, **kwargs) -> BeliefWrapper:
+    """What a ``…Belief-v0`` id builds: ``BeliefWrapper(gym.make(pomdp_id, **kwargs).unwrapped, filter)``
+    (``kwargs``: the POMDP env's ``config`` and ``render_mode``)."""
+    return BeliefWrapper(gym.make(pomdp_id, **kwargs).unwrapped, filter)
+
+
 def _numpy(belief):
     """The belief pytree with NumPy leaves (what ``info`` carries)."""
     return jax.tree_util.tree_map(np.asarray, belief)
