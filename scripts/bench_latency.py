@@ -5,7 +5,8 @@
 ``--sections`` picks the tables (default: all): ``planners``, ``sacbp``, ``envs`` (the earlier scenarios),
 ``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three),
 ``communication`` (motion communication: planners, the first-lap initialisation, envs), ``highway`` (the
-highway-env adapter: iLQG, RAT iLQR, PETS, envs). The crowd
+highway-env adapter: iLQG, RAT iLQR, PETS, envs), ``throughput`` (the functional envs against the class envs:
+``cagefree.functional``, the Gymnasium vector adapters, raw ``jit(scan(vmap(step)))``). The crowd
 ETH/HOTEL/UNIV rows replay the ETH/UCY files under ``--data-dir`` (relative paths from the repo root) and are
 skipped with a note where those files are missing.
 
@@ -66,7 +67,16 @@ COMM_PLANNERS = [("mcts_dpw", {}, 0.25), ("greedy", {}, 0.1)]  # the config's Ta
 COMM_ENV_TARGETS = [(COMM_ID, 10_000), (COMM_BELIEF_ID, None)]
 HIGHWAY_IDS = ("cagefree/HighwayIntersection-v0", "cagefree/HighwayFast-v0")
 HIGHWAY_PLANNERS = ("ilqg", "rat_ilqr", "pets")  # configs/highway.yaml settings; no targets (issue 10: reported)
-SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication", "highway")
+# functional envs (issue 18): raw jit(scan(vmap(step))) target steps/s at N = 1,024, and ×class-env target
+THROUGHPUT_TARGETS = {"cagefree/PedestrianCrossing-v0": (1_000_000, 100), "cagefree/CrowdIntersection-v0": (1_000_000, 100),
+                      "cagefree/RangeOnlyTracking-v0": (300_000, 100), "cagefree/ObjectManipulation-v0": (300_000, 100),
+                      "cagefree/CrowdNavigation-v0": (300_000, 100), "cagefree/MotionCommunication-v0": (300_000, 100),
+                      "cagefree/RangeOnlyTrackingBelief-v0": (50_000, 20),
+                      "cagefree/ObjectManipulationBelief-v0": (50_000, 20),
+                      "cagefree/MotionCommunicationBelief-v0": (50_000, 20)}
+THROUGHPUT_SIZES = (1, 64, 1024, 4096)
+SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication", "highway",
+            "throughput")
 CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
 
 
@@ -115,6 +125,94 @@ def env_throughput(env_id: str, steps: int = 20_000, config: dict | None = None,
         if term or trunc:
             env.reset()
     return steps / (time.perf_counter() - start)
+
+
+def timed_rate(run, steps_per_call: int, min_seconds: float = 1.0, max_calls: int = 1000) -> float:
+    """Steps/s of ``run()`` (one call = ``steps_per_call`` env steps), called until ``min_seconds`` passed."""
+    calls, start = 0, time.perf_counter()
+    while calls < max_calls and (calls == 0 or time.perf_counter() - start < min_seconds):
+        run()
+        calls += 1
+    return calls * steps_per_call / (time.perf_counter() - start)
+
+
+def functional_scan(env_id: str, config: dict | None, num_envs: int, horizon: int):
+    """A compiled ``jit(scan(vmap(step)))`` of ``num_envs`` envs over ``horizon`` steps with random actions:
+    ``run(key) -> summed reward``."""
+    import jax
+
+    from cagefree import functional
+
+    env, params = functional.make(env_id, config)
+    space = env.action_space(params)
+
+    def run(key):
+        obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(key, num_envs), params)
+
+        def body(state, k):
+            ka, ks = jax.random.split(k)
+            action = jax.vmap(space.sample)(jax.random.split(ka, num_envs))
+            _, state, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(ks, num_envs), state,
+                                                                        action, params)
+            return state, reward.sum()
+
+        return jax.lax.scan(body, state, jax.random.split(key, horizon))[1].sum()
+
+    return jax.jit(run)
+
+
+def throughput_rows(data_dir: Path, env_steps: int, vector_steps: int = 20, horizon: int = 100) -> list[str]:
+    """The functional envs against the class envs, one row per id: class env with random actions, Gymnasium
+    ``SyncVectorEnv`` of 16, ``make_vec(..., "vector_entry_point")`` at N = 1,024, raw ``jit(scan(vmap(step)))``
+    at each of ``THROUGHPUT_SIZES`` (``horizon`` steps per call), compile time of the N = 1,024 scan apart."""
+    import jax
+
+    sizes = " | ".join(f"scan N={n:,}" for n in THROUGHPUT_SIZES)
+    lines = ["", "Functional envs (steps/s; random actions, resets inside the timing; compile = first scan call at "
+             "N = 1,024):", "", f"| env | class env | Sync ×16 | vector_entry_point ×1,024 | {sizes} | compile (s) | "
+             "scan N=1,024 / class | target |", "|---|---|---|---|" + "---|" * len(THROUGHPUT_SIZES) + "---|---|---|"]
+    from cagefree import functional
+
+    notes = []
+    for env_id, (target, ratio_target) in THROUGHPUT_TARGETS.items():
+        if env_id not in functional.ids():
+            notes.append(f"{env_id}: no functional env")
+            continue
+        config = None
+        if env_id == CROWD_ID:
+            note = missing_scene(data_dir, "eth")
+            if note:
+                notes.append(f"{env_id}: {note}")
+                continue
+            config = {"scene": "eth", "data_dir": str(data_dir)}
+        base = env_throughput(env_id, env_steps, config=config)
+        sync = gym.make_vec(env_id, 16, vectorization_mode="sync", **({"config": config} if config else {}))
+        sync.reset(seed=0)
+        sync.action_space.seed(0)
+        sync_rate = timed_rate(lambda: sync.step(sync.action_space.sample()), 16, max_calls=max(1, env_steps // 160))
+        venv = gym.make_vec(env_id, 1024, vectorization_mode="vector_entry_point", config=config)
+        venv.reset(seed=0)
+        venv.action_space.seed(0)
+        actions = venv.action_space.sample()
+        venv.step(actions)  # compile
+        vector_rate = timed_rate(lambda: venv.step(actions), 1024, max_calls=vector_steps)
+        rates, compile_time = [], None
+        for n in THROUGHPUT_SIZES:
+            run = functional_scan(env_id, config, n, horizon)
+            start = time.perf_counter()
+            run(jax.random.PRNGKey(0)).block_until_ready()
+            if n == 1024:
+                compile_time = time.perf_counter() - start
+            keys = iter(np.asarray(jax.random.split(jax.random.PRNGKey(1), 1000)))  # NumPy: no dispatch per key
+            rates.append(timed_rate(lambda: run(next(keys)).block_until_ready(), n * horizon))
+        scan_1024 = rates[THROUGHPUT_SIZES.index(1024)]
+        met = scan_1024 >= target and scan_1024 / base >= ratio_target
+        cells = " | ".join(f"{r:,.0f}" for r in rates)
+        lines.append(f"| {env_id} | {base:,.0f} | {sync_rate:,.0f} | {vector_rate:,.0f} | {cells} | "
+                     f"{compile_time:.1f} | {scan_1024 / base:,.0f}× | ≥ {target:,} and ≥ {ratio_target}× "
+                     f"({'met' if met else 'missed'}) |")
+        print(lines[-1], flush=True)
+    return lines + ([""] + notes if notes else [])
 
 
 def resolve_data_dir(data_dir: str) -> Path:
@@ -334,7 +432,7 @@ def main() -> None:
         lines.append(f"| {k} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
         print(lines[-1], flush=True)
     if args.compile_only:
-        sections -= {"envs", "crowd-envs"}
+        sections -= {"envs", "crowd-envs", "throughput"}
     if "envs" in sections:
         lines += ["", "| env | steps/s | target |", "|---|---|---|"]
     for env_id, target in (ENV_TARGETS.items() if "envs" in sections else ()):
@@ -350,6 +448,8 @@ def main() -> None:
         lines += communication_rows(args.comm_steps, args.env_steps)
     if "highway" in sections:
         lines += highway_rows(args.highway_steps, args.highway_env_steps)
+    if "throughput" in sections:
+        lines += throughput_rows(data_dir, args.env_steps)
     lines.append(f"\nLoad average {os.getloadavg()[0]:.2f} at the end.")
     text = "\n".join(lines)
     print(text)
