@@ -53,10 +53,15 @@ class TargetTrackingParams(Validated):
 
     def layout(self, rng: np.random.Generator) -> np.ndarray:
         """Initial target positions (K, 2): the targets split evenly into the groups (authors' order)."""
+        return self.layout_from_unit(rng.random((self.num_targets, 2)), np)
+
+    def layout_from_unit(self, unit, xp: Any = jnp):
+        """Initial target positions (K, 2) m from uniforms ``unit`` (K, 2) in [0, 1): target k at its group's
+        corner + group_width·unit_k, the targets split evenly into the groups in order."""
         groups = len(self.group_corners)
         sizes = [self.num_targets // groups + (g < self.num_targets % groups) for g in range(groups)]
-        return np.concatenate([np.asarray(c) + self.group_width * rng.random((k, 2))
-                               for c, k in zip(self.group_corners, sizes)])
+        corners = np.repeat(np.asarray(self.group_corners, np.float64), sizes, axis=0)
+        return xp.asarray(corners, unit.dtype) + self.group_width * unit
 
 
 def robot_motion(p, u, dt):
@@ -121,8 +126,9 @@ def belief_reward(belief, next_belief, u, params: TargetTrackingParams):
 
 
 def belief_observation(p, belief: GaussianBelief, t, params: TargetTrackingParams):
-    """The belief env's observation (2 + 5K + 1,): p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
-    return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel(), jnp.asarray(t, jnp.float32)[None]])
+    """The belief env's observation (2 + 5K + 1,) float32: p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
+    return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel().astype(jnp.float32),
+                            jnp.asarray(t, jnp.float32)[None]])
 
 
 @dataclass(frozen=True)
@@ -203,18 +209,6 @@ class TargetTrackingModel:
         return p_next, b_next, belief_reward(belief, b_next, u, self.params)
 
 
-def _filter_step(model: TargetTrackingModel, belief, u, p, ranges, t):
-    """One env step of the filter: predict, update with the measured ranges, reward and worst entropy."""
-    nxt = belief_update(belief_predict(belief, model.params), p, ranges, model.params)
-    return (nxt, belief_observation(p, nxt, t, model.params), belief_reward(belief, nxt, u, model.params),
-            jnp.max(entropies(nxt)))
-
-
-def _filter_initial(model: TargetTrackingModel, p, t):
-    belief = prior(model.params)
-    return belief, belief_observation(p, belief, t, model.params), jnp.max(entropies(belief))
-
-
 @dataclass(frozen=True)
 class TrackingFilter:
     """The ``cagefree.protocols.BeliefFilter`` of ``RangeOnlyTracking-v0``: one UKF per target, prior at
@@ -235,17 +229,35 @@ class TrackingFilter:
         high[-1] = self.model.params.max_steps * self.model.dto
         return high
 
+    def functional_initial(self, observation):
+        """Raw observation (2 + K + 1,) -> prior belief, its flat observation (2 + 5K + 1,) float32 and the
+        metrics (pure JAX)."""
+        obs = jnp.asarray(observation, jnp.float32)
+        belief = prior(self.model.params)
+        return (belief, belief_observation(obs[:2], belief, obs[-1], self.model.params),
+                {"worst_entropy": jnp.max(entropies(belief))})
+
+    def functional_step(self, belief: GaussianBelief, action, observation):
+        """One env step of the filter (pure JAX): predict, update with the measured ranges; -> belief, flat
+        observation (2 + 5K + 1,) float32, belief-space reward, metrics. ``action`` (2,) m/s is taken as
+        float32, as ``BeliefWrapper`` hands it over."""
+        params = self.model.params
+        obs = jnp.asarray(observation, jnp.float32)
+        K = self.model.num_targets
+        p, ranges, t = obs[:2], obs[2:2 + K], obs[-1]
+        nxt = belief_update(belief_predict(belief, params), p, ranges, params)
+        reward = belief_reward(belief, nxt, jnp.asarray(action, jnp.float32), params)
+        return nxt, belief_observation(p, nxt, t, params), reward, {"worst_entropy": jnp.max(entropies(nxt))}
+
     def initial(self, observation):
-        obs = np.asarray(observation, np.float32)
-        belief, flat, worst = shared_jit(_filter_initial, self.model)(obs[:2], obs[-1])
-        return belief, np.asarray(flat), {"worst_entropy": float(worst)}
+        belief, flat, metrics = shared_jit(TrackingFilter.functional_initial, self)(
+            np.asarray(observation, np.float32))
+        return belief, np.asarray(flat), {k: float(v) for k, v in metrics.items()}
 
     def step(self, belief: GaussianBelief, action, observation):
-        obs = np.asarray(observation, np.float32)
-        K = self.model.num_targets
-        nxt, flat, reward, worst = shared_jit(_filter_step, self.model)(
-            belief, np.asarray(action, np.float32), obs[:2], obs[2:2 + K], obs[-1])
-        return nxt, np.asarray(flat), float(reward), {"worst_entropy": float(worst)}
+        nxt, flat, reward, metrics = shared_jit(TrackingFilter.functional_step, self)(
+            belief, np.asarray(action, np.float32), np.asarray(observation, np.float32))
+        return nxt, np.asarray(flat), float(reward), {k: float(v) for k, v in metrics.items()}
 
 
 def make_filter(model: TargetTrackingModel) -> TrackingFilter:
