@@ -119,3 +119,14 @@ def test_randomized_layout_follows_the_groups():
     env, fixed_params = F.make(ID, {"max_steps": 5})
     fixed = np.asarray(env.reset(jax.random.PRNGKey(0), fixed_params)[1].targets)
     np.testing.assert_allclose(fixed, p.layout(np.random.default_rng(p.layout_seed)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("env_id", [ID, BELIEF_ID])
+def test_spaces_are_the_class_envs(env_id):
+    env, params = F.make(env_id, {"max_steps": 5})
+    cls = gym.make(env_id, config={"max_steps": 5})
+    for mine, theirs in ((env.observation_space(params), cls.observation_space),
+                         (env.action_space(params), cls.action_space)):
+        assert mine.shape == theirs.shape and mine.dtype == theirs.dtype
+        np.testing.assert_array_equal(np.asarray(mine.low), theirs.low)
+        np.testing.assert_array_equal(np.asarray(mine.high), theirs.high)
