@@ -37,6 +37,7 @@ BELIEF_IDS: dict[str, tuple[str, str]] = {  # belief-MDP id -> (the POMDP id it 
 FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its JAX functional env (``cagefree.functional``); the belief
     # ids over these get one too, composed with their filter
     "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
+    "cagefree/RangeOnlyTracking-v0": "cagefree.functional.target_tracking:RangeOnlyTracking",
 }
 
 
