@@ -8,7 +8,8 @@ friction −µ v at the centre of mass (pymunk resets forces after each ``space.
 position with the old velocity before it integrates the velocity, so with the forces computed from the state at
 the start of each sub-step the body follows exactly the explicit Euler of ``manipulation.dynamics`` at dtc (the
 authors' discretisation; ``tests/test_manipulation.py``). The truth has no process noise; the space is rebuilt on
-every reset. With ``randomize_parameters`` the plate's (m, J, rx, ry, µ) are drawn from the prior, truncated
+every reset. With ``physics="euler"`` the env steps that explicit Euler itself (``manipulation.euler_step``, no
+pymunk): the truth of the functional env ``cagefree.functional.manipulation``, for lockstep tests against it. With ``randomize_parameters`` the plate's (m, J, rx, ry, µ) are drawn from the prior, truncated
 to physical values (``ManipulationParams.draw_parameters``), with the reset seed.
 
 Observation (10,) float32: the 9-D sensor reading at the attachment point (pxr, pyr, θ, vxr, vyr, ω, axr, ayr,
@@ -17,7 +18,9 @@ Observation (10,) float32: the 9-D sensor reading at the attachment point (pxr, 
 accelerations are estimated from pymunk's velocities, not from the model: the centre-of-mass velocity and ω
 after the last three sub-steps k = n−2, n−1, n give two finite differences, linearly extrapolated to the step's
 end, a = (2 v_n − 3 v_{n−1} + v_{n−2})/dtc and the same for α (second order: the plain one-sided difference lags
-by a sub-step), then carried to the attachment point by rigid-body kinematics a_r = a + α × r_w − ω² r_w.
+by a sub-step), then carried to the attachment point by rigid-body kinematics a_r = a + α × r_w − ω² r_w
+(``manipulation.attachment_reading``); with ``physics="euler"`` the same extrapolation of the Euler sub-steps'
+accelerations, 2a_{n−1} − a_{n−2}, computed without the differences' cancellation.
 The reset observation is the reading of the start state with u = 0 (friction-only accelerations); a filter
 following the authors starts from the prior and makes its first update at t = dto.
 
@@ -86,7 +89,8 @@ class ObjectManipulationEnv(CagefreeEnv):
         plate = p.draw_parameters(np.random.default_rng(plate_seed)) if p.randomize_parameters else None
         x0 = mp.initial_state(p, plate)
         self._plate = x0[6:].copy()                 # true (m, J, rx, ry, µ)
-        self._build_space(x0)
+        if p.physics == "pymunk":
+            self._build_space(x0)
         self._step = 0
         self._u = np.zeros(mp.ACTION_DIM)
         self._state = x0
@@ -114,7 +118,10 @@ class ObjectManipulationEnv(CagefreeEnv):
         u = check_action(action, self.action_space)
         p = self.params
         reward = -float(mp.belief_cost(self._state, _ZERO_COV, u, p, np)) * p.dto
-        self._simulate(float(u[0]), float(u[1]), float(u[2]))
+        if p.physics == "pymunk":
+            self._simulate(float(u[0]), float(u[1]), float(u[2]))
+        else:
+            self._state, self._accel = mp.euler_step(self._state, np.asarray(u, np.float64), p, np)
         self._u = u
         self._step += 1
         self._path.append(self._state[:3].copy())
@@ -157,12 +164,7 @@ class ObjectManipulationEnv(CagefreeEnv):
 
     def _reading(self) -> np.ndarray:
         """The noise-free 9-D reading of the simulated body (accelerations from pymunk's velocities)."""
-        px, py, th, vx, vy, w, _, _, rx, ry, _ = self._state.tolist()
-        c, s = math.cos(th), math.sin(th)
-        rwx, rwy = rx * c - ry * s, rx * s + ry * c
-        ax, ay, alpha = self._accel.tolist()
-        return np.array([px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w,  # rigid-body kinematics
-                         ax - alpha * rwy - w * w * rwx, ay + alpha * rwx - w * w * rwy, alpha])
+        return mp.attachment_reading(self._state, self._accel, np)
 
     def _obs(self) -> np.ndarray:
         obs = np.empty(mp.SENSOR_DIM + 1, np.float32)

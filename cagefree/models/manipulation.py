@@ -15,7 +15,9 @@ N(0, R), R = diag(``sensor_noise``). Cost (``belief_cost``): c(b, u) = ½(µ −
 in [0, 2π) (as the authors' evaluation script).
 
 Functions take an array namespace ``xp`` (``jax.numpy`` by default; the env passes ``numpy``) and work on
-batches (..., 11) / (..., 3). The truth is simulated in pymunk by ``cagefree.envs.manipulation``.
+batches (..., 11) / (..., 3). The Gymnasium env's truth is simulated in pymunk by ``cagefree.envs.manipulation``
+(``physics="pymunk"``); ``euler_step`` is the same body as the explicit Euler of ``dynamics`` at dtc (equal to
+pymunk to 1e-9, ``tests/test_manipulation.py``), the truth of ``physics="euler"`` and of the functional env.
 """
 from __future__ import annotations
 
@@ -81,6 +83,10 @@ class ManipulationParams(Validated):
     random_min_mass: float = param(0.2, ge=0.01, le=1e4)      # kg
     random_min_moment: float = param(0.05, ge=1e-4, le=1e6)   # kg·m²
     success_residual: float = param(0.5, gt=0, le=1e4)        # is_success: final residual_norm below this (our choice)
+    # The Gymnasium env's truth: pymunk's rigid body, or "euler", the explicit Euler of ``dynamics`` at dtc
+    # (``euler_step``: the same trajectory to 1e-9, accelerations exact instead of finite differences), which is
+    # also the truth of the functional env ``cagefree.functional.manipulation``.
+    physics: str = param("pymunk", choices=("pymunk", "euler"))
 
     def check(self) -> None:
         whole_ratio(self, "dto", "dtc", 2, 10_000,
@@ -109,18 +115,28 @@ class ManipulationParams(Validated):
         """(m, J, rx, ry, µ) of the default (non-randomized) plate, (5,)."""
         return np.array([self.mass, self.moment, *self.attachment, self.friction])
 
-    def draw_parameters(self, rng: np.random.Generator) -> np.ndarray:
-        """Random true (m, J, rx, ry, µ) (5,): the prior marginals truncated to physical values (rejection,
-        64 candidates per entry at a time; clipped if none of 640 is valid); µ also to µ·dtc ≤ m, the drawn
-        mass, where the explicit friction step stays stable (the rule ``check`` applies to ``friction``)."""
-        mean, sd = np.asarray(self.prior_mean[6:]), np.sqrt(np.asarray(self.prior_variance[6:]))
+    def _parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (5,) of the random (m, J, rx, ry, µ); µ's upper bound is set per draw (``friction_limit``)."""
         low = np.array([self.random_min_mass, self.random_min_moment, -self.plate_width / 2,
                         -self.plate_height / 2, 0.0])
         high = np.array([np.inf, np.inf, self.plate_width / 2, self.plate_height / 2, np.inf])
+        return low, high
+
+    def friction_limit(self, mass):
+        """The largest µ (N·s/m) for which the explicit friction step stays stable, µ·dtc ≤ m."""
+        return mass / self.dtc
+
+    def draw_parameters(self, rng: np.random.Generator) -> np.ndarray:
+        """Random true (m, J, rx, ry, µ) (5,): the prior marginals truncated to physical values (rejection,
+        64 candidates per entry at a time; clipped if none of 640 is valid); µ also to µ·dtc ≤ m, the drawn
+        mass, where the explicit friction step stays stable (the rule ``check`` applies to ``friction``).
+        ``sample_parameters`` draws the same distribution from a JAX key."""
+        mean, sd = np.asarray(self.prior_mean[6:]), np.sqrt(np.asarray(self.prior_variance[6:]))
+        low, high = self._parameter_bounds()
         out = np.empty(5)
         for i in range(5):
             if i == 4:
-                high[4] = out[0] / self.dtc
+                high[4] = self.friction_limit(out[0])
             for _ in range(10):
                 c = mean[i] + sd[i] * rng.standard_normal(64)
                 ok = np.flatnonzero((c >= low[i]) & (c <= high[i]))
@@ -130,6 +146,20 @@ class ManipulationParams(Validated):
             else:
                 out[i] = np.clip(mean[i], low[i], high[i])
         return out
+
+    def sample_parameters(self, key: jax.Array) -> jax.Array:
+        """``draw_parameters`` from a JAX key (jit-able): per entry the first valid of 640 prior candidates,
+        else the clipped prior mean; (5,) in JAX's default float."""
+        mean, sd = jnp.asarray(self.prior_mean[6:]), jnp.sqrt(jnp.asarray(self.prior_variance[6:]))
+        low, high = (jnp.asarray(b, mean.dtype) for b in self._parameter_bounds())
+        candidates = mean[:, None] + sd[:, None] * jax.random.normal(key, (5, 640), mean.dtype)
+
+        def first_valid(i, hi):
+            ok = (candidates[i] >= low[i]) & (candidates[i] <= hi)
+            return jnp.where(ok.any(), candidates[i, jnp.argmax(ok)], jnp.clip(mean[i], low[i], hi))
+
+        head = jnp.stack([first_valid(i, high[i]) for i in range(4)])
+        return jnp.append(head, first_valid(4, self.friction_limit(head[0])))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -156,18 +186,54 @@ def dynamics(x, u, params: ManipulationParams | None = None, xp: Any = jnp):
                      zero, zero, zero, zero, zero], axis=-1)
 
 
+def com_acceleration(x, u, xp: Any = jnp):
+    """(ax, ay, α) (..., 3) of the centre of mass under u (m/s², rad/s²): x (..., 11), u (..., 3)."""
+    px, py, th, vx, vy, w, m, J, rx, ry, mu = _unstack(x, xp)
+    fx, fy, tau = _unstack(u, xp)
+    return xp.stack([(fx - mu * vx) / m, (fy - mu * vy) / m,
+                     _angular_acceleration(th, rx, ry, J, fx, fy, tau, xp)], axis=-1)
+
+
+def attachment_reading(x, accel, xp: Any = jnp):
+    """Noise-free 9-D reading at the attachment point given the centre-of-mass accelerations accel = (ax, ay,
+    α) (..., 3) by rigid-body kinematics: (p + r_w, θ, v + ω × r_w, ω, a + α × r_w − ω² r_w, α) with r_w = R(θ) r.
+    x (..., 11) -> (..., 9)."""
+    px, py, th, vx, vy, w, m, J, rx, ry, mu = _unstack(x, xp)
+    ax, ay, alpha = _unstack(accel, xp)
+    c, s = xp.cos(th), xp.sin(th)
+    rwx, rwy = rx * c - ry * s, rx * s + ry * c        # R(θ) r
+    return xp.stack([px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w,
+                     ax - alpha * rwy - w * w * rwx, ay + alpha * rwx - w * w * rwy, alpha], axis=-1)
+
+
 def sensor(x, u, params: ManipulationParams | None = None, xp: Any = jnp):
     """Noise-free 9-D reading h(x, u) at the attachment point (authors' code): (pxr, pyr, θ, vxr, vyr, ω,
     axr, ayr, α) in m, rad, m/s, rad/s, m/s², rad/s²; the accelerations use the last control u.
     x (..., 11), u (..., 3) -> (..., 9). ``params`` is unused."""
-    px, py, th, vx, vy, w, m, J, rx, ry, mu = _unstack(x, xp)
-    fx, fy, tau = _unstack(u, xp)
-    c, s = xp.cos(th), xp.sin(th)
-    rwx, rwy = rx * c - ry * s, rx * s + ry * c        # R(θ) r
-    alpha = _angular_acceleration(th, rx, ry, J, fx, fy, tau, xp)
-    ax, ay = (fx - mu * vx) / m, (fy - mu * vy) / m
-    return xp.stack([px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w,
-                     ax - alpha * rwy - w**2 * rwx, ay + alpha * rwx - w**2 * rwy, alpha], axis=-1)
+    return attachment_reading(x, com_acceleration(x, u, xp), xp)
+
+
+def euler_step(x, u, params: ManipulationParams, xp: Any = jnp):
+    """One env step of the truth without pymunk: ``params.substeps`` explicit-Euler steps of ``dynamics`` at
+    dtc holding u, θ wrapped to [0, 2π) at the end. Returns (x (..., 11), accel (..., 3)): the state and the
+    centre-of-mass accelerations the env's reading uses, 2·a_{n−1} − a_{n−2} (a_k: at sub-step k), which is
+    what pymunk's extrapolated finite difference (2v_n − 3v_{n−1} + v_{n−2})/dtc of an Euler trajectory is,
+    without its cancellation. x (..., 11), u (..., 3)."""
+    h, n = params.dtc, params.substeps
+
+    def sub(x):
+        d = dynamics(x, u, xp=xp)
+        return x + h * d, d[..., 3:6]
+
+    if xp is np:
+        for _ in range(n - 2):
+            x = sub(x)[0]
+    else:
+        x = jax.lax.fori_loop(0, n - 2, lambda _, x: sub(x)[0], x)
+    x, a0 = sub(x)
+    x, a1 = sub(x)
+    x = xp.concatenate([x[..., :THETA], xp.mod(x[..., THETA:THETA + 1], TWO_PI), x[..., THETA + 1:]], axis=-1)
+    return x, 2.0 * a1 - a0
 
 
 def angle_error(theta, target, xp: Any = jnp):
@@ -220,13 +286,14 @@ def plate_outline(params: ManipulationParams, px: float, py: float, th: float) -
     return local @ np.array([[c, s], [-s, c]]) + np.array([px, py])
 
 
-def initial_state(params: ManipulationParams, plate: np.ndarray | None = None) -> np.ndarray:
+def initial_state(params: ManipulationParams, plate=None, xp: Any = np):
     """The true initial state (11,): ``start`` (θ wrapped to [0, 2π)) and the plate's (m, J, rx, ry, µ)
-    (default: the params' true values)."""
-    plate = params.true_parameters if plate is None else np.asarray(plate, np.float64)
-    x = np.concatenate([np.asarray(params.start, np.float64), plate])
-    x[THETA] %= TWO_PI
-    return x
+    (default: the params' true values); float64 in NumPy, JAX's default float in ``jax.numpy``."""
+    start = list(params.start)
+    start[THETA] %= TWO_PI
+    plate = params.true_parameters if plate is None else plate
+    dtype = np.float64 if xp is np else None
+    return xp.concatenate([xp.asarray(start, dtype), xp.asarray(plate, dtype)])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -355,23 +422,44 @@ class ManipulationFilter:
         high[-1] = self.model.params.max_steps * self.model.dto
         return high
 
-    def initial(self, observation):
+    def functional_initial(self, observation):
+        """Pure (jit-able): the projected prior, its flat observation (78,) float32 with t = observation[-1],
+        metrics {"filter_failed": False} (arrays)."""
         belief = self.model.project(prior(self.model.params))
-        flat = np.concatenate([np.asarray(flatten(belief)), [np.float32(observation[-1])]]).astype(np.float32)
-        return belief, flat, {"filter_failed": False}
+        t = jnp.asarray(observation, jnp.float32)[-1:]
+        return belief, jnp.concatenate([flatten(belief).astype(jnp.float32), t]), {"filter_failed": jnp.asarray(False)}
+
+    def functional_step(self, belief, action, observation):
+        """Pure (jit-able): ``_filter_step`` with the reading observation[:-1] (9,) at t = observation[-1] under
+        the action (3,) -> (belief, flat (78,) float32, reward, {"filter_failed": bool array})."""
+        obs = jnp.asarray(observation, jnp.float32)
+        post, flat, reward, failed = _filter_step(self.model, belief, jnp.asarray(action, jnp.float32), obs[:-1],
+                                                  obs[-1])
+        return post, flat.astype(jnp.float32), reward, {"filter_failed": failed}
+
+    @staticmethod
+    def functional_evaluate(belief, info) -> dict:
+        """Estimate minus truth (info["state"], (11,)) of m, J, µ and the attachment error ‖r̂ − r‖ (evaluation
+        only); operators only, so NumPy in gives NumPy out (``evaluate``) and JAX in gives JAX out."""
+        err = belief.mean[6:] - info["state"][6:]
+        return {"mass_error": err[0], "moment_error": err[1], "attachment_error": (err[2] ** 2 + err[3] ** 2) ** 0.5,
+                "friction_error": err[4]}
+
+    def initial(self, observation):
+        belief, flat, metrics = shared_jit(ManipulationFilter.functional_initial, self)(
+            np.asarray(observation, np.float32))
+        return belief, np.asarray(flat), {"filter_failed": bool(metrics["filter_failed"])}
 
     def step(self, belief, action, observation):
-        obs = np.asarray(observation, np.float32)
-        post, flat, reward, failed = shared_jit(_filter_step, self.model)(
-            belief, np.asarray(action, np.float32), obs[:-1], obs[-1])
-        return post, np.asarray(flat), float(reward), {"filter_failed": bool(failed)}
+        post, flat, reward, metrics = shared_jit(ManipulationFilter.functional_step, self)(
+            belief, np.asarray(action, np.float32), np.asarray(observation, np.float32))
+        return post, np.asarray(flat), float(reward), {"filter_failed": bool(metrics["filter_failed"])}
 
     def evaluate(self, belief, info) -> dict[str, float]:
-        """Estimate minus truth of m, J, µ and the attachment error ‖r̂ − r‖ (evaluation only)."""
-        truth, mean = np.asarray(info["state"], np.float64), np.asarray(belief.mean, np.float64)
-        err = mean[6:] - truth[6:]
-        return {"mass_error": float(err[0]), "moment_error": float(err[1]),
-                "attachment_error": float(np.hypot(err[2], err[3])), "friction_error": float(err[4])}
+        """``functional_evaluate`` in float64 NumPy, as floats."""
+        mean = np.asarray(belief.mean, np.float64)
+        errors = self.functional_evaluate(belief._replace(mean=mean), {"state": np.asarray(info["state"], np.float64)})
+        return {k: float(v) for k, v in errors.items()}
 
 
 def make_filter(model: ManipulationModel) -> ManipulationFilter:
