@@ -154,12 +154,14 @@ class ManipulationParams(Validated):
         low, high = (jnp.asarray(b, mean.dtype) for b in self._parameter_bounds())
         candidates = mean[:, None] + sd[:, None] * jax.random.normal(key, (5, 640), mean.dtype)
 
-        def first_valid(i, hi):
-            ok = (candidates[i] >= low[i]) & (candidates[i] <= hi)
-            return jnp.where(ok.any(), candidates[i, jnp.argmax(ok)], jnp.clip(mean[i], low[i], hi))
+        def first_valid(c, lo, hi, fallback):  # c (..., 640), lo/hi/fallback (...)
+            ok = (c >= lo[..., None]) & (c <= hi[..., None])
+            first = jnp.take_along_axis(c, jnp.argmax(ok, axis=-1)[..., None], axis=-1)[..., 0]
+            return jnp.where(ok.any(axis=-1), first, jnp.clip(fallback, lo, hi))
 
-        head = jnp.stack([first_valid(i, high[i]) for i in range(4)])
-        return jnp.append(head, first_valid(4, self.friction_limit(head[0])))
+        head = first_valid(candidates[:4], low[:4], high[:4], mean[:4])
+        friction = first_valid(candidates[4], low[4], self.friction_limit(head[0]), mean[4])
+        return jnp.append(head, friction)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -245,7 +247,7 @@ def residual_norm(x, params: ManipulationParams, xp: Any = jnp):
     """‖x[0:6] − x*‖ with θ taken in [0, 2π) (the authors' metric): x (..., ≥6) -> (...)."""
     e = x[..., :POSE_DIM] - xp.asarray(params.goal)
     e_th = xp.mod(x[..., THETA], TWO_PI) - params.goal[THETA]
-    return xp.sqrt(xp.sum(_NOT_THETA * e**2, axis=-1) + e_th**2)
+    return xp.sqrt(xp.sum(xp.asarray(_NOT_THETA) * e**2, axis=-1) + e_th**2)
 
 
 def _state_cost(mean, cov, params: ManipulationParams, xp):
