@@ -78,7 +78,7 @@ def _lockstep(lockstep_env, physics: str, x64: bool, tol: float):
             noise = env.sample_noise(keys[k], state, params)
             cls._sensor_rng.draw = np.asarray(noise, np.float64)
             c_obs, c_reward, c_term, c_trunc, c_info = cls.step(u)
-            obs, state, reward, terminated, info = apply(state, jnp.clip(jnp.asarray(u, float), -3.0, 3.0),
+            obs, state, reward, terminated, info = apply(state, jnp.clip(jnp.asarray(u), -3.0, 3.0),
                                                          noise, params)
             _state_close(info["state"], c_info["state"], tol)
             np.testing.assert_allclose(float(reward), c_reward, rtol=tol, atol=tol)

@@ -247,7 +247,7 @@ def residual_norm(x, params: ManipulationParams, xp: Any = jnp):
     """‖x[0:6] − x*‖ with θ taken in [0, 2π) (the authors' metric): x (..., ≥6) -> (...)."""
     e = x[..., :POSE_DIM] - xp.asarray(params.goal)
     e_th = xp.mod(x[..., THETA], TWO_PI) - params.goal[THETA]
-    return xp.sqrt(xp.sum(xp.asarray(_NOT_THETA) * e**2, axis=-1) + e_th**2)
+    return xp.sqrt(xp.sum(xp.asarray(_NOT_THETA, e.dtype) * e**2, axis=-1) + e_th**2)
 
 
 def _state_cost(mean, cov, params: ManipulationParams, xp):
