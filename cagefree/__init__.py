@@ -38,6 +38,7 @@ FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its JAX functional env (``cage
     # ids over these get one too, composed with their filter
     "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
     "cagefree/RangeOnlyTracking-v0": "cagefree.functional.target_tracking:RangeOnlyTracking",
+    "cagefree/ObjectManipulation-v0": "cagefree.functional.manipulation:ObjectManipulation",
 }
 
 
