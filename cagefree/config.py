@@ -5,7 +5,9 @@ Every params and settings dataclass of the package derives from ``Validated`` an
 accepts a bool, ``int`` an integral finite number, ``float`` a finite number representable in float32 (|v| <=
 3.4e38, so that no bound or observation built from it overflows), tuples their length) and its declared range,
 lists become tuples, and a bad value raises ``ValueError`` naming the field, the value and what is allowed.
-Cross-field rules go in ``check()``; ``whole_ratio`` checks a sub-step count such as ``dto / dtc``.
+Cross-field rules go in ``check()``; ``whole_ratio`` checks a sub-step count such as ``dt / dtc``. A class
+attribute ``renamed = {"old": "new"}`` lists fields that were renamed: ``merge_config`` rejects an old key
+with a message that names the new one.
 """
 from __future__ import annotations
 
@@ -67,7 +69,7 @@ def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, len
 
 def whole_ratio(params: Any, numerator: str, denominator: str, low: int, high: int, why: str = "") -> int:
     """The whole number ``numerator / denominator`` of two fields of ``params`` (e.g. sub-steps per env step,
-    ``dto / dtc``). Raises ValueError naming both fields, their values and the limits unless the ratio is an
+    ``dt / dtc``). Raises ValueError naming both fields, their values and the limits unless the ratio is an
     integer (to a relative 1e-6) in [low, high]."""
     value, step = getattr(params, numerator), getattr(params, denominator)
     ratio = value / step
@@ -149,6 +151,8 @@ def coerce(value: Any, tp: Any, where: str, bounds: Bounds = Bounds()) -> Any:
 class Validated:
     """Mixin for frozen dataclasses: validates every field on construction (see module docstring)."""
 
+    renamed: typing.ClassVar[Mapping[str, str]] = {}  # old field name -> new one, for merge_config's message
+
     def __post_init__(self) -> None:
         hints = typing.get_type_hints(type(self))
         for f in dataclasses.fields(self):
@@ -167,8 +171,8 @@ def merge_config(params: P, config: Mapping[str, Any] | None, what: str = "confi
     """Return ``params`` (a dataclass instance) with the keys of ``config`` replaced (and validated).
 
     Raises:
-        ValueError: a key is not a field of the dataclass (the message lists the allowed keys), or a value
-            is invalid.
+        ValueError: a key is not a field of the dataclass (the message lists the allowed keys, or names the
+            new key of one in the dataclass's ``renamed`` table), or a value is invalid.
     """
     if config is None:
         return params
@@ -178,6 +182,10 @@ def merge_config(params: P, config: Mapping[str, Any] | None, what: str = "confi
         return params
     allowed = [f.name for f in dataclasses.fields(params) if f.init]
     unknown = sorted(set(config) - set(allowed), key=str)
+    renamed = {k: v for k, v in getattr(params, "renamed", {}).items() if k in unknown}
+    if renamed:
+        moves = ", ".join(f"{old!r} was renamed to {new!r}" for old, new in renamed.items())
+        raise ValueError(f"{what} key(s) renamed: {moves}")
     if unknown:
         raise ValueError(f"unknown {what} key(s) {unknown}; allowed keys are {sorted(allowed)}")
     return dataclasses.replace(params, **dict(config))

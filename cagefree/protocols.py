@@ -85,7 +85,7 @@ class BeliefTransitionModel(Protocol):
 class BeliefModel(BeliefTransitionModel, Protocol):
     """What SACBP and the gradient greedy plan on (MCTS-DPW too, through ``belief_transition``): a belief
     (over what the robot cannot see, and over its own state where that is uncertain) that flows with the
-    control and is updated every ``dto`` seconds from an observation, plus ``r``, the robot state the planner
+    control and is updated every ``dt`` seconds from an observation, plus ``r``, the robot state the planner
     knows exactly (shape (0,) if there is none).
 
     Control u (m,) is held over cells of ``dtc`` seconds. The running cost (per second) must be
@@ -94,7 +94,7 @@ class BeliefModel(BeliefTransitionModel, Protocol):
     rollout policy (``rollout="model"``); without it the nominal is zero.
     """
 
-    dto: float                      # s, observation / env step interval (a multiple of dtc)
+    dt: float                       # s, observation / env step interval (a multiple of dtc)
     dtc: float                      # s, control discretisation of the planners
     action_low: np.ndarray          # (m,)
     action_high: np.ndarray         # (m,)

@@ -67,7 +67,7 @@ class Chain:
     """A BeliefModel on a line (what the belief planners need, nothing more): r (1,), belief = (mean,),
     belief observation (r, mean, t)."""
 
-    dto: float = 0.1
+    dt: float = 0.1
     dtc: float = 0.01
     action_low = np.array([-1.0], np.float32)
     action_high = np.array([1.0], np.float32)
@@ -96,7 +96,7 @@ class Chain:
         return jnp.sum(belief[0] ** 2)
 
     def belief_transition(self, r, belief, u, z):
-        return r + u * self.dto, (belief[0] + 0.5 * z,), -jnp.sum(u ** 2)
+        return r + u * self.dt, (belief[0] + 0.5 * z,), -jnp.sum(u ** 2)
 
 
 BELIEF_OBS = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
@@ -110,10 +110,10 @@ def test_env_dependent_products_are_bounded_at_construction():
     with pytest.raises(ValueError, match=r"n_iterations · actions <="):
         MCTSDPW(Chain(), gym.spaces.Discrete(5000), BELIEF_OBS, DPWSettings(n_iterations=100_000))
     with pytest.raises(ValueError, match=r"horizon / dtc <= 100000 cells"):
-        SACBP(Chain(dtc=1e-5, dto=0.1), BOX1, BELIEF_OBS, SACBPSettings(horizon=10.0, epsilon=0.01))
+        SACBP(Chain(dtc=1e-5, dt=0.1), BOX1, BELIEF_OBS, SACBPSettings(horizon=10.0, epsilon=0.01))
     with pytest.raises(ValueError, match=r"num_samples · horizon / dtc <="):
         SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon=100.0, num_samples=10_000, epsilon=0.01))
-    with pytest.raises(ValueError, match="a positive multiple of dto"):  # 0 cells used to be accepted
+    with pytest.raises(ValueError, match="a positive multiple of dt"):  # 0 cells used to be accepted
         SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon=0.001, epsilon=0.001, tcalc=0.0))
     with pytest.raises(ValueError, match=r"actions · samples_per_action <="):
         Greedy(Chain(), gym.spaces.Discrete(10_000), BELIEF_OBS, Greedy.Settings(samples_per_action=1000))

@@ -234,7 +234,7 @@ class LineSearch:
     """A robot at r (1,) on a line looks for a static landmark q ~ N(μ, σ²): y = q − r + v with
     v ~ N(0, 0.01 + 0.1(μ − r)²): measurements are better close by. Belief observation (r, μ, σ², t)."""
 
-    dto: float = 0.2
+    dt: float = 0.2
     dtc: float = 0.05
     action_low = np.array([-5.0], np.float32)
     action_high = np.array([5.0], np.float32)
@@ -272,9 +272,9 @@ class LineSearch:
         return jnp.clip(belief.mean - r, -5.0, 5.0)  # head for the landmark's estimate
 
     def belief_transition(self, r, belief, u, z):
-        r_next = r + u * self.dto
+        r_next = r + u * self.dt
         b_next = self.belief_update(belief, r_next, self.sample_observation(belief, r_next, z))
-        return r_next, b_next, -(self.running_cost(r, belief, u) * self.dto + self.terminal_cost(b_next)
+        return r_next, b_next, -(self.running_cost(r, belief, u) * self.dt + self.terminal_cost(b_next)
                                  - self.terminal_cost(belief))
 
 

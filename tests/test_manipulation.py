@@ -42,7 +42,7 @@ def _run(config=None, seed=0, controls=CONTROLS):
 def _integrate(x, step, h, p):
     out = [x]
     for u in CONTROLS.astype(np.float64):
-        for _ in range(round(p.dto / h)):
+        for _ in range(round(p.dt / h)):
             x = step(x, u, h)
         out.append(x)
     return np.array(out)
@@ -85,7 +85,7 @@ def test_noise_free_reading_is_the_sensor_model():
     err[:, 2] = np.abs(mp.angle_error(reading[:, 2], model[:, 2], np))
     assert err[:, :6].max() < 1e-5, err[:, :6].max(axis=0)
     assert err[:, 6:].max() < 2e-3, err[:, 6:].max(axis=0)
-    np.testing.assert_allclose(obs[:, 9], np.arange(len(obs)) * p.dto, atol=1e-6)
+    np.testing.assert_allclose(obs[:, 9], np.arange(len(obs)) * p.dt, atol=1e-6)
     # the reset reading is the start state with u = 0
     np.testing.assert_allclose(obs[0, :9], mp.sensor(states[0], np.zeros(3), p, np), atol=1e-6)
     # with the default R the readings are noisy, with roughly the right spread on the positions
@@ -197,7 +197,7 @@ def test_seeded_episode_is_deterministic_and_reports_metrics():
         u = rng.uniform(-3, 3, 3).astype(np.float32)
         obs, r, term, trunc, info = env.step(u)
         cost = float(mp.belief_cost(x, np.zeros((11, 11)), u.astype(np.float64), p, np))
-        assert r == pytest.approx(-cost * p.dto)  # the stage cost of the true state before the step
+        assert r == pytest.approx(-cost * p.dt)  # the stage cost of the true state before the step
         assert info["cost"] == 0.0
         assert info["residual_norm"] == pytest.approx(float(mp.residual_norm(info["state"], p, np)))
         assert 0.0 <= info["state"][2] < 2 * math.pi

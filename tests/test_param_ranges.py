@@ -69,7 +69,7 @@ def test_every_numeric_field_has_a_finite_range():
     (ManipulationParams, {"friction": 1e9}, "friction"),
     (ManipulationParams, {"friction": 1e3}, "friction"),          # in range, but friction·dtc > mass
     (ManipulationParams, {"dtc": 1e-300}, "dtc"),
-    (ManipulationParams, {"dto": 10.0, "dtc": 1e-4}, "dtc"),       # 100_000 sub-steps
+    (ManipulationParams, {"dt": 10.0, "dtc": 1e-4}, "dtc"),       # 100_000 sub-steps
     (ManipulationParams, {"max_steps": 10**9}, "max_steps"),
     (TargetTrackingParams, {"dtc": 1e-7}, "dtc"),
     (TargetTrackingParams, {"max_steps": 10**7}, "max_steps"),
@@ -132,13 +132,13 @@ EXTREMES = [
                                         "control_weights": [1e6] * 2, "kl": 1e3, "kl_horizon": 1}),
     ("cagefree/PedestrianCrossing-v0", {"noise_variance": [1e-300] * 6, "max_steps": 10**6}),
     ("cagefree/RangeOnlyTracking-v0", {"robot_start": [1e4, -1e4], "u_max": 1e3, "target_diffusion": 1e4,
-                                       "dto": 10.0, "dtc": 1e-3, "group_corners": [[-1e4, 1e4]],
+                                       "dt": 10.0, "dtc": 1e-3, "group_corners": [[-1e4, 1e4]],
                                        "group_width": 1e4, "control_cost": 1e6, "max_steps": 10**6}),
     ("cagefree/ObjectManipulation-v0", {"friction": 1e4, "mass": 1e4, "moment": 1e6, "u_max": 1e3,
                                         "start": [1e4, -1e4, 1e4, 1e4, -1e4, 1e4], "state_cost": [1e6] * 11,
                                         "control_cost": 1e6, "sensor_noise": [1e4] * 9}),
     ("cagefree/ObjectManipulation-v0", {"mass": 0.01, "moment": 1e-4, "u_max": 1e3, "plate_width": 0.01,
-                                        "plate_height": 0.01, "attachment": [0.005, -0.005], "dto": 1.0,
+                                        "plate_height": 0.01, "attachment": [0.005, -0.005], "dt": 1.0,
                                         "dtc": 1e-4, "friction": 0.0}),      # 10_000 sub-steps
     ("cagefree/CrowdNavigation-v0", {"dt": 10.0, "dtc": 1e-3, "dto": 10.0, "control_limit": 1e3,
                                      "position_weight": 1e6, "control_weight": 1e6, "collision_weight": 1e6,
@@ -147,7 +147,7 @@ EXTREMES = [
     ("cagefree/CrowdIntersection-v0", {"crossing_velocity": [100, -100], "crossing_velocity_var": [1e4] * 2,
                                        "crossing_start": [1e4, -1e4], "collision_scale": 1e4}),
     ("cagefree/MotionCommunication-v0", {"entropy_floor": 1e-30, "measurement_noise_var": [1e6] * 2,
-                                         "initial_distance": 1e3, "step_duration": 1e4,
+                                         "initial_distance": 1e3, "dt": 1e4,
                                          "lateral_actions": [-100.0, 100.0], "yaw_actions_deg": [-360, 360]}),
     ("cagefree/MotionCommunication-v0", {"entropy_floor": 1.0, "codebook_semi_axes": [[100.0, 100.0], [1e-3, 1e-3]],
                                          "waypoints_per_lap": 1000, "image_width": 100_000, "image_height": 1,
@@ -169,3 +169,12 @@ def test_synthetic_crowd_at_its_bounds_is_finite_or_nan():
     tracks = synthetic_crowd(np.random.default_rng(0), p, steps=2, dt=0.4, history=1)
     present = ~np.isnan(tracks)
     assert np.all(np.isfinite(tracks[present]))
+
+
+@pytest.mark.parametrize("env_id, old", [("cagefree/RangeOnlyTracking-v0", "dto"),
+                                         ("cagefree/ObjectManipulation-v0", "dto"),
+                                         ("cagefree/MotionCommunication-v0", "step_duration")])
+def test_a_renamed_key_raises_naming_the_new_one(env_id, old):
+    with pytest.raises(ValueError, match=f"'{old}' was renamed to 'dt'"):
+        gym.make(env_id, config={old: 0.2})
+    gym.make(env_id, config={"dt": 0.2}).close()

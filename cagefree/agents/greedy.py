@@ -32,10 +32,10 @@ MAX_DRAWS = 10**6  # Discrete actions: actions · samples_per_action belief_tran
 
 
 def greedy_gradient(model, robot, belief):
-    """∂/∂u of the terminal cost after holding u for dto from u = 0 and one update with the observation
+    """∂/∂u of the terminal cost after holding u for dt from u = 0 and one update with the observation
     expected under the prediction (z = 0), (m,)."""
     z0 = jnp.zeros(model.observation_noise_shape)
-    cells = int(round(model.dto / model.dtc))
+    cells = int(round(model.dt / model.dtc))
 
     def cost_after(u):
         r, b = jax.lax.fori_loop(0, cells, lambda _, rb: model.belief_flow(*rb, u), (robot, belief))

@@ -7,7 +7,7 @@ SACBP samples ``num_samples`` observation sequences from the belief along the sc
 differentiates each sample's cost with its sampled observations held fixed (the adjoint, by reverse-mode
 autodiff of the belief flow and the filter updates: this gives H(b)ᵀρ of the general belief dynamics
 directly), and inserts the SAC perturbation (``cagefree.agents.sac``) whose time τ is searched in
-``(t0 + tcalc + ε, t0 + tcalc + dto]``. The env executes one constant action per step: the mean of the
+``(t0 + tcalc + ε, t0 + tcalc + dt]``. The env executes one constant action per step: the mean of the
 schedule over the step, then the schedule shifts by one step with zeros appended.
 
 The model is any ``cagefree.protocols.BeliefModel``. The cost of a schedule U (T, m) is
@@ -51,7 +51,7 @@ def rollout_cost(model, r0, belief0, U, noise, sample: bool):
     """Cost of schedule U (T, m) and the observations along it. ``sample``: noise (n_updates, ...) are the
     N(0, I) draws the observations are sampled from; else noise holds the observations themselves (held fixed,
     as the adjoint needs). Returns (cost, observations)."""
-    dtc, per = model.dtc, steps(model.dto, model.dtc)
+    dtc, per = model.dtc, steps(model.dt, model.dtc)
 
     def cell(carry, u):
         r, b, cost = carry
@@ -84,7 +84,7 @@ def sacbp_step(model, settings: SACBPSettings, r0, belief0, U, z):
     """One SACBP update: U (T, m), z (N, n_updates, ...) -> (new U, Perturbation, expected cost)."""
     dtc = model.dtc
     if hasattr(model, "nominal_policy"):  # closed-loop nominal over the coming interval
-        per = steps(model.dto, dtc)
+        per = steps(model.dt, dtc)
         U = U.at[:per].set(jnp.clip(model.nominal_policy(r0, belief0), model.action_low, model.action_high))
     ys = jax.vmap(lambda zj: sample_observations(model, r0, belief0, U, zj))(z)
     costs, grads = jax.vmap(jax.value_and_grad(lambda U_, y: belief_cost(model, r0, belief0, U_, y)),
@@ -92,7 +92,7 @@ def sacbp_step(model, settings: SACBPSettings, r0, belief0, U, z):
     rho = grads / dtc - model.control_cost_diag * U          # (N, T, m): H(x)ᵀρ just after each grid step
     t = dtc * jnp.arange(1, U.shape[0] + 1)                  # τ of index k is the end of cell k
     lo = settings.tcalc + settings.epsilon
-    hi = settings.tcalc + model.dto
+    hi = settings.tcalc + model.dt
     window = (t > lo + 1e-9) & (t <= hi + 1e-9)
     weights = jnp.full(z.shape[0], 1.0 / z.shape[0])
     pert = sac.optimal_perturbation(rho, weights, U, model.control_cost_diag, jnp.asarray(model.action_low),
@@ -110,10 +110,10 @@ class SACBP(BeliefAgent):
     def __init__(self, model, action_space, observation_space, settings: SACBPSettings | None = None):
         self.settings = s = settings or SACBPSettings()
         super().__init__(model, action_space, observation_space)
-        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dto, model.dtc)
-        if self._T < self._per or self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dto:
-            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a positive multiple of dto ({model.dto} s) and "
-                             f"dtc ({model.dtc} s) <= epsilon ({s.epsilon} s) < dto")
+        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dt, model.dtc)
+        if self._T < self._per or self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dt:
+            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a positive multiple of dt ({model.dt} s) and "
+                             f"dtc ({model.dtc} s) <= epsilon ({s.epsilon} s) < dt")
         if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
             raise ValueError(f"SACBP needs horizon / dtc <= {MAX_CELLS} cells and num_samples · horizon / dtc <= "
                              f"{MAX_SAMPLE_CELLS:.0e} (the belief states the adjoint keeps), got {self._T} cells "

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from cagefree.config import merge_config
 from cagefree.seeding import check_seed
@@ -59,6 +60,11 @@ class CagefreeEnv(gym.Env):
                 raise ValueError(f"unknown reset option(s) {unknown}; {type(self).__name__} accepts "
                                  f"{list(self.reset_options) or 'none'}")
         super().reset(seed=seed, options=options)
+
+    def _streams(self, n: int) -> tuple[np.random.Generator, ...]:
+        """``n`` independent generators for one episode, seeded by one draw of n seeds from ``np_random``
+        (call after ``reset`` seeded it)."""
+        return tuple(np.random.default_rng(s) for s in self.np_random.integers(0, 2**63 - 1, size=n))
 
     def _begin_episode(self) -> None:
         self._status = "running"

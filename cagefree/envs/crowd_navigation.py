@@ -100,7 +100,7 @@ class CrowdNavigationEnv(CagefreeEnv):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
         p = self.params
-        goal_rng, crowd_rng = (np.random.default_rng(s) for s in self.np_random.integers(0, 2**63 - 1, size=2))
+        goal_rng, crowd_rng = self._streams(2)
         if self._replay is not None:
             self._positions, self._ids = self._replay
         elif p.scene == "intersection":

@@ -2,7 +2,7 @@
 
 The truth is a pymunk 7 rigid body (top-down, no gravity, no collisions): one dynamic body with the plate's
 mass m and moment J set explicitly and a ``plate_width`` × ``plate_height`` box shape (1.0 × 0.5 m). Each env
-step holds u = (fx, fy, τ) for dto/dtc = 20 sub-steps of dtc = 0.01 s; before every sub-step the body gets the
+step holds u = (fx, fy, τ) for dt/dtc = 20 sub-steps of dtc = 0.01 s; before every sub-step the body gets the
 world-frame force f at the attachment point R(θ) r (torque (R(θ) r) × f), the torque τ and the viscous
 friction −µ v at the centre of mass (pymunk resets forces after each ``space.step``). Chipmunk moves the
 position with the old velocity before it integrates the velocity, so with the forces computed from the state at
@@ -19,10 +19,10 @@ after the last three sub-steps k = n−2, n−1, n give two finite differences, 
 end, a = (2 v_n − 3 v_{n−1} + v_{n−2})/dtc and the same for α (second order: the plain one-sided difference lags
 by a sub-step), then carried to the attachment point by rigid-body kinematics a_r = a + α × r_w − ω² r_w.
 The reset observation is the reading of the start state with u = 0 (friction-only accelerations); a filter
-following the authors starts from the prior and makes its first update at t = dto.
+following the authors starts from the prior and makes its first update at t = dt.
 
 Action (3,) float32: (fx, fy, τ) in [−3, 3] N, N, N·m; actions outside the box are clipped, non-finite or
-wrongly shaped ones raise ``ValueError``. Reward: −c(x, u)·dto with c = ``belief_cost`` of the true state
+wrongly shaped ones raise ``ValueError``. Reward: −c(x, u)·dt with c = ``belief_cost`` of the true state
 before the step (covariance zero) and the applied u, so that RL on this id has a signal (the belief id's reward
 uses the belief cost instead). No terminal cost. Episodes are truncated after ``max_steps`` (100 = 20 s);
 stepping after that raises until ``reset``.
@@ -68,22 +68,21 @@ class ObjectManipulationEnv(CagefreeEnv):
         self.action_space = spaces.Box(-p.u_max, p.u_max, (mp.ACTION_DIM,), np.float32)
         high = np.full(mp.SENSOR_DIM + 1, np.inf, np.float32)
         low = -high
-        low[-1], high[-1] = 0.0, p.max_steps * p.dto
+        low[-1], high[-1] = 0.0, p.max_steps * p.dt
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._sensor_sd = np.sqrt(np.asarray(p.sensor_noise))
 
     @property
     def dt(self) -> float:
         """Seconds per env step."""
-        return self.params.dto
+        return self.params.dt
 
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
-        plate_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=2)
+        plate_rng, self._sensor_rng = self._streams(2)
         p = self.params
-        self._sensor_rng = np.random.default_rng(sensor_seed)
-        plate = p.draw_parameters(np.random.default_rng(plate_seed)) if p.randomize_parameters else None
+        plate = p.draw_parameters(plate_rng) if p.randomize_parameters else None
         x0 = mp.initial_state(p, plate)
         self._plate = x0[6:].copy()                 # true (m, J, rx, ry, µ)
         self._build_space(x0)
@@ -113,7 +112,7 @@ class ObjectManipulationEnv(CagefreeEnv):
         self._check_step()
         u = check_action(action, self.action_space)
         p = self.params
-        reward = -float(mp.belief_cost(self._state, _ZERO_COV, u, p, np)) * p.dto
+        reward = -float(mp.belief_cost(self._state, _ZERO_COV, u, p, np)) * p.dt
         self._simulate(float(u[0]), float(u[1]), float(u[2]))
         self._u = u
         self._step += 1
@@ -167,7 +166,7 @@ class ObjectManipulationEnv(CagefreeEnv):
     def _obs(self) -> np.ndarray:
         obs = np.empty(mp.SENSOR_DIM + 1, np.float32)
         obs[:-1] = self._reading() + self._sensor_sd * self._sensor_rng.standard_normal(mp.SENSOR_DIM)
-        obs[-1] = self._step * self.params.dto
+        obs[-1] = self._step * self.params.dt
         return obs
 
     def _info(self) -> dict[str, Any]:

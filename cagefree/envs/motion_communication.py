@@ -1,7 +1,7 @@
 """``cagefree/MotionCommunication-v0``: a receiver with a monocular camera decodes which of the codebook's
 trajectories a sender flies, while it is unsure of its own pose (thesis chapter 2).
 
-One step is one sender transition to its next waypoint (``step_duration`` = 7 s). ``reset`` draws the true
+One step is one sender transition to its next waypoint (``dt`` = 7 s). ``reset`` draws the true
 class (uniformly, or the reset seed mod M with ``class_sampling: seed``, or ``options={"true_class": m}``) and
 the receiver's pose (4.2 m from the centre, azimuth ψ ~ U[−60°, 60°], yaw error ~ U[−10°, 10°]), then plays
 the first lap with the receiver stationary: its n = 6 measurements initialise the belief. ``max_steps``
@@ -66,14 +66,14 @@ class MotionCommunicationEnv(CagefreeEnv):
     @property
     def dt(self) -> float:
         """Seconds per env step (one sender transition)."""
-        return self.params.step_duration
+        return self.params.dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
         ensure_jax_usable(type(self).__name__)  # the step is one compiled JAX call
         p = self.params
         options = dict(options or {})
-        pose_seed, motion_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=3)
+        pose_rng, self._motion_rng, self._sensor_rng = self._streams(3)
         if "true_class" in options:
             m = options["true_class"]
             if isinstance(m, bool) or not isinstance(m, int | np.integer) or not 0 <= m < p.num_classes:
@@ -83,9 +83,7 @@ class MotionCommunicationEnv(CagefreeEnv):
         else:
             m = self.np_random.integers(p.num_classes)
         self._class = int(m)
-        self._motion_rng = np.random.default_rng(motion_seed)
-        self._sensor_rng = np.random.default_rng(sensor_seed)
-        self._receiver = mc.initial_pose(np.random.default_rng(pose_seed), p)
+        self._receiver = mc.initial_pose(pose_rng, p)
         self._window = np.zeros((p.waypoints_per_lap, 3))
         for k in range(p.waypoints_per_lap):  # the first lap, receiver stationary
             self._sender = self._waypoints[self._class, k] + self._process_std[6:] * self._motion_rng.standard_normal(3)

@@ -55,9 +55,7 @@ class PedestrianCrossingEnv(CagefreeEnv):
     # -- Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
-        init_seed, noise_seed = self.np_random.integers(0, 2**63 - 1, size=2)
-        init_rng = np.random.default_rng(init_seed)    # initial-state stream
-        noise_rng = np.random.default_rng(noise_seed)  # process-noise stream, drawn for the whole episode
+        init_rng, noise_rng = self._streams(2)  # initial-state stream; process noise, drawn for the whole episode
         p = self.params
         normal = noise_rng.standard_normal((p.max_steps, 6))
         sign = np.where(noise_rng.random(p.max_steps) < 0.5, 1.0, -1.0)

@@ -1,16 +1,16 @@
 """``cagefree/RangeOnlyTracking-v0``: a robot gathers range-only measurements of 20 Brownian targets.
 
 Observation (2 + K + 1,) float32: robot position ``p`` (m), the ranges ``d_1 … d_K`` (m) measured at the end
-of the step, and ``t`` (s). Action (2,) float32: velocity in [−2, 2]² m/s, held for one step of dto = 0.2 s;
+of the step, and ``t`` (s). Action (2,) float32: velocity in [−2, 2]² m/s, held for one step of dt = 0.2 s;
 actions outside the box are clipped, non-finite or wrongly shaped ones raise ``ValueError``.
-Reward: −½uᵀCu u·dto only, the control part of the belief-space reward: the information part needs a
+Reward: −½uᵀCu u·dt only, the control part of the belief-space reward: the information part needs a
 belief, so RL on this id learns nothing about tracking — use ``cagefree/RangeOnlyTrackingBelief-v0``, whose
-reward is −(½uᵀCu u·dto + h(b⁺) − h(b)) (``cagefree.models.target_tracking.belief_reward``). Episodes are
+reward is −(½uᵀCu u·dt + h(b⁺) − h(b)) (``cagefree.models.target_tracking.belief_reward``). Episodes are
 truncated after ``max_steps`` (1000 = 200 s); stepping after that raises until ``reset``.
 
 Targets start from a fixed layout (``layout_seed``, as in the authors' runs) unless ``randomize_layout``; the
 reset seed drives the target motion and the sensor noise (separate streams). The Brownian increments over one
-step are drawn as one N(0, Q·dto) per target, the exact sum of the 20 sub-steps of dtc.
+step are drawn as one N(0, Q·dt) per target, the exact sum of the 20 sub-steps of dtc.
 
 ``info``: ``state`` (robot and true target positions, for evaluation only) and ``cost``, the step's
 constraint cost as in Safety-Gymnasium (always 0.0: this scenario has no safety constraint).
@@ -46,22 +46,20 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         self.action_space = spaces.Box(-p.u_max, p.u_max, (2,), np.float32)
         high = np.full(2 + K + 1, np.inf, np.float32)
         low = np.concatenate([np.full(2, -np.inf), np.zeros(K + 1)]).astype(np.float32)
-        high[-1] = p.max_steps * p.dto
+        high[-1] = p.max_steps * p.dt
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._layout = p.layout(np.random.default_rng(p.layout_seed))
 
     @property
     def dt(self) -> float:
         """Seconds per env step."""
-        return self.params.dto
+        return self.params.dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
-        layout_seed, motion_seed, sensor_seed = self.np_random.integers(0, 2**63 - 1, size=3)
+        layout_rng, self._motion_rng, self._sensor_rng = self._streams(3)
         p = self.params
-        self._motion_rng = np.random.default_rng(motion_seed)
-        self._sensor_rng = np.random.default_rng(sensor_seed)
-        self._targets = p.layout(np.random.default_rng(layout_seed)) if p.randomize_layout else self._layout.copy()
+        self._targets = p.layout(layout_rng) if p.randomize_layout else self._layout.copy()
         self._robot = np.asarray(p.robot_start, np.float64)
         self._step = 0
         self._ranges = np.zeros(p.num_targets)  # no measurement at t = 0
@@ -74,15 +72,15 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         self._check_step()
         u = check_action(action, self.action_space)
         p = self.params
-        self._robot = tt.robot_motion(self._robot, u, p.dto)
-        self._targets = self._targets + np.sqrt(p.target_diffusion * p.dto) * self._motion_rng.standard_normal(
+        self._robot = tt.robot_motion(self._robot, u, p.dt)
+        self._targets = self._targets + np.sqrt(p.target_diffusion * p.dt) * self._motion_rng.standard_normal(
             self._targets.shape)
         r = tt.noise_variance(self._robot, self._targets, p, np)
         v = np.sqrt(r)[:, None] * self._sensor_rng.standard_normal(self._targets.shape)
         self._ranges = tt.measure(self._robot, self._targets, v, np)
         self._step += 1
         self._path.append(self._robot.copy())
-        reward = -float(tt.control_cost(u, p, np)) * p.dto
+        reward = -float(tt.control_cost(u, p, np)) * p.dt
         truncated = self._step >= p.max_steps
         if truncated:
             self._end_episode()
@@ -94,7 +92,7 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         return np.concatenate([self._robot, self._targets.ravel()])
 
     def _obs(self) -> np.ndarray:
-        return np.concatenate([self._robot, self._ranges, [self._step * self.params.dto]]).astype(np.float32)
+        return np.concatenate([self._robot, self._ranges, [self._step * self.params.dt]]).astype(np.float32)
 
     def _draw(self, r, belief) -> None:
         """Robot path, true targets and, given a belief, the 99% error ellipses of its targets."""

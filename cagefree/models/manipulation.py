@@ -46,6 +46,8 @@ _NOT_THETA = np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])  # the pose entries other 
 class ManipulationParams(Validated):
     """Scenario settings; defaults are the authors' values (``reference_code_facts.md`` §2)."""
 
+    renamed = {"dto": "dt"}  # old config key -> new one (merge_config names it)
+
     # Ranges: lengths 0.01-100 m, positions within ±1e4 m, masses 0.01-1e4 kg, forces <= 1e3 N, weights <= 1e6,
     # variances <= 1e4, 2 to 10_000 pymunk sub-steps per env step, episodes <= 1e6 steps.
     plate_width: float = param(1.0, ge=0.01, le=100)    # m, along the body x axis (the authors' b)
@@ -55,7 +57,7 @@ class ManipulationParams(Validated):
     attachment: tuple[float, float] = param((0.25, 0.25), ge=-50, le=50)  # m, true r in the body frame (on the plate)
     friction: float = param(4.0, ge=0, le=1e4)          # N·s/m, true µ (linear, at the centre of mass)
     u_max: float = param(3.0, gt=0, le=1e3)             # N and N·m, box [−u_max, u_max]³
-    dto: float = param(0.2, gt=0, le=10)                # s, observation / control interval (one env step)
+    dt: float = param(0.2, gt=0, le=10)                 # s, observation / control interval (one env step)
     dtc: float = param(0.01, gt=0, le=10)               # s, pymunk sub-step and the planners' discretisation
     max_steps: int = param(100, ge=1, le=10**6)         # 20 s, then truncated
     start: tuple[float, float, float, float, float, float] = param((1.5, 1.0, 11 * math.pi / 6, 0.0, 0.0, 0.0),
@@ -83,7 +85,7 @@ class ManipulationParams(Validated):
     success_residual: float = param(0.5, gt=0, le=1e4)        # is_success: final residual_norm below this (our choice)
 
     def check(self) -> None:
-        whole_ratio(self, "dto", "dtc", 2, 10_000,
+        whole_ratio(self, "dt", "dtc", 2, 10_000,
                     " (pymunk sub-steps per env step; the env's acceleration estimate uses the last two)")
         if self.friction * self.dtc > self.mass:
             raise ValueError(f"friction={self.friction} · dtc={self.dtc} = {self.friction * self.dtc:g} kg exceeds "
@@ -102,7 +104,7 @@ class ManipulationParams(Validated):
     @property
     def substeps(self) -> int:
         """dtc sub-steps per env step (20)."""
-        return int(round(self.dto / self.dtc))
+        return int(round(self.dt / self.dtc))
 
     @property
     def true_parameters(self) -> np.ndarray:
@@ -255,7 +257,7 @@ class ManipulationModel:
 
     params: ManipulationParams = field(default_factory=ManipulationParams)
 
-    dto = property(lambda self: self.params.dto)
+    dt = property(lambda self: self.params.dt)
     dtc = property(lambda self: self.params.dtc)
     action_low = property(lambda self: np.full(ACTION_DIM, -self.params.u_max, np.float32))
     action_high = property(lambda self: np.full(ACTION_DIM, self.params.u_max, np.float32))
@@ -315,30 +317,30 @@ class ManipulationModel:
 
     def belief_transition(self, r, belief: GaussianBelief, u, z):
         """The belief MDP's generative step (MCTS-DPW; the authors' coarse version): one Euler step of the
-        CD-EKF prediction over dto, an update with a sampled reading; reward −c(b, u)·dto at the belief
+        CD-EKF prediction over dt, an update with a sampled reading; reward −c(b, u)·dt at the belief
         before the step."""
-        predicted = cd_ekf_predict(belief, u, dynamics, self.process_noise, self.dto)
+        predicted = cd_ekf_predict(belief, u, dynamics, self.process_noise, self.dt)
         nxt, _ = cd_ekf_sample_update(predicted, z, lambda x: sensor(x, u), self.sensor_noise,
                                       wrap_state=(THETA,))
-        return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dto
+        return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dt
 
 
 def _filter_step(model: ManipulationModel, belief, u, y, t):
-    """One env step: dto/dtc prediction cells under u, the update with the reading y, the belief reward;
+    """One env step: dt/dtc prediction cells under u, the update with the reading y, the belief reward;
     a non-finite result keeps the previous belief (``filter_failed``)."""
     p = model.params
     predicted = cd_ekf_predict(belief, u, dynamics, model.process_noise, p.dtc, p.substeps)
     post = model.belief_update(predicted, u, y)
     ok = jnp.all(jnp.isfinite(post.mean)) & jnp.all(jnp.isfinite(post.cov))
     post = jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), post, belief)
-    reward = -belief_cost(belief.mean, belief.cov, u, p) * p.dto
+    reward = -belief_cost(belief.mean, belief.cov, u, p) * p.dt
     return post, jnp.concatenate([flatten(post), jnp.asarray(t, jnp.float32)[None]]), reward, ~ok
 
 
 @dataclass(frozen=True)
 class ManipulationFilter:
     """The ``cagefree.protocols.BeliefFilter`` of ``ObjectManipulation-v0``: the CD-EKF from the prior (the
-    first update at t = dto, the reset reading is not used, as the authors); reward −c(b, u)·dto at the belief
+    first update at t = dt, the reset reading is not used, as the authors); reward −c(b, u)·dt at the belief
     before the step; metrics: estimation errors of (m, J, r, µ) against the true plate (``evaluate``)."""
 
     model: ManipulationModel
@@ -352,7 +354,7 @@ class ManipulationFilter:
     @property
     def observation_high(self) -> np.ndarray:
         high = np.full(FLAT_DIM + 1, np.inf, np.float32)
-        high[-1] = self.model.params.max_steps * self.model.dto
+        high[-1] = self.model.params.max_steps * self.model.dt
         return high
 
     def initial(self, observation):

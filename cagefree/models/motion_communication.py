@@ -38,6 +38,8 @@ from cagefree.jax_setup import shared_jit
 class MotionCommunicationParams(Validated):
     """Scenario settings; defaults are the thesis' values (Table 2.1, 2.6.1) or the spec's *chosen* ones."""
 
+    renamed = {"step_duration": "dt"}  # old config key -> new one (merge_config names it)
+
     # Ranges: lengths <= 100 m, variances <= 1e4 (px² <= 1e6), at most 100 classes, 1000 waypoints per lap and
     # 10_000 actions, episodes <= 1e6 steps.
     codebook_semi_axes: tuple[tuple[float, float], ...] = param(
@@ -63,7 +65,7 @@ class MotionCommunicationParams(Validated):
                                                max_length=10_000)  # m, along body y (left)
     yaw_actions_deg: tuple[float, ...] = param((-45.0, -25.0, -10.0, 0.0, 10.0, 25.0, 45.0), ge=-360, le=360,
                                                max_length=10_000)  # about body z
-    step_duration: float = param(7.0, gt=0, le=1e4)       # s per sender transition = env step (thesis)
+    dt: float = param(7.0, gt=0, le=1e4)                  # s per sender transition = env step (thesis)
     entropy_floor: float = param(1e-6, ge=1e-30, le=1)    # nats; H is floored here in the reward log H(b) - log H(b')
     class_sampling: str = param("random", choices=("random", "seed"))  # "seed": true class = reset seed mod M
 
@@ -550,7 +552,7 @@ class MotionCommunicationModel:
         log_weights = np.maximum(log_weights, np.float32(-1e30))
         step = int(round(float(obs[-1])))
         belief = MultiHypothesisBelief(log_weights - np.log(np.sum(np.exp(log_weights))), gaussian.mean, gaussian.cov)
-        return np.int32(waypoint_index(step, p)), belief, step * p.step_duration
+        return np.int32(waypoint_index(step, p)), belief, step * p.dt
 
     def belief_transition(self, k, belief: MultiHypothesisBelief, a, z):
         """Algorithm 2.2: predict under action ``a``, update with a measurement sampled from z (12,);

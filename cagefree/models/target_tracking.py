@@ -5,8 +5,8 @@ Robot position ``p`` (2,) m, single integrator ``p⁺ = p + u·dt`` (``robot_mot
 Measurement per target ``d_i = ‖p − q_i − v_i‖``, ``v_i ~ N(0, R(p, q_i))``, ``R = (r0 + r1·‖p − q‖)·I₂``
 (code: r0 = 0.001, r1 = 0.01; ``noise="thesis"``: ``R = (0.01 + 0.001·‖p − q‖²)·I₂``).
 Belief: one UKF per target on the augmented state [q; v] (λ = 2, weights 1/3 and 1/12), prediction
-``Σ ← Σ + Q·dto`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
-Belief-space reward per step: −(½uᵀCu u·dto + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
+``Σ ← Σ + Q·dt`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
+Belief-space reward per step: −(½uᵀCu u·dt + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
 """
 from __future__ import annotations
 
@@ -29,9 +29,11 @@ PER_TARGET = flat_size(2)  # mean (2) and Σ11, Σ12, Σ22 in the belief observa
 
 @dataclass(frozen=True)
 class TargetTrackingParams(Validated):
+    renamed = {"dto": "dt"}  # old config key -> new one (merge_config names it)
+
     # Ranges: positions within ±1e4 m, 1 to 10_000 sub-steps dtc per env step, episodes <= 1e6 steps.
     num_targets: int = param(20, ge=1, le=1000)
-    dto: float = param(0.2, gt=0, le=10)         # s, observation / control interval (one env step)
+    dt: float = param(0.2, gt=0, le=10)          # s, observation / control interval (one env step)
     dtc: float = param(0.01, gt=0, le=10)        # s, control discretisation of the planners
     max_steps: int = param(1000, ge=1, le=10**6)  # 200 s
     robot_start: tuple[float, float] = param((12.0, 12.0), ge=-1e4, le=1e4)  # m
@@ -47,7 +49,7 @@ class TargetTrackingParams(Validated):
     control_cost: float = param(0.1, gt=0, le=1e6)   # Cu = control_cost·I
 
     def check(self) -> None:
-        whole_ratio(self, "dto", "dtc", 1, 10_000, " (control sub-steps per env step)")
+        whole_ratio(self, "dt", "dtc", 1, 10_000, " (control sub-steps per env step)")
         if not self.group_corners:
             raise ValueError("group_corners must name at least one group corner")
 
@@ -84,8 +86,8 @@ def prior(params: TargetTrackingParams) -> GaussianBelief:
 
 
 def belief_predict(belief: GaussianBelief, params: TargetTrackingParams) -> GaussianBelief:
-    """Σ ← Σ + Q·dto; the mean is unchanged (Brownian targets)."""
-    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * params.dto * jnp.eye(2))
+    """Σ ← Σ + Q·dt; the mean is unchanged (Brownian targets)."""
+    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * params.dt * jnp.eye(2))
 
 
 def belief_update(belief: GaussianBelief, p, y, params: TargetTrackingParams) -> GaussianBelief:
@@ -116,8 +118,8 @@ def control_cost(u, params: TargetTrackingParams, xp: Any = jnp):
 
 
 def belief_reward(belief, next_belief, u, params: TargetTrackingParams):
-    """The belief-space reward of one step: −(½uᵀCu u·dto + h(b⁺) − h(b))."""
-    return -(control_cost(u, params) * params.dto + information_cost(next_belief) - information_cost(belief))
+    """The belief-space reward of one step: −(½uᵀCu u·dt + h(b⁺) − h(b))."""
+    return -(control_cost(u, params) * params.dt + information_cost(next_belief) - information_cost(belief))
 
 
 def belief_observation(p, belief: GaussianBelief, t, params: TargetTrackingParams):
@@ -137,8 +139,8 @@ class TargetTrackingModel:
         return self.params.num_targets
 
     @property
-    def dto(self) -> float:
-        return self.params.dto
+    def dt(self) -> float:
+        return self.params.dt
 
     @property
     def dtc(self) -> float:
@@ -196,8 +198,8 @@ class TargetTrackingModel:
         return information_cost(belief)
 
     def belief_transition(self, p, belief: GaussianBelief, u, z):
-        """Generative belief-MDP step: hold u for dto, one UKF update with the range sampled from z (K, 2)."""
-        p_next = robot_motion(p, u, self.dto)
+        """Generative belief-MDP step: hold u for dt, one UKF update with the range sampled from z (K, 2)."""
+        p_next = robot_motion(p, u, self.dt)
         predicted = belief_predict(belief, self.params)
         b_next = self.belief_update(predicted, p_next, self.sample_observation(predicted, p_next, z))
         return p_next, b_next, belief_reward(belief, b_next, u, self.params)
@@ -232,7 +234,7 @@ class TrackingFilter:
     @property
     def observation_high(self) -> np.ndarray:
         high = np.full(self.model.observation_size, np.inf, np.float32)
-        high[-1] = self.model.params.max_steps * self.model.dto
+        high[-1] = self.model.params.max_steps * self.model.dt
         return high
 
     def initial(self, observation):
