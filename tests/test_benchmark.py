@@ -87,12 +87,12 @@ def test_generic_modules_name_no_scenario():
 
 
 def test_covariance_ellipse_without_matplotlib():
-    code = ("import sys, numpy as np; from cagefree.reports import covariance_ellipse;"
+    code = ("import sys, numpy as np; import cagefree.envs.rendering; from cagefree.geometry import covariance_ellipse;"
             "p = covariance_ellipse(np.array([1., 2.]), np.array([[2., .5], [.5, 1.]]), 9.21, 30);"
-            "print(p.shape, 'matplotlib' in sys.modules)")
+            "print(p.shape, 'matplotlib' in sys.modules, 'cagefree.reports' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
-    assert out.split() == ["(30,", "2)", "False"]
-    from cagefree.reports import covariance_ellipse
+    assert out.split() == ["(30,", "2)", "False", "False"]  # rendering needs neither reports nor matplotlib
+    from cagefree.geometry import covariance_ellipse
 
     cov = np.array([[2.0, 0.5], [0.5, 1.0]])
     d = covariance_ellipse(np.array([1.0, 2.0]), cov, 9.21, 30) - [1.0, 2.0]

@@ -12,6 +12,7 @@ import cagefree  # noqa: F401  (registers the ids)
 from cagefree import agents
 from cagefree.agents.greedy import sampled_action_values
 from cagefree.filters.mhekf import entropy, init_belief
+from cagefree.geometry import rotation_angle, so3_exp
 from cagefree.jax_setup import shared_jit
 from cagefree.models import motion_communication as mc
 
@@ -125,8 +126,8 @@ def test_filter_metrics_and_reward_follow_their_definitions():
     p = np.exp(after.log_weights) / np.exp(after.log_weights).sum()
     assert info["classification_error"] == pytest.approx(1 - p[m], abs=1e-6)
     assert info["is_success"] == (np.argmax(p) == m)
-    R_true, R_est = mc.so3_exp(state[:3], np), mc.so3_exp(np.asarray(after.mean[m], float)[:3], np)
-    assert info["attitude_error"] == pytest.approx(mc.rotation_angle(R_true, R_est, np), abs=1e-6)
+    R_true, R_est = so3_exp(state[:3], np), so3_exp(np.asarray(after.mean[m], float)[:3], np)
+    assert info["attitude_error"] == pytest.approx(rotation_angle(R_true, R_est, np), abs=1e-6)
     assert info["position_error"] == pytest.approx(
         np.linalg.norm(state[3:6] - np.asarray(after.mean[m], float)[3:6]) / 4.2, abs=1e-6)
 

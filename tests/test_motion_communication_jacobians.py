@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from cagefree.filters.mhekf import mhekf_predict, mhekf_update
+from cagefree.geometry import so3_exp, so3_right_jacobian, so3_right_jacobian_inv
 from cagefree.models import motion_communication as mc
 
 P = mc.MotionCommunicationParams()
@@ -26,7 +27,7 @@ def random_states(n: int, seed: int = 0) -> np.ndarray:
     depth = np.where(rng.random(n) < 0.8, rng.uniform(0.3, 8.0, n), rng.uniform(-4.0, -0.3, n))
     side = rng.uniform(-1.0, 1.0, (n, 2)) * np.where(rng.random((n, 1)) < 0.5, 0.5, 6.0) * np.abs(depth)[:, None]
     pb = np.concatenate([depth[:, None], side], axis=1)                 # body-frame sender position
-    x = t + np.einsum("nij,nj->ni", np.stack([mc.so3_exp(wi, np) for wi in w]), pb)
+    x = t + np.einsum("nij,nj->ni", np.stack([so3_exp(wi, np) for wi in w]), pb)
     return np.concatenate([w, t, x], axis=1)
 
 
@@ -83,9 +84,9 @@ def test_jacobians_match_jacfwd_in_float64_and_in_numpy():
 
 def test_right_jacobians_are_inverse_and_smooth_at_zero():
     for w in random_states(50, seed=2)[:, :3]:
-        np.testing.assert_allclose(mc.so3_right_jacobian(w, np) @ mc.so3_right_jacobian_inv(w, np), np.eye(3),
+        np.testing.assert_allclose(so3_right_jacobian(w, np) @ so3_right_jacobian_inv(w, np), np.eye(3),
                                    atol=1e-12)
-    d = jax.jacfwd(lambda w: jnp.stack([mc.so3_right_jacobian(w), mc.so3_right_jacobian_inv(w)]))(jnp.zeros(3))
+    d = jax.jacfwd(lambda w: jnp.stack([so3_right_jacobian(w), so3_right_jacobian_inv(w)]))(jnp.zeros(3))
     assert np.all(np.isfinite(np.asarray(d)))
 
 

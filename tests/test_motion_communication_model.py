@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from cagefree.geometry import rotation_angle, so3_exp, so3_log
 from cagefree.models import motion_communication as mc
 
 P = mc.MotionCommunicationParams()
@@ -73,11 +74,11 @@ def _random_rotvecs(rng, n, max_angle=math.pi):
 def test_so3_exp_matches_scipy_and_is_safe_at_zero():
     rng = np.random.default_rng(0)
     for w in _random_rotvecs(rng, 50):
-        np.testing.assert_allclose(mc.so3_exp(w, np), Rotation.from_rotvec(w).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(mc.so3_exp(np.zeros(3), np), np.eye(3))
+        np.testing.assert_allclose(so3_exp(w, np), Rotation.from_rotvec(w).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(so3_exp(np.zeros(3), np), np.eye(3))
     w = np.array([1e-9, -2e-9, 3e-9])
-    np.testing.assert_allclose(mc.so3_exp(w, np), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
-    g = jax.jacfwd(lambda w: mc.so3_exp(w, jnp))(jnp.zeros(3))
+    np.testing.assert_allclose(so3_exp(w, np), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
+    g = jax.jacfwd(lambda w: so3_exp(w, jnp))(jnp.zeros(3))
     assert np.all(np.isfinite(np.asarray(g)))
 
 
@@ -90,34 +91,34 @@ def test_so3_log_matches_scipy_and_inverts_exp():
                          np.zeros((1, 3))])
     ws = ws[np.linalg.norm(ws, axis=1) < math.pi]
     for w in ws:                                                      # log ∘ exp = id for |w| < π
-        np.testing.assert_allclose(mc.so3_log(mc.so3_exp(w, np), np), w, atol=1e-9)
+        np.testing.assert_allclose(so3_log(so3_exp(w, np), np), w, atol=1e-9)
     for R in Rotation.random(100, random_state=2).as_matrix():        # exp ∘ log = id, and = scipy's log
-        w = mc.so3_log(R, np)
+        w = so3_log(R, np)
         assert np.linalg.norm(w) <= math.pi + 1e-12
-        np.testing.assert_allclose(mc.so3_exp(w, np), R, atol=1e-10)
+        np.testing.assert_allclose(so3_exp(w, np), R, atol=1e-10)
         np.testing.assert_allclose(w, Rotation.from_matrix(R).as_rotvec(), atol=1e-8)
 
 
 def test_so3_log_at_pi_and_in_jax():
     for axis in np.eye(3).tolist() + [[1.0, 1.0, 0.0], [1.0, -2.0, 3.0]]:
         n = np.array(axis) / np.linalg.norm(axis)
-        R = mc.so3_exp(math.pi * n, np)
-        w = mc.so3_log(R, np)
+        R = so3_exp(math.pi * n, np)
+        w = so3_log(R, np)
         assert np.linalg.norm(w) == pytest.approx(math.pi)
-        np.testing.assert_allclose(mc.so3_exp(w, np), R, atol=1e-12)
-    log = jax.jit(lambda R: mc.so3_log(R, jnp))
+        np.testing.assert_allclose(so3_exp(w, np), R, atol=1e-12)
+    log = jax.jit(lambda R: so3_log(R, jnp))
     for w in [np.zeros(3), np.array([0.3, -0.2, 0.1]), np.array([0.0, 0.0, 3.1])]:
-        R = jnp.asarray(mc.so3_exp(w, np), dtype=jnp.float32)
+        R = jnp.asarray(so3_exp(w, np), dtype=jnp.float32)
         np.testing.assert_allclose(np.asarray(log(R)), w, atol=1e-4)
 
 
 def test_rotation_angle():
     rng = np.random.default_rng(3)
     for w1, w2 in zip(_random_rotvecs(rng, 20), _random_rotvecs(rng, 20)):
-        R1, R2 = mc.so3_exp(w1, np), mc.so3_exp(w2, np)
+        R1, R2 = so3_exp(w1, np), so3_exp(w2, np)
         expected = (Rotation.from_rotvec(w1).inv() * Rotation.from_rotvec(w2)).magnitude()
-        assert mc.rotation_angle(R1, R2, np) == pytest.approx(expected, abs=1e-10)
-    assert mc.rotation_angle(np.eye(3), np.eye(3), np) == 0.0
+        assert rotation_angle(R1, R2, np) == pytest.approx(expected, abs=1e-10)
+    assert rotation_angle(np.eye(3), np.eye(3), np) == 0.0
 
 
 def test_action_to_controls_index_layout():
@@ -142,14 +143,14 @@ def test_receiver_step_translates_in_body_frame_then_rotates():
     np.testing.assert_allclose(r1[:3], [0, 0, math.pi / 2 + math.radians(10)], atol=1e-12)
     forward = np.array([0.0, 2.0, 0.0])                               # rotation about ω's axis then body x
     r2 = mc.receiver_step(r1, forward, np.zeros(3), np)
-    np.testing.assert_allclose(r2[3:] - r1[3:], mc.so3_exp(r1[:3], np) @ forward, atol=1e-12)
+    np.testing.assert_allclose(r2[3:] - r1[3:], so3_exp(r1[:3], np) @ forward, atol=1e-12)
     # composition against scipy for a generic pose
     rng = np.random.default_rng(4)
     w, u = _random_rotvecs(rng, 2, 2.0)
     r = np.concatenate([w, rng.standard_normal(3)])
     r3 = mc.receiver_step(r, np.zeros(3), u, np)
     expected = (Rotation.from_rotvec(w) * Rotation.from_rotvec(u)).as_matrix()
-    np.testing.assert_allclose(mc.so3_exp(r3[:3], np), expected, atol=1e-12)
+    np.testing.assert_allclose(so3_exp(r3[:3], np), expected, atol=1e-12)
     step = jax.jit(lambda r, a: mc.receiver_step(r, *mc.action_to_controls(a, P, jnp), jnp))
     np.testing.assert_allclose(np.asarray(step(jnp.asarray(nominal_pose(), jnp.float32), 4 * 7 + 3)),
                                [0, 0, math.pi / 2, -1.0, -4.2, 0.0], atol=1e-5)

@@ -32,6 +32,7 @@ from gymnasium import spaces
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
 from cagefree.envs.rendering import trail
+from cagefree.geometry import so3_exp
 from cagefree.jax_setup import ensure_jax_usable, shared_jit
 from cagefree.models import motion_communication as mc
 
@@ -148,7 +149,7 @@ class MotionCommunicationEnv(CagefreeEnv):
             r.line((-axes[0], 0.0), (axes[0], 0.0), CLASS_COLOURS[m % 5], 5 if m == self._class else 1)
         r.disc(self._sender[:2], 0.12, (0, 0, 0))
         r.polyline(np.asarray(self._path)[:, :2], (120, 120, 120), 1)
-        R = mc.so3_exp(self._receiver[:3], np)
+        R = so3_exp(self._receiver[:3], np)
         heading = math.atan2(R[1, 0], R[0, 0])
         half = math.radians(p.hfov_deg) / 2
         for side in (-half, half):

@@ -6,7 +6,7 @@ from collections import deque
 
 import numpy as np
 
-from cagefree.reports import covariance_ellipse
+from cagefree.geometry import covariance_ellipse
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")

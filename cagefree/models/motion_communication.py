@@ -26,11 +26,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.stats import norm
 
+from cagefree import geometry
 from cagefree.config import Validated, param
-from cagefree.filters import pose_init
 from cagefree.filters.gaussian import GaussianBelief, flat_size, flatten, unflatten
 from cagefree.filters.mhekf import (MultiHypothesisBelief, class_probabilities, entropy, init_belief,
                                     mhekf_predict, mhekf_update)
+from cagefree.geometry import MIN_DEPTH, hat, pinhole, rotation_angle, so3_exp, so3_log, so3_right_jacobian, \
+    so3_right_jacobian_inv
 from cagefree.jax_setup import shared_jit
 
 
@@ -156,110 +158,6 @@ def sender_step(x, k, m, params: MotionCommunicationParams, xp: Any = jnp):
 
 
 # ----------------------------------------------------------------------------------------------
-# SO(3) in angle-axis form.
-# ----------------------------------------------------------------------------------------------
-
-_SMALL2 = 1e-8   # θ² below which Taylor series replace sin θ / θ and (1 - cos θ) / θ²
-
-
-def hat(w, xp: Any = jnp):
-    """Skew-symmetric matrix [w]× of w (3,), shape (3, 3), with [w]× v = w × v."""
-    w = xp.asarray(w)
-    z = xp.zeros_like(w[0])
-    return xp.asarray([[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]])
-
-
-def vee(S, xp: Any = jnp):
-    """Axial vector of the skew part (S − Sᵀ)/2 of S (3, 3), shape (3,); the inverse of ``hat``."""
-    return 0.5 * xp.stack([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
-
-
-def so3_exp(w, xp: Any = jnp):
-    """Rodrigues' formula: angle-axis w (3,) (rad) -> rotation matrix (3, 3); safe (and smooth) at w = 0."""
-    w = xp.asarray(w)
-    th2 = xp.sum(w * w)
-    small = th2 < _SMALL2
-    th = xp.sqrt(xp.where(small, 1.0, th2))
-    a = xp.where(small, 1.0 - th2 / 6.0, xp.sin(th) / th)
-    b = xp.where(small, 0.5 - th2 / 24.0, (1.0 - xp.cos(th)) / xp.where(small, 1.0, th2))
-    K = hat(w, xp)
-    return xp.eye(3, dtype=K.dtype) + a * K + b * (K @ K)
-
-
-def so3_log(R, xp: Any = jnp):
-    """Rotation matrix (3, 3) -> angle-axis w (3,) with |w| = θ ∈ [0, π] (rad).
-
-    Three regimes, chosen with ``where`` (jit-able): θ ≈ 0 (Taylor series of θ / sin θ), generic
-    (``θ / sin θ · vee(R)``), and θ near π (the axis from the symmetric part
-    ``(R + Rᵀ)/2 − cos θ I = (1 − cos θ) n nᵀ``, its sign from ``vee(R) = sin θ n``), with
-    θ = atan2(sin θ, cos θ) (accurate at both ends, unlike arccos of the trace). At θ = π exactly
-    either of ±π n may come back (both are the same rotation).
-    """
-    R = xp.asarray(R)
-    c = (xp.trace(R) - 1.0) / 2.0                    # = cos θ
-    v = vee(R, xp)                                   # = sin θ · n
-    vv = xp.sum(v * v)
-    s = xp.where(vv > 0, xp.sqrt(xp.where(vv > 0, vv, 1.0)), 0.0)   # = sin θ ≥ 0
-    th = xp.arctan2(s, c)                            # well conditioned at 0 and π, unlike arccos
-    small = th < 1e-4
-    scale = xp.where(small, 1.0 + th * th / 6.0, th / xp.where(small, 1.0, s))
-    w_generic = scale * v
-    # near π: axis from the symmetric part, column of the largest diagonal entry
-    S = 0.5 * (R + R.T) - c * xp.eye(3, dtype=R.dtype)   # (1 - c) n nᵀ
-    diagonal = xp.stack([S[0, 0], S[1, 1], S[2, 2]])
-    col = S @ (xp.arange(3) == xp.argmax(diagonal)).astype(S.dtype)   # S[:, argmax]: a gather-free column pick
-    n = col / xp.sqrt(xp.maximum(xp.sum(col * col), 1e-30))
-    n = xp.where(xp.sum(n * v) < 0, -n, n)
-    near_pi = th > 2.5                               # sin θ < 0.6: the generic formula loses accuracy
-    return xp.where(near_pi, th * n, w_generic)
-
-
-def _angle(w, xp: Any):
-    """(θ², small, θ) of w (3,) exactly as ``so3_exp`` computes them (so that jit shares them), θ = 1 where
-    θ² < ``_SMALL2``."""
-    th2 = xp.sum(w * w)
-    small = th2 < _SMALL2
-    return th2, small, xp.sqrt(xp.where(small, 1.0, th2))
-
-
-def _hat_squared(w, th2, xp: Any):
-    """[w]×² = w wᵀ − |w|² I (3, 3), without a matrix product."""
-    return w[:, None] * w[None, :] - th2 * xp.eye(3, dtype=w.dtype)
-
-
-def so3_right_jacobian(w, xp: Any = jnp):
-    """Right Jacobian of SO(3) at w (3,), shape (3, 3): exp([w + δ]×) ≈ exp([w]×) exp([J_r(w) δ]×).
-
-    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (Sola et al., "A micro Lie theory", 2018),
-    with (1 − cos θ)/θ² = ½ (sin(θ/2) / (θ/2))² (no cancellation); Taylor series near θ = 0 (jit-able, finite
-    derivatives)."""
-    w = xp.asarray(w)
-    th2, small, th = _angle(w, xp)
-    half = 0.5 * th
-    a = xp.where(small, 0.5 - th2 / 24.0, 0.5 * (xp.sin(half) / half) ** 2)
-    b = xp.where(small, 1.0 / 6.0 - th2 / 120.0, (th - xp.sin(th)) / (th * th * th))
-    return xp.eye(3, dtype=w.dtype) - a * hat(w, xp) + b * _hat_squared(w, th2, xp)
-
-
-def so3_right_jacobian_inv(w, xp: Any = jnp):
-    """Inverse right Jacobian of SO(3) at w (3,) with |w| < 2π, shape (3, 3): log(exp([w]×) exp([ε]×)) ≈
-    w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al.
-    2018); Taylor series near θ = 0."""
-    w = xp.asarray(w)
-    th2, small, th = _angle(w, xp)
-    half = 0.5 * th
-    c = xp.where(small, 1.0 / 12.0 + th2 / 720.0, 1.0 / (th * th) - xp.cos(half) / (2.0 * th * xp.sin(half)))
-    return xp.eye(3, dtype=w.dtype) + 0.5 * hat(w, xp) + c * _hat_squared(w, th2, xp)
-
-
-def rotation_angle(R1, R2, xp: Any = jnp):
-    """Geodesic distance between two rotations (3, 3): the angle of R1ᵀ R2 (rad, in [0, π])."""
-    R = xp.asarray(R1).T @ xp.asarray(R2)
-    v = vee(R, xp)
-    return xp.arctan2(xp.sqrt(xp.sum(v * v)), (xp.trace(R) - 1.0) / 2.0)
-
-
-# ----------------------------------------------------------------------------------------------
 # Receiver motion (eqs. 2.1–2.5) and actions.
 # ----------------------------------------------------------------------------------------------
 
@@ -305,23 +203,20 @@ def action_to_controls(a, params: MotionCommunicationParams, xp: Any = jnp):
 def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
     """Pinhole projection of a point p (3,) (trajectory frame, m) seen from the receiver pose r (6,).
 
-    Body coordinates ``p_b = Rᵀ (p − t)``, depth ``d = p_b[0]`` (forward); pixel
-    ``u = cx − fx p_b[1] / d`` (body y is left, image u is right), ``v = cy − fy p_b[2] / d`` (image v is down).
+    ``geometry.pinhole`` with ``R = exp([ω]×)``, ``camera_matrix`` and ``BODY_TO_CAMERA``: body coordinates
+    ``p_b = Rᵀ (p − t)``, depth ``d = p_b[0]`` (forward); pixel ``u = cx − fx p_b[1] / d`` (body y is left,
+    image u is right), ``v = cy − fy p_b[2] / d`` (image v is down).
 
     Returns:
         (pixel (2,) in px, visible bool): visible iff d > 0 and 0 ≤ u ≤ W, 0 ≤ v ≤ H. Behind the camera the
         pixel is finite but meaningless.
     """
     r = xp.asarray(r)
-    R = so3_exp(r[:3], xp)
-    pb = R.T @ (xp.asarray(p, dtype=r.dtype) - r[3:])
-    d = pb[0]
-    d_safe = xp.where(xp.abs(d) < 1e-9, 1e-9, d)
-    cx, cy = params.principal_point
-    u = cx - params.fx * pb[1] / d_safe
-    v = cy - params.fy * pb[2] / d_safe
+    pixel, d = pinhole(xp.asarray(p, dtype=r.dtype), so3_exp(r[:3], xp), r[3:], camera_matrix(params).tolist(),
+                       BODY_TO_CAMERA, xp)
+    u, v = pixel[0], pixel[1]
     visible = (d > 0) & (u >= 0) & (u <= params.image_width) & (v >= 0) & (v <= params.image_height)
-    return xp.stack([u, v]), visible
+    return pixel, visible
 
 
 def initial_pose(rng: np.random.Generator, params: MotionCommunicationParams) -> np.ndarray:
@@ -343,7 +238,7 @@ def initial_pose(rng: np.random.Generator, params: MotionCommunicationParams) ->
 
 STATE_DIM = 9
 BODY_TO_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-"""C of ``cagefree.filters.pose_init``: forward-left-up body axes -> camera axes (x right, y down, z forward)."""
+"""C of ``cagefree.geometry``: forward-left-up body axes -> camera axes (x right, y down, z forward)."""
 
 
 def joint_step(s, a, k, m, params: MotionCommunicationParams, xp: Any = jnp):
@@ -381,13 +276,13 @@ def measure_jacobian(s, params: MotionCommunicationParams, xp: Any = jnp):
     """∂ pixel / ∂s of ``measure`` at s (9,), shape (2, 9), in closed form.
 
     With p_b = Rᵀ(x − t): ``∂p_b/∂ω = [p_b]× J_r(ω)``, ``∂p_b/∂t = −Rᵀ``, ``∂p_b/∂x = Rᵀ``, then the pinhole's
-    ``∂(u, v)/∂p_b``; like ``project`` the depth is clamped to 1e-9 (with zero derivative) where |d| < 1e-9."""
+    ``∂(u, v)/∂p_b``; like ``project`` the depth is clamped to ``MIN_DEPTH`` (with zero derivative) below it."""
     s = xp.asarray(s)
     R = so3_exp(s[:3], xp)
     pb = R.T @ (s[6:] - s[3:6])
     d = pb[0]
-    tiny = xp.abs(d) < 1e-9
-    d_safe = xp.where(tiny, 1e-9, d)
+    tiny = xp.abs(d) < MIN_DEPTH
+    d_safe = xp.where(tiny, MIN_DEPTH, d)
     fx, fy = params.fx, params.fy
     z = xp.zeros_like(d)
     dd = xp.where(tiny, 0.0, 1.0 / (d_safe * d_safe))
@@ -410,8 +305,8 @@ def true_step(params: MotionCommunicationParams, s, a, k, m, noise, pixel_noise)
 
 def camera_matrix(params: MotionCommunicationParams) -> np.ndarray:
     """Pinhole intrinsics K (3, 3) of the receiver's camera."""
-    return pose_init.intrinsics(params.image_width, params.image_height, math.radians(params.hfov_deg),
-                                math.radians(params.vfov_deg))
+    return geometry.intrinsics(params.image_width, params.image_height, math.radians(params.hfov_deg),
+                               math.radians(params.vfov_deg))
 
 
 def nominal_pose(params: MotionCommunicationParams) -> np.ndarray:
@@ -439,13 +334,13 @@ def fit_class_poses(pixels, visible, params: MotionCommunicationParams) -> tuple
         start = nominal_pose(params)
         if seen.sum() >= 4:
             try:
-                start = pose_init.dlt_pose(points[seen], pixels[seen], K, BODY_TO_CAMERA)
+                start = geometry.dlt_pose(points[seen], pixels[seen], K, BODY_TO_CAMERA)
             except ValueError:  # degenerate view: keep the nominal start
                 pass
         pose, residual = start, 0.0
         if seen.sum() >= 3:
-            fitted, residual, _ = pose_init.refine_pose(points[seen], pixels[seen], start, K, BODY_TO_CAMERA,
-                                                        sigma=sigma)
+            fitted, residual, _ = geometry.refine_pose(points[seen], pixels[seen], start, K, BODY_TO_CAMERA,
+                                                       sigma=sigma)
             pose = fitted if np.all(np.isfinite(fitted)) and np.isfinite(residual) else start
             residual = residual if np.isfinite(residual) else 0.0
         poses.append(pose)

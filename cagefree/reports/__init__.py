@@ -116,14 +116,6 @@ def summary_table(name: str, runs: Mapping[str, RunResult], columns: list[Mappin
     return "\n".join(lines) + "\n"
 
 
-def covariance_ellipse(mean: np.ndarray, cov: np.ndarray, chi2: float, n_points: int = 50) -> np.ndarray:
-    """Points (n_points, 2) on the ellipse {x: (x − mean)ᵀ cov⁻¹ (x − mean) = chi2} (chi2 = 9.21: 99%)."""
-    ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
-    angles = np.linspace(0, 2 * np.pi, n_points)
-    circle = np.stack([np.cos(angles), np.sin(angles)])
-    return (np.asarray(mean, dtype=float)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)).T
-
-
 def map_axes(ax, title: str, fontsize: int = 8) -> None:
     """Title, equal aspect, x/y labels in metres and the legend of a top-down picture."""
     ax.set_title(title)

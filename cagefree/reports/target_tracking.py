@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagefree.reports import (FigureFunction, RunResult, covariance_ellipse, curves_and_step_times, map_axes,
-                              recorded_panels)
+from cagefree.geometry import covariance_ellipse
+from cagefree.reports import FigureFunction, RunResult, curves_and_step_times, map_axes, recorded_panels
 
 CHI2_99 = -2.0 * np.log(1.0 - 0.99)  # 99% quantile of the chi-square distribution with 2 degrees of freedom
 

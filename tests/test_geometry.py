@@ -1,9 +1,9 @@
-"""Pinhole pose initialisation: DLT, planar homography, Levenberg–Marquardt refinement."""
+"""Camera geometry: the pinhole projection, DLT, planar homography, Levenberg–Marquardt refinement."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cagefree.filters.pose_init import dlt_pose, intrinsics, is_planar, planar_pose, project, refine_pose
+from cagefree.geometry import dlt_pose, intrinsics, is_planar, planar_pose, project, refine_pose
 
 K = intrinsics(640, 480, np.deg2rad(60.0), np.deg2rad(45.0))
 C_FLU = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])  # body x forward, y left, z up -> camera x right, y down, z fwd
@@ -162,3 +162,27 @@ def test_bad_inputs_raise_clear_errors():
         refine_pose(points, pixels, pose, K, sigma=0.0)
     with pytest.raises(ValueError, match="hfov"):
         intrinsics(640, 480, np.pi, 0.5)
+
+
+def test_the_receiver_camera_is_the_one_pinhole():
+    """``motion_communication.project`` is ``pinhole`` (also under jit in float32, which keeps the dtype) and
+    agrees with the validated ``project`` on the same camera."""
+    import jax
+    import jax.numpy as jnp
+
+    from cagefree.geometry import pinhole, so3_exp
+    from cagefree.models import motion_communication as mc
+
+    P = mc.MotionCommunicationParams()
+    rng = np.random.default_rng(5)
+    pose = np.array([0.1, -0.05, np.pi / 2 + 0.2, 0.3, -4.0, 0.1])
+    points = rng.uniform(-1.0, 1.0, (8, 3))
+    pixels, front = project(points, pose, mc.camera_matrix(P), mc.BODY_TO_CAMERA)
+    ours = np.array([mc.project(pose, p, P, np)[0] for p in points])
+    np.testing.assert_allclose(ours, pixels, rtol=1e-12)
+    assert front.all()
+    K = mc.camera_matrix(P).tolist()
+    f = jax.jit(lambda r, p: pinhole(p, so3_exp(r[:3], jnp), r[3:], K, mc.BODY_TO_CAMERA, jnp))
+    pix32, depth32 = f(jnp.asarray(pose, jnp.float32), jnp.asarray(points, jnp.float32))
+    assert pix32.dtype == jnp.float32 and depth32.shape == (8,)
+    np.testing.assert_allclose(np.asarray(pix32), pixels, rtol=1e-5)

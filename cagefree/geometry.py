@@ -1,5 +1,9 @@
-"""Pinhole camera pose from known 3-D points: projection, Direct Linear Transformation, planar homography and
-Levenberg–Marquardt refinement (NumPy + SciPy, no JAX).
+"""Geometry shared by the models, filters, envs and reports: covariance ellipses, SO(3) in angle-axis form,
+and the pinhole camera with pose estimation from known 3-D points.
+
+``pinhole`` is the one pinhole projection (any array namespace ``xp``, jit-able with ``jax.numpy``); the camera
+pose functions (``project``, ``dlt_pose``, ``planar_pose``, ``refine_pose``) validate their inputs and use
+NumPy + SciPy.
 
 Conventions (all lengths in metres, angles in radians, pixels in continuous image coordinates):
 
@@ -18,12 +22,132 @@ Conventions (all lengths in metres, angles in radians, pixels in continuous imag
 """
 from __future__ import annotations
 
+from typing import Any
+
+import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-__all__ = ["intrinsics", "project", "dlt_pose", "planar_pose", "refine_pose", "is_planar", "PLANAR_TOL"]
 
+def covariance_ellipse(mean: np.ndarray, cov: np.ndarray, chi2: float, n_points: int = 50) -> np.ndarray:
+    """Points (n_points, 2) on the ellipse {x: (x − mean)ᵀ cov⁻¹ (x − mean) = chi2} (chi2 = 9.21: 99%)."""
+    ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
+    angles = np.linspace(0, 2 * np.pi, n_points)
+    circle = np.stack([np.cos(angles), np.sin(angles)])
+    return (np.asarray(mean, dtype=float)[:, None] + V @ (np.sqrt(np.maximum(ev, 0) * chi2)[:, None] * circle)).T
+
+
+# ----------------------------------------------------------------------------------------------
+# SO(3) in angle-axis form.
+# ----------------------------------------------------------------------------------------------
+
+_SMALL2 = 1e-8   # θ² below which Taylor series replace sin θ / θ and (1 - cos θ) / θ²
+
+
+def hat(w, xp: Any = jnp):
+    """Skew-symmetric matrix [w]× of w (3,), shape (3, 3), with [w]× v = w × v."""
+    w = xp.asarray(w)
+    z = xp.zeros_like(w[0])
+    return xp.asarray([[z, -w[2], w[1]], [w[2], z, -w[0]], [-w[1], w[0], z]])
+
+
+def vee(S, xp: Any = jnp):
+    """Axial vector of the skew part (S − Sᵀ)/2 of S (3, 3), shape (3,); the inverse of ``hat``."""
+    return 0.5 * xp.stack([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+def so3_exp(w, xp: Any = jnp):
+    """Rodrigues' formula: angle-axis w (3,) (rad) -> rotation matrix (3, 3); safe (and smooth) at w = 0."""
+    w = xp.asarray(w)
+    th2 = xp.sum(w * w)
+    small = th2 < _SMALL2
+    th = xp.sqrt(xp.where(small, 1.0, th2))
+    a = xp.where(small, 1.0 - th2 / 6.0, xp.sin(th) / th)
+    b = xp.where(small, 0.5 - th2 / 24.0, (1.0 - xp.cos(th)) / xp.where(small, 1.0, th2))
+    K = hat(w, xp)
+    return xp.eye(3, dtype=K.dtype) + a * K + b * (K @ K)
+
+
+def so3_log(R, xp: Any = jnp):
+    """Rotation matrix (3, 3) -> angle-axis w (3,) with |w| = θ ∈ [0, π] (rad).
+
+    Three regimes, chosen with ``where`` (jit-able): θ ≈ 0 (Taylor series of θ / sin θ), generic
+    (``θ / sin θ · vee(R)``), and θ near π (the axis from the symmetric part
+    ``(R + Rᵀ)/2 − cos θ I = (1 − cos θ) n nᵀ``, its sign from ``vee(R) = sin θ n``), with
+    θ = atan2(sin θ, cos θ) (accurate at both ends, unlike arccos of the trace). At θ = π exactly
+    either of ±π n may come back (both are the same rotation).
+    """
+    R = xp.asarray(R)
+    c = (xp.trace(R) - 1.0) / 2.0                    # = cos θ
+    v = vee(R, xp)                                   # = sin θ · n
+    vv = xp.sum(v * v)
+    s = xp.where(vv > 0, xp.sqrt(xp.where(vv > 0, vv, 1.0)), 0.0)   # = sin θ ≥ 0
+    th = xp.arctan2(s, c)                            # well conditioned at 0 and π, unlike arccos
+    small = th < 1e-4
+    scale = xp.where(small, 1.0 + th * th / 6.0, th / xp.where(small, 1.0, s))
+    w_generic = scale * v
+    # near π: axis from the symmetric part, column of the largest diagonal entry
+    S = 0.5 * (R + R.T) - c * xp.eye(3, dtype=R.dtype)   # (1 - c) n nᵀ
+    diagonal = xp.stack([S[0, 0], S[1, 1], S[2, 2]])
+    col = S @ (xp.arange(3) == xp.argmax(diagonal)).astype(S.dtype)   # S[:, argmax]: a gather-free column pick
+    n = col / xp.sqrt(xp.maximum(xp.sum(col * col), 1e-30))
+    n = xp.where(xp.sum(n * v) < 0, -n, n)
+    near_pi = th > 2.5                               # sin θ < 0.6: the generic formula loses accuracy
+    return xp.where(near_pi, th * n, w_generic)
+
+
+def _angle(w, xp: Any):
+    """(θ², small, θ) of w (3,) exactly as ``so3_exp`` computes them (so that jit shares them), θ = 1 where
+    θ² < ``_SMALL2``."""
+    th2 = xp.sum(w * w)
+    small = th2 < _SMALL2
+    return th2, small, xp.sqrt(xp.where(small, 1.0, th2))
+
+
+def _hat_squared(w, th2, xp: Any):
+    """[w]×² = w wᵀ − |w|² I (3, 3), without a matrix product."""
+    return w[:, None] * w[None, :] - th2 * xp.eye(3, dtype=w.dtype)
+
+
+def so3_right_jacobian(w, xp: Any = jnp):
+    """Right Jacobian of SO(3) at w (3,), shape (3, 3): exp([w + δ]×) ≈ exp([w]×) exp([J_r(w) δ]×).
+
+    ``J_r = I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (Sola et al., "A micro Lie theory", 2018),
+    with (1 − cos θ)/θ² = ½ (sin(θ/2) / (θ/2))² (no cancellation); Taylor series near θ = 0 (jit-able, finite
+    derivatives)."""
+    w = xp.asarray(w)
+    th2, small, th = _angle(w, xp)
+    half = 0.5 * th
+    a = xp.where(small, 0.5 - th2 / 24.0, 0.5 * (xp.sin(half) / half) ** 2)
+    b = xp.where(small, 1.0 / 6.0 - th2 / 120.0, (th - xp.sin(th)) / (th * th * th))
+    return xp.eye(3, dtype=w.dtype) - a * hat(w, xp) + b * _hat_squared(w, th2, xp)
+
+
+def so3_right_jacobian_inv(w, xp: Any = jnp):
+    """Inverse right Jacobian of SO(3) at w (3,) with |w| < 2π, shape (3, 3): log(exp([w]×) exp([ε]×)) ≈
+    w + J_r⁻¹(w) ε.  ``J_r⁻¹ = I + ½ [w]× + (1/θ² − cos(θ/2) / (2θ sin(θ/2))) [w]×²`` (Sola et al.
+    2018); Taylor series near θ = 0."""
+    w = xp.asarray(w)
+    th2, small, th = _angle(w, xp)
+    half = 0.5 * th
+    c = xp.where(small, 1.0 / 12.0 + th2 / 720.0, 1.0 / (th * th) - xp.cos(half) / (2.0 * th * xp.sin(half)))
+    return xp.eye(3, dtype=w.dtype) + 0.5 * hat(w, xp) + c * _hat_squared(w, th2, xp)
+
+
+def rotation_angle(R1, R2, xp: Any = jnp):
+    """Geodesic distance between two rotations (3, 3): the angle of R1ᵀ R2 (rad, in [0, π])."""
+    R = xp.asarray(R1).T @ xp.asarray(R2)
+    v = vee(R, xp)
+    return xp.arctan2(xp.sqrt(xp.sum(v * v)), (xp.trace(R) - 1.0) / 2.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pinhole camera and camera pose.
+# ----------------------------------------------------------------------------------------------
+
+MIN_DEPTH = 1e-9
+"""m: ``pinhole`` divides by a depth of at least this magnitude (finite pixels for a point at the camera)."""
 PLANAR_TOL = 1e-3
 """Points count as coplanar when the third singular value of their centred ``(N, 3)`` coordinates is below
 ``PLANAR_TOL`` times the first (a plane thickness of about 0.1 % of the points' extent)."""
@@ -87,22 +211,40 @@ def _pose_from_extrinsics(R_cw: np.ndarray, t_c: np.ndarray, C: np.ndarray) -> n
     return np.concatenate([Rotation.from_matrix(R_wb).as_rotvec(), -R_cw.T @ t_c])
 
 
+def pinhole(points, R, t, K, C, xp: Any = jnp):
+    """Pinhole projection of world points (..., 3) (m) by a camera whose body has rotation R (3, 3) (body to
+    world) and origin t (3,) (m): body coordinates ``p_b = Rᵀ(p − t)``, camera coordinates ``x_c = C p_b``
+    (C (3, 3) body to camera, camera axes x right, y down, z forward), depth ``d = x_c[2]`` and pixels
+    ``u = K[0,2] + (K[0,0] x_c[0] + K[0,1] x_c[1]) / d``, ``v = K[1,2] + K[1,1] x_c[1] / d``, with |d| raised to
+    ``MIN_DEPTH`` where it is smaller. K (3, 3) upper triangular, an array or nested lists (Python floats keep
+    the points' dtype under jit).
+
+    Returns:
+        (pixels (..., 2) px, depth (...,) m). At or behind the camera (depth <= 0) the pixels are finite but
+        meaningless.
+    """
+    points = xp.asarray(points)
+    x_c = ((points - t) @ R) @ xp.asarray(C, dtype=points.dtype).T
+    d = x_c[..., 2]
+    d_safe = xp.where(xp.abs(d) < MIN_DEPTH, MIN_DEPTH, d)
+    u = K[0][2] + K[0][0] * x_c[..., 0] / d_safe + K[0][1] * x_c[..., 1] / d_safe
+    v = K[1][2] + K[1][1] * x_c[..., 1] / d_safe
+    return xp.stack([u, v], axis=-1), d
+
+
 def project(points, pose, K, C=None) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection.
+    """Pinhole projection (``pinhole``) with validated inputs.
 
     points: ``(N, 3)`` world points (m); pose: ``(6,)`` (rad, m), see the module docstring; K: ``(3, 3)``;
     C: ``(3, 3)`` body-to-camera rotation (default identity).
     Returns ``pixels (N, 2)`` (px) and ``in_front (N,)`` bool (depth ``x_c[2] > 0``). Points at or behind the
-    camera plane still get pixels (the division by a non-positive depth), so check ``in_front``.
+    camera plane still get (meaningless) pixels, so check ``in_front``.
     """
     points = _array("points", points, (None, 3))
     K, C = _camera(K, C)
     R_bw, t = _body_from_world(pose)
-    x_c = (points - t) @ (C @ R_bw).T
-    depth = x_c[:, 2]
-    safe = np.where(np.abs(depth) > 1e-12, depth, 1e-12)
-    uv = x_c[:, :2] / safe[:, None]
-    return uv @ K[:2, :2].T + K[:2, 2], depth > 0
+    pixels, depth = pinhole(points, R_bw.T, t, K, C, np)
+    return pixels, depth > 0
 
 
 # -- linear estimates ---------------------------------------------------------------------------------
