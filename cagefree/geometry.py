@@ -22,6 +22,7 @@ Conventions (all lengths in metres, angles in radians, pixels in continuous imag
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax.numpy as jnp
@@ -29,9 +30,12 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+CHI2_2DOF_99 = -2.0 * math.log(1.0 - 0.99)  # 9.21: 99% quantile of the chi-square distribution with 2 dof
+
 
 def covariance_ellipse(mean: np.ndarray, cov: np.ndarray, chi2: float, n_points: int = 50) -> np.ndarray:
-    """Points (n_points, 2) on the ellipse {x: (x − mean)ᵀ cov⁻¹ (x − mean) = chi2} (chi2 = 9.21: 99%)."""
+    """Points (n_points, 2) on the ellipse {x: (x − mean)ᵀ cov⁻¹ (x − mean) = chi2} (``CHI2_2DOF_99``: the
+    99% region of a Gaussian)."""
     ev, V = np.linalg.eigh(np.asarray(cov, dtype=float))
     angles = np.linspace(0, 2 * np.pi, n_points)
     circle = np.stack([np.cos(angles), np.sin(angles)])

@@ -7,7 +7,7 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 
-from cagefree.models.crowd_navigation import Measurements
+from cagefree.models.crowd_navigation import HORIZON, PADDING, Measurements
 import pytest
 
 from cagefree.models.crowd_navigation import CrowdNavigationParams
@@ -145,7 +145,7 @@ def test_fig4_6_sweeps(tmp_path):
 
 def fake_episode(steps=70, pedestrians=3, slots=8):
     """A hand-made recorded episode: the robot walks up the y axis, pedestrians cross it, predictions are
-    straight lines, padded slots sit at 1e3."""
+    straight lines, padded slots sit at PADDING."""
     dt, t = 0.1, 0.1 * np.arange(steps + 1)
     states = np.stack([np.zeros_like(t), t - 3.0, np.zeros_like(t), np.ones_like(t)], 1)
     env_infos, agent_infos = [], []
@@ -158,8 +158,8 @@ def fake_episode(steps=70, pedestrians=3, slots=8):
                           "reference": {"start": np.array([0.0, -3.0]), "start_time": 0.0,
                                         "goal": np.array([0.0, 5.0]), "speed": 1.0},
                           "min_distance": 0.7, "normalized_goal_distance": 0.3})
-        pred = np.full((5, 13, 2, slots), 1e3)
-        ahead = 0.4 * np.arange(13)
+        pred = np.full((5, HORIZON + 1, 2, slots), PADDING)
+        ahead = 0.4 * np.arange(HORIZON + 1)
         for s in range(5):
             pred[s, :, 0, :pedestrians] = now[:, 0] + ahead[:, None] * (1 + 0.1 * s)
             pred[s, :, 1, :pedestrians] = now[:, 1] + ahead[:, None] * 0.05 * (s - 2)

@@ -1,6 +1,5 @@
-"""Gymnasium environments: thin shells over ``cagefree.models``, one module per scenario."""
-from cagefree.envs.manipulation import ObjectManipulationEnv
-from cagefree.envs.pedestrian_crossing import PedestrianCrossingEnv
-from cagefree.envs.target_tracking import RangeOnlyTrackingEnv
-
-__all__ = ["ObjectManipulationEnv", "PedestrianCrossingEnv", "RangeOnlyTrackingEnv"]
+"""Gymnasium environments: thin shells over ``cagefree.models``, one module per scenario, imported by name (the
+package exports none of them; ``gym.make`` with the ids of ``cagefree.ENV_IDS`` is the usual way in):
+``pedestrian_crossing``, ``target_tracking``, ``manipulation``, ``crowd_navigation``, ``motion_communication``,
+``highway``. ``_base`` holds the shared ``CagefreeEnv``, ``rendering`` the top-down renderer.
+"""

@@ -39,7 +39,7 @@ from gymnasium import spaces
 
 from cagefree.actions import box_action
 from cagefree.envs._base import CagefreeEnv
-from cagefree.envs.rendering import trail
+from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
 from cagefree.models import crowd_navigation as cn
 from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd
 
@@ -236,14 +236,14 @@ class CrowdNavigationEnv(CagefreeEnv):
             for sample in self._predictions:
                 for j in range(sample.shape[2]):
                     path = sample[:, :, j]
-                    if np.all(np.abs(path) < 1e2):  # padding slots sit far away
+                    if np.all(np.abs(path) < cn.PADDING / 10):  # padding slots sit far away
                         r.polyline(path, (250, 190, 150), 1)
         for track in self._pedestrians.history:
-            r.polyline(track[np.isfinite(track[:, 0])], (200, 70, 40), 1)
+            r.polyline(track[np.isfinite(track[:, 0])], OTHER_COLOUR, 1)
         for q in self._others:
-            r.disc(q, 0.2, (200, 70, 40))
-        r.polyline(np.asarray(self._trajectory)[:, :2], (40, 90, 200), 2)
-        r.disc(self._x[:2], 0.2, (40, 90, 200))
+            r.disc(q, 0.2, OTHER_COLOUR)
+        r.polyline(np.asarray(self._trajectory)[:, :2], ROBOT_COLOUR, 2)
+        r.disc(self._x[:2], 0.2, ROBOT_COLOUR)
 
 
 class CrowdIntersectionEnv(CrowdNavigationEnv):

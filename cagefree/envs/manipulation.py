@@ -43,7 +43,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
-from cagefree.envs.rendering import trail
+from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
 from cagefree.models import manipulation as mp
 
 _ZERO_COV = np.zeros((mp.STATE_DIM, mp.STATE_DIM))
@@ -201,15 +201,15 @@ class ObjectManipulationEnv(CagefreeEnv):
         r.polyline(mp.plate_outline(p, gx, gy, gth), (160, 160, 160), 2)
         r.heading((gx, gy), gth, p.plate_width / 2, (160, 160, 160))
         path = np.asarray(self._path)
-        r.polyline(path[:, :2], (40, 90, 200), 2)
+        r.polyline(path[:, :2], ROBOT_COLOUR, 2)
         px, py, th = self._state[:3]
-        r.polyline(mp.plate_outline(p, px, py, th), (40, 90, 200), 3)
+        r.polyline(mp.plate_outline(p, px, py, th), ROBOT_COLOUR, 3)
         r.heading((px, py), th, p.plate_width / 2, (10, 30, 90))
         rx, ry = self._state[8:10]
         c, s = math.cos(th), math.sin(th)
         attach = np.array([px + rx * c - ry * s, py + rx * s + ry * c])
-        r.disc(attach, 0.06, (200, 70, 40))
-        r.line(attach, attach + 0.3 * self._u[:2], (200, 70, 40), 3)
+        r.disc(attach, 0.06, OTHER_COLOUR)
+        r.line(attach, attach + 0.3 * self._u[:2], OTHER_COLOUR, 3)
         if belief is not None:
             mean, cov = np.asarray(belief.mean, np.float64), np.asarray(belief.cov, np.float64)
             r.polyline(mp.plate_outline(p, mean[0], mean[1], mean[2]), (30, 150, 60), 2)

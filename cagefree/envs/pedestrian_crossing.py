@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
-from cagefree.envs.rendering import trail
+from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
 from cagefree.models import _scalar as sx
 from cagefree.models import pedestrian_crossing as pc
 
@@ -109,9 +109,9 @@ class PedestrianCrossingEnv(CagefreeEnv):
         p = self.params
         r.line((-1.0, 0.0), (9.0, 0.0), (160, 160, 160), 2)          # reference line
         traj = np.asarray(self._trajectory)
-        r.polyline(traj[:, :2], (40, 90, 200), 2)
-        r.polyline(traj[:, 4:6], (200, 70, 40), 2)
+        r.polyline(traj[:, :2], ROBOT_COLOUR, 2)
+        r.polyline(traj[:, 4:6], OTHER_COLOUR, 2)
         x = self._state
-        r.disc(x[:2], p.radius, (40, 90, 200))
+        r.disc(x[:2], p.radius, ROBOT_COLOUR)
         r.heading(x[:2], x[3], 2 * p.radius, (10, 30, 90))
-        r.disc(x[4:6], p.radius, (200, 70, 40))
+        r.disc(x[4:6], p.radius, OTHER_COLOUR)

@@ -12,6 +12,8 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 TRAIL_POINTS = 10_000  # the longest path a frame draws (its last points); every default episode fits
+ROBOT_COLOUR = (40, 90, 200)   # RGB of the robot, its path and the body it pushes
+OTHER_COLOUR = (200, 70, 40)   # RGB of the pedestrians, the targets and the robot's contact force
 
 
 def trail(render_mode: str | None) -> deque:
@@ -68,7 +70,7 @@ class TopDownRenderer:
         self.line(centre, tip, colour, 3)
 
     def ellipse(self, centre, cov, chi2: float, colour, width: int = 1) -> None:
-        """The ellipse {x: (x−c)ᵀ cov⁻¹ (x−c) = chi2} of a 2-D covariance (chi2 = 9.21: 99%)."""
+        """The ellipse {x: (x−c)ᵀ cov⁻¹ (x−c) = chi2} of a 2-D covariance (``geometry.CHI2_2DOF_99``: 99%)."""
         points = covariance_ellipse(centre, cov, chi2, 40)
         self._pg.draw.lines(self.canvas, colour, True, [self._px(q) for q in points], width)
 

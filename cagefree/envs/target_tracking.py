@@ -24,7 +24,8 @@ from gymnasium import spaces
 
 from cagefree.actions import check_action
 from cagefree.envs._base import CagefreeEnv
-from cagefree.envs.rendering import trail
+from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
+from cagefree.geometry import CHI2_2DOF_99
 from cagefree.models import target_tracking as tt
 
 
@@ -96,10 +97,10 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
 
     def _draw(self, r, belief) -> None:
         """Robot path, true targets and, given a belief, the 99% error ellipses of its targets."""
-        r.polyline(np.asarray(self._path), (40, 90, 200), 2)
+        r.polyline(np.asarray(self._path), ROBOT_COLOUR, 2)
         for q in self._targets:
-            r.disc(q, 0.3, (200, 70, 40))
+            r.disc(q, 0.3, OTHER_COLOUR)
         if belief is not None:
             for mean, cov in zip(np.asarray(belief.mean), np.asarray(belief.cov)):
-                r.ellipse(mean, cov, 9.21, (30, 150, 60))
-        r.disc(self._robot, 0.5, (40, 90, 200))
+                r.ellipse(mean, cov, CHI2_2DOF_99, (30, 150, 60))
+        r.disc(self._robot, 0.5, ROBOT_COLOUR)

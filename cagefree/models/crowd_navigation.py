@@ -58,6 +58,8 @@ SCENES: dict[str, SceneSpec] = {  # reference_code_facts.md §4.7-4.8; data/eth_
 DATA_SCENES = ("eth", "hotel", "univ")
 DATA_ENV = "CAGEFREE_DATA"  # environment variable naming the ETH/UCY folder when data_dir is None
 HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the predictors' input
+HORIZON = 12  # measurement steps the predictors look ahead and BIC's reference covers (4.8 s at dto = 0.4 s)
+PADDING = 1e3  # m, where padded pedestrian slots sit (masked anyway); paths within PADDING / 10 are real
 
 
 @dataclass(frozen=True)
@@ -316,8 +318,8 @@ class CrowdNavigationModel:
     def predictor(self):
         p = self.params
         if p.scene == "intersection":
-            return GaussianVelocityPredictor(p.dto, 12, p.crossing_velocity, p.crossing_velocity_var)
-        return ConstantVelocityPredictor(p.dto, 12, p.prediction_noise)
+            return GaussianVelocityPredictor(p.dto, HORIZON, p.crossing_velocity, p.crossing_velocity_var)
+        return ConstantVelocityPredictor(p.dto, HORIZON, p.prediction_noise)
 
     # -- inputs from the env -------------------------------------------------------------------
     def plan_inputs(self, observation, info) -> tuple[np.ndarray, float, Context]:
@@ -332,18 +334,18 @@ class CrowdNavigationModel:
         if n:
             histories[:n] = history
             mask[:n] = 1.0
-        histories[n:] = 1e3  # padding far away (masked anyway)
+        histories[n:] = PADDING
         reference_ = np.concatenate([ref["start"], [ref["start_time"]], ref["goal"], [ref["speed"]]]).astype(np.float32)
         obs = np.asarray(observation, np.float32)
         return obs[:4], float(obs[6]), Context(histories, mask, np.float32(peds.time), reference_)
 
     def cell_inputs(self, observation, info):
         """BIC's inputs: position, velocity, the present pedestrians' last measurement (P, 2) and the
-        reference at the next 12 measurement steps (12, 2)."""
+        reference at the next HORIZON measurement steps (HORIZON, 2)."""
         peds, ref = _info(info)
         obs = np.asarray(observation, np.float64)
         history = np.asarray(peds.history, np.float64).reshape(-1, HISTORY, 2)
-        ts = obs[6] + self.dto * np.arange(1, 13)
+        ts = obs[6] + self.dto * np.arange(1, HORIZON + 1)
         r = reference(ts, np.asarray(ref["start"]), ref["start_time"], np.asarray(ref["goal"]), ref["speed"], np)
         return obs[:2], obs[2:4], history[:, -1], r
 
@@ -352,8 +354,9 @@ class CrowdNavigationModel:
         return project_control(u, self.params.control_limit)
 
     def sample_world(self, key, context: Context, num_samples: int):
-        """(M, 13, 2, P): the last measurement then 12 predicted positions (x row, y row), per sample."""
-        samples = self.predictor.sample(key, context.histories, num_samples)        # (P, M, 12, 2)
+        """(M, HORIZON + 1, 2, P): the last measurement then HORIZON predicted positions (x row, y row), per
+        sample."""
+        samples = self.predictor.sample(key, context.histories, num_samples)        # (P, M, HORIZON, 2)
         now = jnp.broadcast_to(context.histories[:, None, -1:], (samples.shape[0], num_samples, 1, 2))
         return jnp.transpose(jnp.concatenate([now, samples], axis=2), (1, 2, 3, 0))
 

@@ -11,11 +11,11 @@ import re
 
 import numpy as np
 
-from cagefree.models.crowd_navigation import CrowdNavigationParams
+from cagefree.models.crowd_navigation import PADDING, CrowdNavigationParams
 from cagefree.reports import FigureFunction, RunResult, map_axes, pyplot, values
 
 SNAPSHOT_TIMES = (2.0, 4.0, 6.0)  # s, when fig4_4 draws the sampled predictions
-FAR = 1e2                         # m; prediction slots beyond it are padding (at 1e3)
+FAR = PADDING / 10                # m; prediction slots beyond it are padding (at PADDING)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,10 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagefree.geometry import covariance_ellipse
+from cagefree.geometry import CHI2_2DOF_99, covariance_ellipse
 from cagefree.reports import FigureFunction, RunResult, curves_and_step_times, map_axes, recorded_panels
-
-CHI2_99 = -2.0 * np.log(1.0 - 0.99)  # 99% quantile of the chi-square distribution with 2 degrees of freedom
 
 
 def entropy_and_time(runs: dict[str, RunResult]):
@@ -27,7 +25,7 @@ def paths(runs: dict[str, RunResult]):
         belief = ep["final_info"].get("belief")
         if belief is not None:
             for i, (mean, cov) in enumerate(zip(np.asarray(belief.mean), np.asarray(belief.cov))):
-                pts = covariance_ellipse(mean, cov, CHI2_99)
+                pts = covariance_ellipse(mean, cov, CHI2_2DOF_99)
                 ax.plot(pts[:, 0], pts[:, 1], color="tab:green", lw=0.8, label="99% ellipses" if i == 0 else None)
         map_axes(ax, f"{label}: final worst entropy {ep.get('worst_entropy_final', np.nan):.2f}")
     return fig
