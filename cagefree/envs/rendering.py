@@ -13,7 +13,7 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 TRAIL_POINTS = 10_000  # the longest path a frame draws (its last points); every default episode fits
 ROBOT_COLOUR = (40, 90, 200)   # RGB of the robot, its path and the body it pushes
-OTHER_COLOUR = (200, 70, 40)   # RGB of the pedestrians, the targets and the robot's contact force
+OTHER_COLOUR = (200, 70, 40)   # RGB of what the robot watches or avoids, and of the force it applies
 
 
 def trail(render_mode: str | None) -> deque:
