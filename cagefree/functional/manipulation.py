@@ -50,7 +50,7 @@ class ObjectManipulation(FunctionalEnv):
 
     def apply(self, state, action, noise, params):
         p = params.scenario
-        reward = -mp.belief_cost(state.x, jnp.zeros((mp.STATE_DIM, mp.STATE_DIM), state.x.dtype), action, p) * p.dto
+        reward = -mp.belief_cost(state.x, jnp.zeros((mp.STATE_DIM, mp.STATE_DIM), state.x.dtype), action, p) * p.dt
         x, accel = mp.euler_step(state.x, action.astype(state.x.dtype), p)
         nxt = ObjectManipulationState(time=state.time + 1, x=x)
         residual = mp.residual_norm(x, p)
@@ -62,7 +62,7 @@ class ObjectManipulation(FunctionalEnv):
     def _obs(state: ObjectManipulationState, accel: jax.Array, noise: jax.Array, p) -> jax.Array:
         """The noisy reading (9,) and t, float32 (10,)."""
         reading = mp.attachment_reading(state.x, accel) + jnp.sqrt(jnp.asarray(p.sensor_noise, noise.dtype)) * noise
-        return jnp.append(reading, state.time * p.dto).astype(jnp.float32)
+        return jnp.append(reading, state.time * p.dt).astype(jnp.float32)
 
     def action_space(self, params):
         p = params.scenario
@@ -70,5 +70,5 @@ class ObjectManipulation(FunctionalEnv):
 
     def observation_space(self, params):
         p = params.scenario
-        high = jnp.full(mp.SENSOR_DIM + 1, jnp.inf).at[-1].set(p.max_steps * p.dto)
+        high = jnp.full(mp.SENSOR_DIM + 1, jnp.inf).at[-1].set(p.max_steps * p.dt)
         return box(-high.at[-1].set(0.0), high)

@@ -48,18 +48,18 @@ class RangeOnlyTracking(FunctionalEnv):
 
     def apply(self, state, action, noise, params):
         p = params.scenario
-        robot = tt.robot_motion(state.robot, action, p.dto)
-        targets = state.targets + jnp.sqrt(p.target_diffusion * p.dto) * noise[0]
+        robot = tt.robot_motion(state.robot, action, p.dt)
+        targets = state.targets + jnp.sqrt(p.target_diffusion * p.dt) * noise[0]
         v = jnp.sqrt(tt.noise_variance(robot, targets, p))[:, None] * noise[1]
         nxt = RangeOnlyTrackingState(time=state.time + 1, robot=robot, targets=targets,
                                      ranges=tt.measure(robot, targets, v))
-        reward = -tt.control_cost(action, p) * p.dto
+        reward = -tt.control_cost(action, p) * p.dt
         info = {"state": jnp.concatenate([robot, targets.ravel()]), "cost": jnp.asarray(0.0, jnp.float32)}
         return self._obs(nxt, p), nxt, reward, jnp.asarray(False), info
 
     @staticmethod
     def _obs(state: RangeOnlyTrackingState, p: tt.TargetTrackingParams) -> jax.Array:
-        t = (state.time * p.dto)[None]
+        t = (state.time * p.dt)[None]
         return jnp.concatenate([state.robot, state.ranges, t.astype(state.robot.dtype)]).astype(jnp.float32)
 
     def action_space(self, params):
@@ -70,5 +70,5 @@ class RangeOnlyTracking(FunctionalEnv):
         p = params.scenario
         K = p.num_targets
         low = jnp.concatenate([jnp.full(2, -jnp.inf), jnp.zeros(K + 1)])
-        high = jnp.full(2 + K + 1, jnp.inf).at[-1].set(p.max_steps * p.dto)
+        high = jnp.full(2 + K + 1, jnp.inf).at[-1].set(p.max_steps * p.dt)
         return box(low, high)
