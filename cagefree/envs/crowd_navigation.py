@@ -28,9 +28,7 @@ crossed x = 0).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-import os
 from functools import cached_property
 from typing import Any
 
@@ -60,13 +58,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                              f"{list(self.scenes)}")
         self._replay = None
         if p.scene in cn.DATA_SCENES:
-            if p.data_dir is None:
-                if not os.environ.get(cn.DATA_ENV):
-                    raise ValueError(f"scene {p.scene!r} replays the ETH/UCY files: pass config={{'data_dir': ...}} "
-                                     f"or set the environment variable {cn.DATA_ENV} to a folder holding "
-                                     f"raw/{p.spec.data_scene}/test/{p.spec.file} (the Trajectron++ layout), or use "
-                                     f"scene='synthetic'")
-                self.params = p = dataclasses.replace(p, data_dir=os.environ[cn.DATA_ENV])
+            self.params = p = cn.resolve_data_dir(p)
             self._replay = cn.load_replay(p.data_dir, p.scene)
         self.model = cn.CrowdNavigationModel(p)
         self._crowd = SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)

@@ -27,6 +27,8 @@ __all__ = ["FUNCTIONAL_IDS", "BeliefFunctionalEnv", "BeliefState", "FunctionalEn
 
 FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its functional env class (belief ids compose these)
     "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
+    "cagefree/CrowdNavigation-v0": "cagefree.functional.crowd_navigation:CrowdNavigation",
+    "cagefree/CrowdIntersection-v0": "cagefree.functional.crowd_navigation:CrowdIntersection",
 }
 
 

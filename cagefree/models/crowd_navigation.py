@@ -17,6 +17,7 @@ Gaussian per-step velocities, Fig 4.5). Functions take ``xp`` = numpy (the env) 
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 from dataclasses import dataclass
@@ -187,6 +188,19 @@ def replay_path(data_dir: str | Path, scene: str) -> Path:
     return path
 
 
+def resolve_data_dir(params: CrowdNavigationParams) -> CrowdNavigationParams:
+    """``params`` with ``data_dir`` set for a data scene (None: the environment variable ``DATA_ENV``);
+    unchanged for generated scenes. ValueError when a data scene has neither."""
+    if params.scene not in DATA_SCENES or params.data_dir is not None:
+        return params
+    if not os.environ.get(DATA_ENV):
+        raise ValueError(f"scene {params.scene!r} replays the ETH/UCY files: pass config={{'data_dir': ...}} "
+                         f"or set the environment variable {DATA_ENV} to a folder holding "
+                         f"raw/{params.spec.data_scene}/test/{params.spec.file} (the Trajectron++ layout), or use "
+                         f"scene='synthetic'")
+    return dataclasses.replace(params, data_dir=os.environ[DATA_ENV])
+
+
 def replay_fingerprint(data_dir: str | Path, scene: str) -> str:
     """sha256 of the replayed file's bytes (results depend on its contents, not its path)."""
     return hashlib.sha256(replay_path(data_dir, scene).read_bytes()).hexdigest()
@@ -223,12 +237,15 @@ def crossing_pedestrian(rng: np.random.Generator, params: CrowdNavigationParams)
     The authors' code drew the new position uniformly from the planner's own 30 samples of the next step;
     this is the same distribution drawn independently of the planner.
     """
-    steps = params.spec.steps
-    v = np.asarray(params.crossing_velocity) + np.sqrt(params.crossing_velocity_var) * rng.standard_normal((steps, 2))
-    path = np.asarray(params.crossing_start) + params.dto * np.concatenate([np.zeros((1, 2)), np.cumsum(v, 0)])
-    positions = np.full((HISTORY - 1 + steps + 1, 1, 2), np.nan)
-    positions[HISTORY - 1:, 0] = path
-    return positions
+    return crossing_path(rng.standard_normal((params.spec.steps, 2)), params, np)
+
+
+def crossing_path(z, params: CrowdNavigationParams, xp: Any = jnp):
+    """``crossing_pedestrian`` from its standard-normal draws z (steps, 2) -> (HISTORY + steps, 1, 2)."""
+    v = xp.asarray(params.crossing_velocity) + np.sqrt(params.crossing_velocity_var) * z
+    path = xp.asarray(params.crossing_start) + params.dto * xp.concatenate([xp.zeros((1, 2), z.dtype),
+                                                                             xp.cumsum(v, 0)])
+    return xp.concatenate([xp.full((HISTORY - 1, 1, 2), np.nan, z.dtype), path[:, None]])
 
 
 def fill_histories(history: np.ndarray) -> np.ndarray:

@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cagefree.config import Validated, param
@@ -68,17 +71,18 @@ class SyntheticCrowdParams(Validated):
                              f"social force A·exp((2·radius − d)/B) would overflow")
 
 
-def _side_points(side: np.ndarray, along: np.ndarray, distance: float) -> np.ndarray:
+def _side_points(side, along, distance: float, xp: Any = np):
     """Points at ``distance`` from the centre beyond side ``side`` (0 bottom, 1 right, 2 top, 3 left) at
-    coordinate ``along`` (m) along it; shapes (P,), (P,) -> (P,) complex ``x + iy`` in m."""
-    normal = (-1j) * 1j ** side                          # outward unit normal: -i, 1, i, -1
-    return normal * (distance + 1j * along)
+    coordinate ``along`` (m) along it; shapes (P,), (P,) -> (P, 2) in m."""
+    normal = xp.stack([(side == 1) * 1.0 - (side == 3), (side == 2) * 1.0 - (side == 0)], axis=-1)  # outward
+    tangent = xp.stack([-normal[:, 1], normal[:, 0]], axis=-1)
+    return distance * normal + along[:, None] * tangent
 
 
 def _sample_pedestrians(rng: np.random.Generator, p: SyntheticCrowdParams, t_start: float, t_end: float
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Spawn points and goals (P,) (complex x + iy, m), desired speeds (P,) m/s and entry times (P,) s,
-    sorted by entry time."""
+    """Spawn points and goals (P, 2) m, desired speeds (P,) m/s and entry times (P,) s, sorted by entry time
+    (NumPy draws: the Gymnasium env's stream)."""
     n, w = p.num_pedestrians, p.half_width
     entry_side = rng.integers(0, 4, n)
     adjacent = rng.choice([1, 3], n)
@@ -92,67 +96,108 @@ def _sample_pedestrians(rng: np.random.Generator, p: SyntheticCrowdParams, t_sta
     return start[order], goal[order], speed[order], t_enter[order]
 
 
-def _accelerations(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, speed: np.ndarray,
-                   p: SyntheticCrowdParams) -> tuple[np.ndarray, np.ndarray]:
-    """Social-force accelerations (A,) m/s² of the active pedestrians and their distances to goal (A,) m.
-    Planar vectors are complex numbers ``x + iy`` (fewer array operations than (A, 2) arrays)."""
+def sample_pedestrians(key: jax.Array, p: SyntheticCrowdParams, t_start: float, t_end: float
+                       ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """``_sample_pedestrians`` drawn from a JAX key (the same distribution, another stream)."""
+    n, w = p.num_pedestrians, p.half_width
+    ks = jax.random.split(key, 7)
+    entry_side = jax.random.randint(ks[0], (n,), 0, 4)
+    adjacent = jnp.where(jax.random.bernoulli(ks[1], 0.5, (n,)), 3, 1)
+    exit_side = (entry_side + jnp.where(jax.random.uniform(ks[2], (n,)) < p.opposite_probability, 2, adjacent)) % 4
+    half = p.side_fraction * w
+    start = _side_points(entry_side, jax.random.uniform(ks[3], (n,), minval=-half, maxval=half), w + p.margin, jnp)
+    goal = _side_points(exit_side, jax.random.uniform(ks[4], (n,), minval=-half, maxval=half), w + p.margin, jnp)
+    speed = jnp.clip(p.speed_mean + p.speed_std * jax.random.normal(ks[5], (n,)), *p.speed_clip)
+    t_enter = jax.random.uniform(ks[6], (n,), minval=t_start, maxval=t_end)
+    order = jnp.argsort(t_enter, stable=True)
+    return start[order], goal[order], speed[order], t_enter[order]
+
+
+def social_force_step(pos, vel, active, spawned, t, start, goal, speed, t_enter, h: float,
+                      p: SyntheticCrowdParams, xp: Any = jnp):
+    """One step of ``h`` s at time ``t``: spawn the pedestrians whose entry time has come (walking at their
+    desired speed to their goal), then move the active ones by the social force (semi-implicit Euler, speed
+    capped) and remove those within ``goal_tolerance`` of their goal.
+
+    ``pos``, ``vel``, ``start``, ``goal`` (P, 2) m, m/s; ``active``, ``spawned`` (P,) bool; ``speed`` (P,) m/s;
+    ``t_enter`` (P,) s. Returns ``(pos, vel, active, spawned)`` after the step and the positions at ``t``
+    after spawning (P, 2), NaN where not active (what a sample at ``t`` records)."""
+    new = (t_enter <= t) & ~spawned
+    d = goal - start
+    vel = xp.where(new[:, None], speed[:, None] * d / xp.sqrt((d * d).sum(axis=-1, keepdims=True)), vel)
+    active, spawned = active | new, spawned | new
+    recorded = xp.where(active[:, None], pos, np.nan)
     to_goal = goal - pos
-    dist_goal = np.abs(to_goal)
-    e = to_goal / np.maximum(dist_goal, 1e-9)
-    acc = (speed * e - vel) / p.relaxation_time
-    if p.repulsion > 0 and len(pos) > 1:
-        diff = pos[:, None] - pos[None, :]                   # (A, A), from j to i
-        dist = np.abs(diff)
-        np.fill_diagonal(dist, np.inf)
-        n_ij = diff / dist
-        mag = p.repulsion * np.exp((2 * p.radius - dist) / p.repulsion_range)
+    dist_goal = xp.sqrt((to_goal * to_goal).sum(axis=-1))
+    e = to_goal / xp.maximum(dist_goal, 1e-9)[:, None]
+    acc = (speed[:, None] * e - vel) / p.relaxation_time
+    n = pos.shape[0]
+    if p.repulsion > 0 and n > 1:
+        diff = pos[:, None] - pos[None, :]                   # (P, P, 2), from j to i
+        pair = active[:, None] & active[None, :] & ~np.eye(n, dtype=bool)
+        dist = xp.where(pair, xp.sqrt((diff * diff).sum(axis=-1)), 1.0)
+        n_ij = diff / dist[..., None]
+        mag = xp.where(pair, p.repulsion * xp.exp((2 * p.radius - dist) / p.repulsion_range), 0.0)
         if p.anisotropy < 1:
-            cos_phi = -(n_ij * e.conj()[:, None]).real
-            mag *= p.anisotropy + (1 - p.anisotropy) * 0.5 * (1 + cos_phi)
-        acc += (mag * n_ij).sum(axis=1)
-    return acc, dist_goal
+            cos_phi = -(n_ij * e[:, None]).sum(axis=-1)
+            mag = mag * (p.anisotropy + (1 - p.anisotropy) * 0.5 * (1 + cos_phi))
+        acc = acc + (mag[..., None] * n_ij).sum(axis=1)
+    v = vel + h * acc
+    v = v * xp.minimum(1.0, p.max_speed_factor * speed / xp.maximum(xp.sqrt((v * v).sum(axis=-1)), 1e-9))[:, None]
+    vel = xp.where(active[:, None], v, vel)
+    pos = xp.where(active[:, None], pos + h * v, pos)
+    return (pos, vel, active & ~(dist_goal < p.goal_tolerance), spawned), recorded
 
 
-def _simulate(start: np.ndarray, goal: np.ndarray, speed: np.ndarray, t_enter: np.ndarray, t0: float,
-              h: float, n_warm: int, n_rec: int, every: int, p: SyntheticCrowdParams) -> np.ndarray:
-    """Integrate from ``t0`` in steps ``h``; record after ``n_warm`` steps, every ``every`` steps, ``n_rec``
-    samples. ``start``, ``goal`` (P,) complex m, ``speed`` (P,) m/s, ``t_enter`` (P,) s sorted. Returns
-    (n_rec, P) complex positions in m, NaN where a pedestrian is not (yet or any more) simulated."""
-    n = len(speed)
-    out = np.full((n_rec, n), np.nan, dtype=complex)
-    pos, vel = start.copy(), np.zeros(n, dtype=complex)
-    active = np.zeros(n, dtype=bool)
-    started = 0
-    for step in range(n_warm + (n_rec - 1) * every + 1):
-        now = int(np.searchsorted(t_enter, t0 + step * h, side="right"))
-        if now > started:                                    # spawn, walking at desired speed to the goal
-            active[started:now] = True
-            d = goal[started:now] - start[started:now]
-            vel[started:now] = speed[started:now] * d / np.abs(d)
-            started = now
-        idx = np.flatnonzero(active)
-        k, rem = divmod(step - n_warm, every)
-        if k >= 0 and rem == 0:
-            out[k, idx] = pos[idx]
-        if k == n_rec - 1 or len(idx) == 0:
-            continue
-        acc, dist_goal = _accelerations(pos[idx], vel[idx], goal[idx], speed[idx], p)
-        v = vel[idx] + h * acc
-        v *= np.minimum(1.0, p.max_speed_factor * speed[idx] / np.maximum(np.abs(v), 1e-9))
-        vel[idx] = v
-        pos[idx] += h * v
-        active[idx[dist_goal < p.goal_tolerance]] = False
-    return out
+def _simulate(start, goal, speed, t_enter, t0: float, h: float, n_warm: int, n_rec: int, every: int,
+              p: SyntheticCrowdParams, xp: Any = np):
+    """Integrate ``social_force_step`` from ``t0`` in steps ``h``; record after ``n_warm`` steps, every
+    ``every`` steps, ``n_rec`` samples. ``start``, ``goal`` (P, 2) m, ``speed`` (P,) m/s, ``t_enter`` (P,) s
+    sorted. Returns (n_rec, P, 2) positions in m, NaN where a pedestrian is not (yet or any more) simulated.
+    ``xp = np``: a Python loop; ``jnp``: one ``lax.scan``."""
+    n = speed.shape[0]
+    carry = (xp.array(start), xp.zeros((n, 2), start.dtype), xp.zeros(n, bool), xp.zeros(n, bool))
+    total = n_warm + (n_rec - 1) * every + 1
+    if xp is np:  # the same step on the pedestrians that are or become active (the others do not interact)
+        out = np.full((n_rec, n, 2), np.nan)
+        pos, vel, active, spawned = carry
+        for step in range(total):
+            t = t0 + step * h
+            idx = np.flatnonzero(active | ((t_enter <= t) & ~spawned))
+            (pos[idx], vel[idx], active[idx], spawned[idx]), recorded = social_force_step(
+                pos[idx], vel[idx], active[idx], spawned[idx], t, start[idx], goal[idx], speed[idx], t_enter[idx],
+                h, p, np)
+            k, rem = divmod(step - n_warm, every)
+            if k >= 0 and rem == 0:
+                out[k, idx] = recorded
+        return out
+
+    def body(c, step):
+        return social_force_step(*c, t0 + step * h, start, goal, speed, t_enter, h, p, jnp)
+
+    _, recorded = jax.lax.scan(body, carry, jnp.arange(total))
+    return recorded[n_warm::every]
 
 
-def _mask_outside(tracks: np.ndarray, half_width: float) -> np.ndarray:
-    """NaN out (in place) the samples of ``tracks`` (T, P, 2) outside the square or after a pedestrian's first
-    exit from it, so each track is one contiguous run of present samples; returns ``tracks``."""
-    inside = np.all(np.abs(tracks) <= half_width, axis=-1)        # NaN compares False
-    entered = np.logical_or.accumulate(inside, axis=0)
-    left = np.logical_or.accumulate(entered & ~inside, axis=0)
-    tracks[~(inside & ~left)] = np.nan
-    return tracks
+def _mask_outside(tracks, half_width: float, xp: Any = np):
+    """NaN out the samples of ``tracks`` (T, P, 2) outside the square or after a pedestrian's first exit from
+    it, so each track is one contiguous run of present samples."""
+    inside = xp.all(xp.abs(tracks) <= half_width, axis=-1)        # NaN compares False
+    entered = xp.cumsum(inside, axis=0) > 0
+    left = xp.cumsum(entered & ~inside, axis=0) > 0
+    return xp.where((inside & ~left)[..., None], tracks, np.nan)
+
+
+def _timing(params: SyntheticCrowdParams, steps: int, dt: float, history: int) -> tuple[int, float, int, float, float]:
+    if steps < 0 or history < 0:
+        raise ValueError(f"steps={steps} and history={history} must be >= 0")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt} must be a positive finite number")
+    every = max(1, round(dt / params.sim_dt))
+    h = dt / every
+    n_warm = math.ceil(params.warm_up / h - 1e-9)
+    t_first, t_last = -history * dt, steps * dt
+    return every, h, n_warm, t_first - n_warm * h, t_last
 
 
 def synthetic_crowd(rng: np.random.Generator, params: SyntheticCrowdParams, steps: int, dt: float = 0.4,
@@ -176,15 +221,17 @@ def synthetic_crowd(rng: np.random.Generator, params: SyntheticCrowdParams, step
     Raises:
         ValueError: ``steps`` or ``history`` negative, ``dt`` not a positive finite number.
     """
-    if steps < 0 or history < 0:
-        raise ValueError(f"steps={steps} and history={history} must be >= 0")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt={dt} must be a positive finite number")
-    every = max(1, round(dt / params.sim_dt))
-    h = dt / every
-    n_warm = math.ceil(params.warm_up / h - 1e-9)
-    t_first, t_last = -history * dt, steps * dt
-    t0 = t_first - n_warm * h
+    every, h, n_warm, t0, t_last = _timing(params, steps, dt, history)
     start, goal, speed, t_enter = _sample_pedestrians(rng, params, t0, t_last)
-    z = _simulate(start, goal, speed, t_enter, t0, h, n_warm, history + steps + 1, every, params)
-    return _mask_outside(np.stack([z.real, z.imag], axis=-1), params.half_width)
+    tracks = _simulate(start, goal, speed, t_enter, t0, h, n_warm, history + steps + 1, every, params, np)
+    return _mask_outside(tracks, params.half_width, np)
+
+
+def synthetic_crowd_jax(key: jax.Array, params: SyntheticCrowdParams, steps: int, dt: float = 0.4,
+                        history: int = 7) -> jax.Array:
+    """``synthetic_crowd`` drawn from a JAX key and simulated in one ``lax.scan`` (jit- and vmap-able; same
+    shapes and NaN structure, JAX's default float)."""
+    every, h, n_warm, t0, t_last = _timing(params, steps, dt, history)
+    start, goal, speed, t_enter = sample_pedestrians(key, params, t0, t_last)
+    tracks = _simulate(start, goal, speed, t_enter, t0, h, n_warm, history + steps + 1, every, params, jnp)
+    return _mask_outside(tracks, params.half_width, jnp)
