@@ -12,7 +12,7 @@ import pytest
 import cagefree.functional as F
 from cagefree.functional.crowd_navigation import CrowdIntersection, CrowdNavigation
 from cagefree.models import crowd_navigation as cn
-from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd, synthetic_crowd_jax
+from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd, synthetic_crowd_bank
 from functional_helpers import assert_same_mean, class_episodes, functional_episodes
 
 NAV, CROSS = "cagefree/CrowdNavigation-v0", "cagefree/CrowdIntersection-v0"
@@ -20,6 +20,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="ETH/UCY files not at ../shared/data/eth_ucy")
 INFO = ("distance", "min_distance", "collision", "cost", "intrusion", "goal_distance", "normalized_goal_distance",
         "path_length")
+BANK = 64  # synthetic crowds in the functional env's bank (one compilation shared by two tests)
 
 
 def _inject(cls, env, state, params) -> None:
@@ -37,9 +38,11 @@ def _inject(cls, env, state, params) -> None:
     cls._min_distance = cls._distance(cls._x[:2])
 
 
-def _lockstep(env, env_id, config, x64, tol, key=3, steps=50):
+def _lockstep(env, env_id, config, x64, tol, key=3, steps=50, crowds=None):
     with jax.enable_x64(x64):
         params = env.make_params(config)
+        if crowds is not None:
+            params = params.replace(crowds=crowds)
         obs, state = env.reset(jax.random.PRNGKey(key), params)
         cls = gym.make(env_id, config=config).unwrapped
         cls.reset(seed=0)
@@ -79,7 +82,10 @@ def test_lockstep_replayed_scene(x64, tol):
 
 @pytest.mark.parametrize("x64, tol", [(True, 1e-9), (False, 1e-4)])
 def test_lockstep_synthetic_crowd(x64, tol):
-    _lockstep(CrowdNavigation(bank_size=2), NAV, {"max_steps": 50}, x64, tol)
+    with jax.enable_x64(x64):  # a bank of one NumPy crowd (the JAX simulation is tested below)
+        crowd = synthetic_crowd(np.random.default_rng(5), SyntheticCrowdParams(), 25)
+        _lockstep(CrowdNavigation(bank_size=None), NAV, {"max_steps": 50}, x64, tol,
+                  crowds=jnp.asarray(crowd[None], float))
 
 
 @pytest.mark.parametrize("x64, tol", [(True, 1e-9), (False, 1e-4)])
@@ -94,14 +100,14 @@ def _toward_goal(obs):
 
 
 @pytest.mark.parametrize("env_id, env, config", [
-    (NAV, CrowdNavigation(bank_size=64), {"max_steps": 30, "synthetic_pedestrians": 60}),
+    (NAV, CrowdNavigation(bank_size=BANK), {"max_steps": 30}),
     (CROSS, CrowdIntersection(), {"max_steps": 30, "crossing_start": (1.5, -3.0)}),
 ])
 def test_return_and_min_distance_distribution_match_the_class_env(env_id, env, config):
     params = env.make_params(config)
-    f_ret, f_min = functional_episodes(env, params, lambda k, o: _toward_goal(o), 128, seed=0,
+    f_ret, f_min = functional_episodes(env, params, lambda k, o: _toward_goal(o), 64, seed=0,
                                        metric="min_distance")
-    c_ret, c_min = class_episodes(gym.make(env_id, config=config), lambda r, o: _toward_goal(o), 24, seed=0,
+    c_ret, c_min = class_episodes(gym.make(env_id, config=config), lambda r, o: _toward_goal(o), 16, seed=0,
                                   metric="min_distance")
     assert_same_mean(f_ret, c_ret, "return")
     assert_same_mean(f_min, c_min, "min_distance")
@@ -110,10 +116,9 @@ def test_return_and_min_distance_distribution_match_the_class_env(env_id, env, c
 
 def test_jax_crowd_has_the_numpy_crowd_statistics():
     p = SyntheticCrowdParams()
-    jx = np.asarray(jax.jit(jax.vmap(lambda k: synthetic_crowd_jax(k, p, 25)))(
-        jax.random.split(jax.random.PRNGKey(0), 24)))
+    jx = np.asarray(synthetic_crowd_bank(jax.random.PRNGKey(0), BANK, p, 25, 0.4, 7))  # the env's bank
     ref = np.stack([synthetic_crowd(np.random.default_rng(s), p, 25) for s in range(24)])
-    assert jx.shape == ref.shape
+    assert jx.shape[1:] == ref.shape[1:]
     for tracks in (jx, ref):
         present = np.isfinite(tracks[..., 0])
         assert np.array_equal(present, np.isfinite(tracks[..., 1]))

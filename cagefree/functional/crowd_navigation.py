@@ -7,7 +7,7 @@ Pedestrians are positions on the 0.4-s measurement grid, (HISTORY + steps, P, 2)
 - replayed scenes (``eth``, ``hotel``, ``univ``): the window loaded once (``cn.load_replay``) into
   ``params.crowds`` (1, rows, P, 2); a reset draws only the goal shift, as the class env does;
 - ``synthetic``: by default a bank of ``bank_size`` crowds simulated once by ``synthetic_crowd_jax`` (seeded
-  by ``bank_seed``) in ``params.crowds``, one drawn uniformly per reset; ``bank_size=None`` simulates a new
+  by ``bank_seed``, ``synthetic_crowd_bank``) in ``params.crowds``, one drawn uniformly per reset; ``bank_size=None`` simulates a new
   crowd in every reset (as the class env does, about 100× more work per step under gymnax's auto-reset,
   which evaluates a reset every step);
 - ``intersection``: the crossing pedestrian's path drawn in the reset (``cn.crossing_path``), in the state.
@@ -30,7 +30,7 @@ from flax import struct
 from cagefree.config import merge_config
 from cagefree.functional._base import FunctionalEnv, FunctionalParams, box
 from cagefree.models import crowd_navigation as cn
-from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd_jax
+from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd_bank, synthetic_crowd_jax
 
 H = cn.HISTORY
 
@@ -85,16 +85,12 @@ class CrowdNavigation(FunctionalEnv):
         ids = jnp.arange(p.synthetic_pedestrians, dtype=float)
         if self.bank_size is None:
             return None, ids
-        keys = jax.random.split(jax.random.PRNGKey(self.bank_seed), self.bank_size)
-        return self._simulate(keys, p), ids
+        return synthetic_crowd_bank(jax.random.PRNGKey(self.bank_seed), self.bank_size, self._crowd_params(p),
+                                    p.spec.steps, p.dto, H - 1), ids
 
     @staticmethod
     def _crowd_params(p: cn.CrowdNavigationParams) -> SyntheticCrowdParams:
         return SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
-
-    def _simulate(self, keys: jax.Array, p: cn.CrowdNavigationParams) -> jax.Array:
-        crowd = self._crowd_params(p)
-        return jax.jit(jax.vmap(lambda k: synthetic_crowd_jax(k, crowd, p.spec.steps, p.dto, H - 1)))(keys)
 
     def _new_crowd(self, key: jax.Array, params: CrowdParams) -> jax.Array:
         p = params.scenario

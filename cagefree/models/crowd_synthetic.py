@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import jax
@@ -235,3 +236,12 @@ def synthetic_crowd_jax(key: jax.Array, params: SyntheticCrowdParams, steps: int
     start, goal, speed, t_enter = sample_pedestrians(key, params, t0, t_last)
     tracks = _simulate(start, goal, speed, t_enter, t0, h, n_warm, history + steps + 1, every, params, jnp)
     return _mask_outside(tracks, params.half_width, jnp)
+
+
+@partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
+def synthetic_crowd_bank(key: jax.Array, num: int, params: SyntheticCrowdParams, steps: int, dt: float = 0.4,
+                         history: int = 7) -> jax.Array:
+    """``num`` crowds of ``synthetic_crowd_jax`` from the keys ``split(key, num)``: (num, history + steps + 1,
+    P, 2) (one compilation per setting)."""
+    keys = jax.random.split(key, num)
+    return jax.vmap(lambda k: synthetic_crowd_jax(k, params, steps, dt, history))(keys)
