@@ -39,6 +39,8 @@ FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its JAX functional env (``cage
     "cagefree/PedestrianCrossing-v0": "cagefree.functional.pedestrian_crossing:PedestrianCrossing",
     "cagefree/RangeOnlyTracking-v0": "cagefree.functional.target_tracking:RangeOnlyTracking",
     "cagefree/ObjectManipulation-v0": "cagefree.functional.manipulation:ObjectManipulation",
+    "cagefree/CrowdNavigation-v0": "cagefree.functional.crowd_navigation:CrowdNavigation",
+    "cagefree/CrowdIntersection-v0": "cagefree.functional.crowd_navigation:CrowdIntersection",
 }
 
 

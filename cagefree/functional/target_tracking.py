@@ -4,7 +4,7 @@ Its belief id ``cagefree/RangeOnlyTrackingBelief-v0`` composes it with ``Trackin
 
 Targets start from the fixed layout of ``layout_seed`` (the class env's NumPy draw, a constant here) unless
 ``randomize_layout``, then from uniforms of the reset key. Noise per step: standard normals (2, K, 2), the
-targets' Brownian increments (scaled by sqrt(Q·dto)) and the sensor noise (scaled by sqrt(R(p⁺, q⁺))).
+targets' Brownian increments (scaled by sqrt(Q·dt)) and the sensor noise (scaled by sqrt(R(p⁺, q⁺))).
 """
 from __future__ import annotations
 
