@@ -6,7 +6,7 @@ non-finite, Discrete out of range -> ``ValueError``; Box actions are clipped). E
 step (``AutoresetMode.SAME_STEP``, as gymnax does): where an env's episode ended, ``obs`` is already the next
 episode's first observation and ``info["final_obs"]`` / ``info["final_info"]`` hold the last one (masks
 ``info["_final_obs"]``, ``info["_final_info"]``). ``info`` carries the scenario's per-step metrics as arrays of
-length N, each with its ``_name`` mask (all True).
+length N (pytrees, such as a crowd's measurements, with NumPy leaves), each with its ``_name`` mask (all True).
 """
 from __future__ import annotations
 
@@ -114,7 +114,7 @@ class FunctionalVectorEnv(gym.vector.VectorEnv):
         terminated, truncated = np.asarray(terminated), np.asarray(truncated)
         done = terminated | truncated
         ones = np.ones(self.num_envs, bool)
-        metrics = {k: np.asarray(v) for k, v in info.items() if k not in GYMNAX_KEYS}
+        metrics = {k: jax.tree.map(np.asarray, v) for k, v in info.items() if k not in GYMNAX_KEYS}
         out: dict[str, Any] = {}
         for name, value in metrics.items():
             out[name], out[f"_{name}"] = value, ones
