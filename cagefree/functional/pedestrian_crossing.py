@@ -1,7 +1,9 @@
 """Functional ``cagefree/PedestrianCrossing-v0``: the same MDP as ``cagefree.envs.pedestrian_crossing`` (see
 its docstring for the observation, action, reward and ``info``), stepped by ``cagefree.models.pedestrian_crossing``.
 
-Noise per step: one draw of the true Gaussian-mixture noise (``model.sample_true_noise``), (6,).
+Noise per step: one draw of the true Gaussian-mixture noise, (6,): ``pc.true_noise`` of 6 standard normals and a
+sign, the sign taken from a seventh normal (a fair ±1, as ``model.sample_true_noise`` draws it; one random call
+per step instead of two: random bits bound this env's speed).
 """
 from __future__ import annotations
 
@@ -37,7 +39,8 @@ class PedestrianCrossing(FunctionalEnv):
         return self._obs(state, p), state
 
     def sample_noise(self, key, state, params):
-        return self.model(params).sample_true_noise(key, ())
+        z = jax.random.normal(key, (7,))
+        return pc.true_noise(z[:6], jnp.where(z[6] >= 0.0, 1.0, -1.0), params.scenario, self.model(params).offset_ratio)
 
     def apply(self, state, action, noise, params):
         p = params.scenario
