@@ -115,6 +115,8 @@ def env_throughput(env_id: str, steps: int = 20_000, config: dict | None = None,
     steps = steps if env_id not in cagefree.BELIEF_IDS else steps // 10
     env.reset(seed=0)
     env.action_space.seed(0)
+    env.step(env.action_space.sample())  # compile outside the timing (the belief filters, JAX env steps)
+    env.reset(seed=0)
     if zero_actions:
         actions = [np.zeros(env.action_space.shape, env.action_space.dtype)] * 1000
     else:
