@@ -19,8 +19,8 @@ RAW = "cagefree/RangeOnlyTracking-v0"
 IDS = sorted(i for i in gym.registry if i.startswith("cagefree/"))
 PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
 GENERIC = ["evaluation.py", "benchmark.py", "reports/__init__.py", "protocols.py", "actions.py", "config.py",
-           "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters", "wrappers",
-           "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
+           "geometry.py", "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters",
+           "wrappers", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
 SCENARIO_WORDS = re.compile(r"pedestrian|crowd|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|manipulat|\bplate\b|pymunk|highway|\bsender|\breceiver|codebook|"
                             r"\btargets\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
 
@@ -205,7 +205,7 @@ def test_discrete_action_checks_and_action_sets():
 
 def test_belief_wrapper_takes_its_filter_from_the_registration_and_leaves_the_env_alone():
     spec = gym.spec(BELIEF)
-    assert spec.additional_wrappers[0].kwargs == {"filter": "cagefree.models.target_tracking:make_filter"}
+    assert spec.kwargs["filter"] == "cagefree.models.target_tracking:make_filter"
     env = gym.make(BELIEF, config={"max_steps": 5}, render_mode="rgb_array")
     env.reset(seed=0)
     env.step(np.zeros(2))
@@ -234,7 +234,7 @@ class LineSearch:
     """A robot at r (1,) on a line looks for a static landmark q ~ N(μ, σ²): y = q − r + v with
     v ~ N(0, 0.01 + 0.1(μ − r)²): measurements are better close by. Belief observation (r, μ, σ², t)."""
 
-    dto: float = 0.2
+    dt: float = 0.2
     dtc: float = 0.05
     action_low = np.array([-5.0], np.float32)
     action_high = np.array([5.0], np.float32)
@@ -272,9 +272,9 @@ class LineSearch:
         return jnp.clip(belief.mean - r, -5.0, 5.0)  # head for the landmark's estimate
 
     def belief_transition(self, r, belief, u, z):
-        r_next = r + u * self.dto
+        r_next = r + u * self.dt
         b_next = self.belief_update(belief, r_next, self.sample_observation(belief, r_next, z))
-        return r_next, b_next, -(self.running_cost(r, belief, u) * self.dto + self.terminal_cost(b_next)
+        return r_next, b_next, -(self.running_cost(r, belief, u) * self.dt + self.terminal_cost(b_next)
                                  - self.terminal_cost(belief))
 
 

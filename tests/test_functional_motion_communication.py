@@ -1,7 +1,7 @@
 """The functional MotionCommunication (raw and belief) is the class env's MDP: lockstep under injected noise (the
 belief one from the same first-lap belief), the same return / final classification error / entropy distribution
 under a fixed policy, and the JAX first-lap fit (``filters.pose_fit``) reproduces the SciPy one
-(``filters.pose_init``) on the oracle scenes of test_pose_init and test_motion_communication."""
+(``cagefree.geometry``) on the oracle scenes of test_geometry and test_motion_communication."""
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -10,7 +10,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import cagefree.functional as F
-from cagefree.filters import pose_fit, pose_init
+from cagefree import geometry
+from cagefree.filters import pose_fit
 from cagefree.models import motion_communication as mc
 from functional_helpers import assert_same_mean
 
@@ -159,13 +160,13 @@ def test_belief_distribution_matches_the_class_env():
 
 
 # -- the JAX fit against the SciPy oracle ----------------------------------------------------------------
-K = pose_init.intrinsics(640, 480, np.deg2rad(60.0), np.deg2rad(45.0))
+K = geometry.intrinsics(640, 480, np.deg2rad(60.0), np.deg2rad(45.0))
 C_FLU = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
 EYE = np.eye(3)
 
 
 def planar_points():
-    """test_pose_init's scene: 12 points on one ellipse and 6 on another, both in the x-z plane."""
+    """test_geometry's scene: 12 points on one ellipse and 6 on another, both in the x-z plane."""
     a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     b = np.linspace(0, 2 * np.pi, 6, endpoint=False) + 0.3
     first = np.stack([1.0 * np.cos(a), np.zeros_like(a), 0.6 * np.sin(a)], axis=1)
@@ -188,36 +189,36 @@ def same_pose(a, b, tol):
 
 
 @pytest.mark.parametrize("azimuth_deg", [-60, -10, 20, 60])
-def test_planar_dlt_and_lm_match_pose_init(azimuth_deg):
+def test_planar_dlt_and_lm_match_geometry(azimuth_deg):
     with jax.enable_x64(True):
         points, az = planar_points(), np.deg2rad(azimuth_deg)
         pose = look_at(4.2 * np.array([np.sin(az), -np.cos(az), 0.1]), np.array([0.05, 0.0, -0.05]))
-        pixels = pose_init.project(points, pose, K)[0]
+        pixels = geometry.project(points, pose, K)[0]
         mask = jnp.ones(len(points), bool)
         estimate, ok = pose_fit.planar_pose(points, jnp.asarray(pixels), mask, K, EYE)
         assert bool(ok)
         same_pose(estimate, pose, 1e-6)
-        same_pose(estimate, pose_init.planar_pose(points, pixels, K), 1e-9)
+        same_pose(estimate, geometry.planar_pose(points, pixels, K), 1e-9)
         # under noise, with a third of the points masked: the SciPy fit on the visible rows
         rng = np.random.default_rng(azimuth_deg + 100)
         noisy = pixels + rng.normal(0.0, 3.0, pixels.shape)
         seen = np.arange(len(points)) % 3 != 0
         start, ok = pose_fit.planar_pose(points, jnp.asarray(noisy), jnp.asarray(seen), K, EYE)
-        start_np = pose_init.planar_pose(points[seen], noisy[seen], K)
+        start_np = geometry.planar_pose(points[seen], noisy[seen], K)
         same_pose(start, start_np, 1e-9)
         fitted, residual = pose_fit.refine_pose(points, jnp.asarray(noisy), jnp.asarray(seen), start, K, EYE, 3.0)
-        fitted_np, residual_np, success = pose_init.refine_pose(points[seen], noisy[seen], start_np, K, sigma=3.0)
+        fitted_np, residual_np, success = geometry.refine_pose(points[seen], noisy[seen], start_np, K, sigma=3.0)
         assert success
         same_pose(fitted, fitted_np, 2e-5)  # SciPy stops at ftol = 1e-8 (relative cost)
         np.testing.assert_allclose(float(residual), residual_np, rtol=1e-9)
 
 
 def test_lm_reaches_the_true_pose_from_a_perturbed_start():
-    """test_pose_init's planar LM scene with the forward-left-up body frame."""
+    """test_geometry's planar LM scene with the forward-left-up body frame."""
     with jax.enable_x64(True):
         points = planar_points()
         pose = look_at(np.array([2.1, -3.6, 0.2]), np.zeros(3), C_FLU)
-        pixels = pose_init.project(points, pose, K, C_FLU)[0]
+        pixels = geometry.project(points, pose, K, C_FLU)[0]
         start = np.concatenate([(Rotation.from_rotvec([0.1, 0.0, 0.0]) * Rotation.from_rotvec(pose[:3])).as_rotvec(),
                                 pose[3:] + [0.3, 0.0, 0.0]])
         estimate, residual = pose_fit.refine_pose(points, jnp.asarray(pixels), jnp.ones(len(points), bool),

@@ -1,10 +1,10 @@
-"""The first-lap pose fit of ``cagefree.filters.pose_init`` in JAX (jit- and vmap-able, fixed shapes): the planar
+"""The pose fit of ``cagefree.geometry`` (``planar_pose``, ``refine_pose``) in JAX (jit- and vmap-able, fixed shapes): the planar
 homography DLT and a Levenberg–Marquardt refinement of the reprojection error with a fixed number of iterations.
 
-Same conventions as ``pose_init`` (pose ``(omega, t)`` (6,), camera coordinates ``x_c = C R_wb^T (p - t)``,
+Same conventions as ``geometry`` (pose ``(omega, t)`` (6,), camera coordinates ``x_c = C R_wb^T (p - t)``,
 pixels ``K x_c / x_c[2]``); the world points are static NumPy arrays (known at trace time), the pixels traced,
-and a ``mask`` (N,) bool selects the points that count (the others are ignored, as ``pose_init`` ignores the
-rows it is not given). The results agree with ``pose_init.planar_pose`` / ``refine_pose`` up to the float
+and a ``mask`` (N,) bool selects the points that count (the others are ignored, as ``geometry`` ignores the
+rows it is not given). The results agree with ``geometry.planar_pose`` / ``refine_pose`` up to the float
 precision of the dtype (see tests/test_functional_motion_communication.py for the oracle comparison).
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.spatial.transform import Rotation
 
-from cagefree.filters.pose_init import PLANAR_TOL, is_planar
+from cagefree.geometry import PLANAR_TOL, is_planar, pinhole
 
 __all__ = ["project", "planar_pose", "refine_pose"]
 
@@ -25,17 +25,15 @@ convergence near the optimum); the rest cover the nominal starts."""
 
 
 def project(points, pose, K, C) -> tuple[jax.Array, jax.Array]:
-    """``pose_init.project`` in JAX: points (N, 3) (m), pose (6,) -> pixels (N, 2) (px), in_front (N,) bool."""
-    R_bw = Rotation.from_rotvec(pose[:3]).as_matrix().T
-    x_c = (jnp.asarray(points, pose.dtype) - pose[3:]) @ (jnp.asarray(C, pose.dtype) @ R_bw).T
-    depth = x_c[:, 2]
-    safe = jnp.where(jnp.abs(depth) > 1e-12, depth, 1e-12)
-    K = jnp.asarray(K, pose.dtype)
-    return (x_c[:, :2] / safe[:, None]) @ K[:2, :2].T + K[:2, 2], depth > 0
+    """``geometry.project`` in JAX (``geometry.pinhole``): points (N, 3) (m), pose (6,) -> pixels (N, 2) (px),
+    in_front (N,) bool."""
+    R_wb = Rotation.from_rotvec(pose[:3]).as_matrix()
+    pixels, depth = pinhole(jnp.asarray(points, pose.dtype), R_wb, pose[3:], jnp.asarray(K, pose.dtype), C)
+    return pixels, depth > 0
 
 
 def _normaliser(x, w):
-    """Hartley similarity (d+1, d+1) of the points x (N, d) with weights w (N,) (0 or 1), as ``pose_init``."""
+    """Hartley similarity (d+1, d+1) of the points x (N, d) with weights w (N,) (0 or 1), as ``geometry``."""
     d = x.shape[1]
     count = jnp.maximum(jnp.sum(w), 1.0)
     centre = w @ x / count
@@ -54,16 +52,16 @@ def _nearest_rotation(M):
 
 
 def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.Array]:
-    """``pose_init.planar_pose`` on the masked points: coplanar world points (N, 3) (static), pixels (N, 2),
-    mask (N,) bool -> (pose (6,), ok): ``ok`` False where ``pose_init`` raises (fewer than 4 points, or the
+    """``geometry.planar_pose`` on the masked points: coplanar world points (N, 3) (static), pixels (N, 2),
+    mask (N,) bool -> (pose (6,), ok): ``ok`` False where ``geometry`` raises (fewer than 4 points, or the
     masked points (nearly) collinear) or the estimate is not finite.
 
     The plane and its normal come from all N points (static; the masked ones lie on it); the in-plane axes
-    are the masked points' principal axes, as ``pose_init`` takes them.
+    are the masked points' principal axes, as ``geometry`` takes them.
     """
     points = np.asarray(points, np.float64)
     if not is_planar(points):
-        raise ValueError("planar_pose needs coplanar points (pose_init.is_planar)")
+        raise ValueError("planar_pose needs coplanar points (geometry.is_planar)")
     dtype = pixels.dtype
     w = mask.astype(dtype)
     Vt = np.linalg.svd(points - points.mean(axis=0))[2]
@@ -71,8 +69,8 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
     count = jnp.sum(w)
     centre = w @ jnp.asarray(points, dtype) / jnp.maximum(count, 1.0)
     q0 = (jnp.asarray(points, dtype) - centre) @ B0[:, :2]                     # (N, 2) plane coordinates
-    # the masked points' principal axes (pose_init's e1, e2 from their SVD): the 2x2 scatter's eigenvectors,
-    # its eigenvalues the squared singular values of pose_init._check_spread
+    # the masked points' principal axes (geometry's e1, e2 from their SVD): the 2x2 scatter's eigenvectors,
+    # its eigenvalues the squared singular values of geometry._check_spread
     S = (w[:, None] * q0).T @ q0
     half_trace, det = 0.5 * (S[0, 0] + S[1, 1]), S[0, 0] * S[1, 1] - S[0, 1] ** 2
     root = jnp.sqrt(jnp.maximum(half_trace ** 2 - det, 0.0))
@@ -83,7 +81,7 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
     in_plane = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])           # columns: e1, e2 in (b1, b2)
     q = q0 @ in_plane
     B = jnp.concatenate([B0[:, :2] @ in_plane, B0[:, 2:]], axis=1)
-    # normalised image coordinates, then the Hartley-normalised homography DLT (pose_init._normalised_dlt)
+    # normalised image coordinates, then the Hartley-normalised homography DLT (geometry._normalised_dlt)
     Kinv = jnp.asarray(np.linalg.inv(np.asarray(K, np.float64)), dtype)
     m = (_homogeneous(pixels) @ Kinv.T)[:, :2]
     Ts, Tm = _normaliser(q, w), _normaliser(m, w)
@@ -105,7 +103,7 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
 
 def refine_pose(points: np.ndarray, pixels, mask, pose0, K, C, sigma: float = 1.0,
                 iterations: int = LM_ITERATIONS) -> tuple[jax.Array, jax.Array]:
-    """``pose_init.refine_pose`` on the masked points: Levenberg–Marquardt (Marquardt's diagonal scaling,
+    """``geometry.refine_pose`` on the masked points: Levenberg–Marquardt (Marquardt's diagonal scaling,
     damping ×10 on a rejected step and ÷10 on an accepted one) on ``sum ||project(p_i) - u_i||² / sigma²``
     for a fixed number of ``iterations`` from pose0 (6,). Returns (pose (6,), the sum of squared pixel
     residuals (px²) of the masked points); the angle-axis part wrapped to norm <= pi."""

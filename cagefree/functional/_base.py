@@ -153,7 +153,7 @@ class BeliefFunctionalEnv(FunctionalEnv):
         evaluate = getattr(filt, "functional_evaluate", None)
         errors = evaluate(belief, info) if evaluate is not None else {}
         nxt = BeliefState(time=pomdp_state.time, pomdp=pomdp_state, belief=belief)
-        return flat, nxt, jnp.asarray(reward, jnp.float32), terminated, {**info, **metrics, **errors}
+        return flat, nxt, jnp.asarray(reward), terminated, {**info, **metrics, **errors}
 
     def action_space(self, params):
         return self.pomdp.action_space(params)

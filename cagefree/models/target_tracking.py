@@ -5,8 +5,8 @@ Robot position ``p`` (2,) m, single integrator ``p⁺ = p + u·dt`` (``robot_mot
 Measurement per target ``d_i = ‖p − q_i − v_i‖``, ``v_i ~ N(0, R(p, q_i))``, ``R = (r0 + r1·‖p − q‖)·I₂``
 (code: r0 = 0.001, r1 = 0.01; ``noise="thesis"``: ``R = (0.01 + 0.001·‖p − q‖²)·I₂``).
 Belief: one UKF per target on the augmented state [q; v] (λ = 2, weights 1/3 and 1/12), prediction
-``Σ ← Σ + Q·dto`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
-Belief-space reward per step: −(½uᵀCu u·dto + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
+``Σ ← Σ + Q·dt`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
+Belief-space reward per step: −(½uᵀCu u·dt + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
 """
 from __future__ import annotations
 
@@ -29,9 +29,11 @@ PER_TARGET = flat_size(2)  # mean (2) and Σ11, Σ12, Σ22 in the belief observa
 
 @dataclass(frozen=True)
 class TargetTrackingParams(Validated):
+    renamed = {"dto": "dt"}  # old config key -> new one (merge_config names it)
+
     # Ranges: positions within ±1e4 m, 1 to 10_000 sub-steps dtc per env step, episodes <= 1e6 steps.
     num_targets: int = param(20, ge=1, le=1000)
-    dto: float = param(0.2, gt=0, le=10)         # s, observation / control interval (one env step)
+    dt: float = param(0.2, gt=0, le=10)          # s, observation / control interval (one env step)
     dtc: float = param(0.01, gt=0, le=10)        # s, control discretisation of the planners
     max_steps: int = param(1000, ge=1, le=10**6)  # 200 s
     robot_start: tuple[float, float] = param((12.0, 12.0), ge=-1e4, le=1e4)  # m
@@ -47,16 +49,21 @@ class TargetTrackingParams(Validated):
     control_cost: float = param(0.1, gt=0, le=1e6)   # Cu = control_cost·I
 
     def check(self) -> None:
-        whole_ratio(self, "dto", "dtc", 1, 10_000, " (control sub-steps per env step)")
+        whole_ratio(self, "dt", "dtc", 1, 10_000, " (control sub-steps per env step)")
         if not self.group_corners:
             raise ValueError("group_corners must name at least one group corner")
 
     def layout(self, rng: np.random.Generator) -> np.ndarray:
         """Initial target positions (K, 2): the targets split evenly into the groups (authors' order)."""
+        return self.layout_from_unit(rng.random((self.num_targets, 2)), np)
+
+    def layout_from_unit(self, unit, xp: Any = jnp):
+        """Initial target positions (K, 2) m from uniforms ``unit`` (K, 2) in [0, 1): target k at its group's
+        corner + group_width·unit_k, the targets split evenly into the groups in order."""
         groups = len(self.group_corners)
         sizes = [self.num_targets // groups + (g < self.num_targets % groups) for g in range(groups)]
-        return np.concatenate([np.asarray(c) + self.group_width * rng.random((k, 2))
-                               for c, k in zip(self.group_corners, sizes)])
+        corners = np.repeat(np.asarray(self.group_corners, np.float64), sizes, axis=0)
+        return xp.asarray(corners, unit.dtype) + self.group_width * unit
 
 
 def robot_motion(p, u, dt):
@@ -84,8 +91,8 @@ def prior(params: TargetTrackingParams) -> GaussianBelief:
 
 
 def belief_predict(belief: GaussianBelief, params: TargetTrackingParams) -> GaussianBelief:
-    """Σ ← Σ + Q·dto; the mean is unchanged (Brownian targets)."""
-    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * params.dto * jnp.eye(2))
+    """Σ ← Σ + Q·dt; the mean is unchanged (Brownian targets)."""
+    return GaussianBelief(belief.mean, belief.cov + params.target_diffusion * params.dt * jnp.eye(2))
 
 
 def belief_update(belief: GaussianBelief, p, y, params: TargetTrackingParams) -> GaussianBelief:
@@ -116,13 +123,14 @@ def control_cost(u, params: TargetTrackingParams, xp: Any = jnp):
 
 
 def belief_reward(belief, next_belief, u, params: TargetTrackingParams):
-    """The belief-space reward of one step: −(½uᵀCu u·dto + h(b⁺) − h(b))."""
-    return -(control_cost(u, params) * params.dto + information_cost(next_belief) - information_cost(belief))
+    """The belief-space reward of one step: −(½uᵀCu u·dt + h(b⁺) − h(b))."""
+    return -(control_cost(u, params) * params.dt + information_cost(next_belief) - information_cost(belief))
 
 
 def belief_observation(p, belief: GaussianBelief, t, params: TargetTrackingParams):
-    """The belief env's observation (2 + 5K + 1,): p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
-    return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel(), jnp.asarray(t, jnp.float32)[None]])
+    """The belief env's observation (2 + 5K + 1,) float32: p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
+    return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel().astype(jnp.float32),
+                            jnp.asarray(t, jnp.float32)[None]])
 
 
 @dataclass(frozen=True)
@@ -137,8 +145,8 @@ class TargetTrackingModel:
         return self.params.num_targets
 
     @property
-    def dto(self) -> float:
-        return self.params.dto
+    def dt(self) -> float:
+        return self.params.dt
 
     @property
     def dtc(self) -> float:
@@ -196,23 +204,11 @@ class TargetTrackingModel:
         return information_cost(belief)
 
     def belief_transition(self, p, belief: GaussianBelief, u, z):
-        """Generative belief-MDP step: hold u for dto, one UKF update with the range sampled from z (K, 2)."""
-        p_next = robot_motion(p, u, self.dto)
+        """Generative belief-MDP step: hold u for dt, one UKF update with the range sampled from z (K, 2)."""
+        p_next = robot_motion(p, u, self.dt)
         predicted = belief_predict(belief, self.params)
         b_next = self.belief_update(predicted, p_next, self.sample_observation(predicted, p_next, z))
         return p_next, b_next, belief_reward(belief, b_next, u, self.params)
-
-
-def _filter_step(model: TargetTrackingModel, belief, u, p, ranges, t):
-    """One env step of the filter: predict, update with the measured ranges, reward and worst entropy."""
-    nxt = belief_update(belief_predict(belief, model.params), p, ranges, model.params)
-    return (nxt, belief_observation(p, nxt, t, model.params), belief_reward(belief, nxt, u, model.params),
-            jnp.max(entropies(nxt)))
-
-
-def _filter_initial(model: TargetTrackingModel, p, t):
-    belief = prior(model.params)
-    return belief, belief_observation(p, belief, t, model.params), jnp.max(entropies(belief))
 
 
 @dataclass(frozen=True)
@@ -232,20 +228,38 @@ class TrackingFilter:
     @property
     def observation_high(self) -> np.ndarray:
         high = np.full(self.model.observation_size, np.inf, np.float32)
-        high[-1] = self.model.params.max_steps * self.model.dto
+        high[-1] = self.model.params.max_steps * self.model.dt
         return high
 
+    def functional_initial(self, observation):
+        """Raw observation (2 + K + 1,) -> prior belief, its flat observation (2 + 5K + 1,) float32 and the
+        metrics (pure JAX)."""
+        obs = jnp.asarray(observation, jnp.float32)
+        belief = prior(self.model.params)
+        return (belief, belief_observation(obs[:2], belief, obs[-1], self.model.params),
+                {"worst_entropy": jnp.max(entropies(belief))})
+
+    def functional_step(self, belief: GaussianBelief, action, observation):
+        """One env step of the filter (pure JAX): predict, update with the measured ranges; -> belief, flat
+        observation (2 + 5K + 1,) float32, belief-space reward, metrics. ``action`` (2,) m/s is taken as
+        float32, as ``BeliefWrapper`` hands it over."""
+        params = self.model.params
+        obs = jnp.asarray(observation, jnp.float32)
+        K = self.model.num_targets
+        p, ranges, t = obs[:2], obs[2:2 + K], obs[-1]
+        nxt = belief_update(belief_predict(belief, params), p, ranges, params)
+        reward = belief_reward(belief, nxt, jnp.asarray(action, jnp.float32), params)
+        return nxt, belief_observation(p, nxt, t, params), reward, {"worst_entropy": jnp.max(entropies(nxt))}
+
     def initial(self, observation):
-        obs = np.asarray(observation, np.float32)
-        belief, flat, worst = shared_jit(_filter_initial, self.model)(obs[:2], obs[-1])
-        return belief, np.asarray(flat), {"worst_entropy": float(worst)}
+        belief, flat, metrics = shared_jit(TrackingFilter.functional_initial, self)(
+            np.asarray(observation, np.float32))
+        return belief, np.asarray(flat), {k: float(v) for k, v in metrics.items()}
 
     def step(self, belief: GaussianBelief, action, observation):
-        obs = np.asarray(observation, np.float32)
-        K = self.model.num_targets
-        nxt, flat, reward, worst = shared_jit(_filter_step, self.model)(
-            belief, np.asarray(action, np.float32), obs[:2], obs[2:2 + K], obs[-1])
-        return nxt, np.asarray(flat), float(reward), {"worst_entropy": float(worst)}
+        nxt, flat, reward, metrics = shared_jit(TrackingFilter.functional_step, self)(
+            belief, np.asarray(action, np.float32), np.asarray(observation, np.float32))
+        return nxt, np.asarray(flat), float(reward), {k: float(v) for k, v in metrics.items()}
 
 
 def make_filter(model: TargetTrackingModel) -> TrackingFilter:
