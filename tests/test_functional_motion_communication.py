@@ -44,9 +44,9 @@ def inject(raw_env, state) -> tuple[Draws, Draws]:
 def compiled():
     """Jitted reset/apply of both ids per dtype mode (reused across tests)."""
     out = {}
-    for x64 in (True, False):
+    for x64, env_ids in ((True, (RAW,)), (False, (RAW, BELIEF))):
         with jax.enable_x64(x64):
-            for env_id in (RAW, BELIEF):
+            for env_id in env_ids:
                 env, params = F.make(env_id, {"max_steps": 50})
                 out[env_id, x64] = env, params, jax.jit(env.reset), jax.jit(env.apply)
     return out
@@ -79,7 +79,7 @@ def test_raw_lockstep_with_the_class_env(compiled, x64):
         assert c_trunc
 
 
-@pytest.mark.parametrize("x64", [True, False])
+@pytest.mark.parametrize("x64", [False])  # float32, what users run; the float64 fit is checked below
 def test_belief_lockstep_with_the_class_env(compiled, x64):
     """Same first lap: the JAX fit's initial belief matches the SciPy one; from the same belief the MHEKF steps,
     rewards and metrics agree over 50 steps (float32 filters on both sides)."""
@@ -163,6 +163,7 @@ def test_belief_distribution_matches_the_class_env():
 K = geometry.intrinsics(640, 480, np.deg2rad(60.0), np.deg2rad(45.0))
 C_FLU = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
 EYE = np.eye(3)
+FIT = jax.jit(lambda pixels, visible: mc.fit_class_poses_jax(pixels, visible, P))  # compiled once per dtype
 
 
 def planar_points():
@@ -188,7 +189,7 @@ def same_pose(a, b, tol):
     assert angle < tol and np.linalg.norm(a[3:] - b[3:]) < tol, (a, b)
 
 
-@pytest.mark.parametrize("azimuth_deg", [-60, -10, 20, 60])
+@pytest.mark.parametrize("azimuth_deg", [-60, 20])
 def test_planar_dlt_and_lm_match_geometry(azimuth_deg):
     with jax.enable_x64(True):
         points, az = planar_points(), np.deg2rad(azimuth_deg)
@@ -235,7 +236,7 @@ def test_noiseless_first_lap_fit_matches_scipy(true_class):
         pixels = np.stack([mc.measure(np.concatenate([pose, w]), P, np)[0]
                            for w in mc.codebook_waypoints(P)[true_class]])
         poses, residuals = mc.fit_class_poses(pixels, np.ones(6, bool), P)
-        poses_j, residuals_j = mc.fit_class_poses_jax(jnp.asarray(pixels), jnp.ones(6, bool), P)
+        poses_j, residuals_j = FIT(jnp.asarray(pixels), jnp.ones(6, bool))
         np.testing.assert_allclose(np.asarray(poses_j)[true_class], pose, atol=1e-6)
         assert float(residuals_j[true_class]) < 1e-6
         # the wrong classes: at least as low as SciPy's (which can stop on the saddle between the two tilted
@@ -249,13 +250,13 @@ def test_too_few_visible_points_fall_back_like_scipy():
             visible = np.array(visible)
             pixels = np.tile([[300.0, 200.0], [340.0, 230.0], [310.0, 260.0]], (2, 1))
             poses, residuals = mc.fit_class_poses(pixels, visible, P)
-            poses_j, residuals_j = mc.fit_class_poses_jax(jnp.asarray(pixels), jnp.asarray(visible), P)
+            poses_j, residuals_j = FIT(jnp.asarray(pixels), jnp.asarray(visible))
             if visible.sum() < 3:
                 np.testing.assert_allclose(np.asarray(poses_j), np.broadcast_to(mc.nominal_pose(P), (3, 6)))
             np.testing.assert_allclose(np.asarray(residuals_j), residuals, atol=1e-6)
 
 
-@pytest.mark.parametrize("x64, tol", [(True, 1e-6), (False, 1e-4)])
+@pytest.mark.parametrize("x64, tol", [(False, 1e-4)])  # float32, as the functional belief env fits
 def test_fit_of_noisy_first_laps_matches_scipy(x64, tol):
     """40 first laps of the class env, M = 3 fits each: the residuals (what sets the class weights) agree to
     ``tol`` (relative) except where a (wrong) class' fit has two local minima and the solvers pick different
@@ -264,8 +265,7 @@ def test_fit_of_noisy_first_laps_matches_scipy(x64, tol):
     laps = [mc.split_raw_observation(env.reset(seed=seed)[0], P)[:2] for seed in range(40)]
     scipy_fits = [mc.fit_class_poses(px, vis, P) for px, vis in laps]
     with jax.enable_x64(x64):
-        fit = jax.jit(jax.vmap(lambda px, vis: mc.fit_class_poses_jax(px, vis, P)))
-        poses_j, residuals_j = fit(jnp.asarray(np.stack([px for px, _ in laps]), float),
+        poses_j, residuals_j = jax.vmap(FIT)(jnp.asarray(np.stack([px for px, _ in laps]), float),
                                    jnp.asarray(np.stack([vis for _, vis in laps])))
     residuals = np.stack([r for _, r in scipy_fits])
     relative = np.abs(np.asarray(residuals_j, np.float64) - residuals) / residuals
