@@ -41,6 +41,7 @@ FUNCTIONAL_IDS: dict[str, str] = {  # POMDP id -> its JAX functional env (``cage
     "cagefree/ObjectManipulation-v0": "cagefree.functional.manipulation:ObjectManipulation",
     "cagefree/CrowdNavigation-v0": "cagefree.functional.crowd_navigation:CrowdNavigation",
     "cagefree/CrowdIntersection-v0": "cagefree.functional.crowd_navigation:CrowdIntersection",
+    "cagefree/MotionCommunication-v0": "cagefree.functional.motion_communication:MotionCommunication",
 }
 
 

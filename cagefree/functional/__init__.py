@@ -26,6 +26,7 @@ from cagefree.functional._base import (BeliefFunctionalEnv, BeliefState, Functio
 __all__ = ["FUNCTIONAL_IDS", "BeliefFunctionalEnv", "BeliefState", "FunctionalEnv", "FunctionalParams",
            "FunctionalVectorEnv", "ids", "make", "prepare_action", "sb3_vec_env"]
 
+
 def ids() -> list[str]:
     """Every id ``make`` accepts: the raw ones and the belief ids over them."""
     return [*FUNCTIONAL_IDS, *(b for b, (raw, _) in BELIEF_IDS.items() if raw in FUNCTIONAL_IDS)]
