@@ -23,10 +23,12 @@ INFO = ("distance", "min_distance", "collision", "cost", "intrusion", "goal_dist
 BANK = 64  # synthetic crowds in the functional env's bank (one compilation shared by two tests)
 
 
-def _inject(cls, env, state, params) -> None:
-    """Put the functional episode's pedestrians, goal and robot into the reset class env."""
+def _inject(cls, env, state, params, crowd=None) -> None:
+    """Put the functional episode's pedestrians (``crowd`` (rows, P, 2) if given), goal and robot into the reset
+    class env."""
     p = params.scenario
-    crowd = params.crowds[state.crowd] if params.crowds is not None else state.crowd
+    if crowd is None:
+        crowd = params.crowds[state.crowd] if params.crowds is not None else state.crowd
     cls._positions, cls._ids = np.asarray(crowd, np.float64), np.asarray(params.ids, np.float64)
     cls._goal = np.asarray(state.goal, np.float64)
     cls._x = np.asarray(state.x, np.float64)
@@ -38,6 +40,19 @@ def _inject(cls, env, state, params) -> None:
     cls._min_distance = cls._distance(cls._x[:2])
 
 
+def _crossing_noise(params, steps: int, seed: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The crossing pedestrian's per-step noise (steps, 2) (the draws count on the steps a measurement begins)
+    and the class env's path (``cn.crossing_path``) from the same draws."""
+    p = params.scenario
+    per_measurement = int(round(p.dto / p.dt))
+    z = np.random.default_rng(seed).standard_normal((p.spec.steps, 2))
+    noise = np.zeros((steps, 2))
+    for i in range(steps):
+        if (i + 1) % per_measurement == 0:
+            noise[i] = z[(i + 1) // per_measurement - 1]
+    return noise, cn.crossing_path(z, p, np)
+
+
 def _lockstep(env, env_id, config, x64, tol, key=3, steps=50, crowds=None):
     with jax.enable_x64(x64):
         params = env.make_params(config)
@@ -46,14 +61,16 @@ def _lockstep(env, env_id, config, x64, tol, key=3, steps=50, crowds=None):
         obs, state = env.reset(jax.random.PRNGKey(key), params)
         cls = gym.make(env_id, config=config).unwrapped
         cls.reset(seed=0)
-        _inject(cls, env, state, params)
+        noises, path = _crossing_noise(params, steps) if isinstance(env, CrowdIntersection) else (None, None)
+        _inject(cls, env, state, params, path)
         np.testing.assert_allclose(np.asarray(obs), cls._obs(), rtol=1e-5, atol=1e-5)
         apply = jax.jit(env.apply)
         rng = np.random.default_rng(1)
-        for _ in range(steps):
+        for i in range(steps):
             u = rng.uniform(-7.0, 7.0, 2)  # also outside the disc (and the box): both project onto the disc
             c_obs, c_reward, c_term, c_trunc, c_info = cls.step(u)
-            obs, state, reward, terminated, info = apply(state, jnp.asarray(u), (), params)
+            noise = () if noises is None else jnp.asarray(noises[i])
+            obs, state, reward, terminated, info = apply(state, jnp.asarray(u), noise, params)
             np.testing.assert_allclose(np.asarray(info["state"]), c_info["state"], rtol=tol, atol=tol)
             np.testing.assert_allclose(float(reward), c_reward, rtol=tol, atol=tol)
             np.testing.assert_allclose(np.asarray(obs), c_obs, rtol=1e-5, atol=1e-5)

@@ -10,9 +10,14 @@ Pedestrians are positions on the 0.4-s measurement grid, (HISTORY + steps, P, 2)
   by ``bank_seed``, ``synthetic_crowd_bank``) in ``params.crowds``, one drawn uniformly per reset; ``bank_size=None`` simulates a new
   crowd in every reset (as the class env does, about 100× more work per step under gymnax's auto-reset,
   which evaluates a reset every step);
-- ``intersection``: the crossing pedestrian's path drawn in the reset (``cn.crossing_path``), in the state.
+- ``intersection``: the crossing pedestrian as a Markov process: the state holds the path's last H rows (the
+  reset's: NaN, then ``crossing_start``); each new measurement row comes from ``cn.crossing_step`` of the
+  previous one and 2 standard normals (the same iid draws per measurement as ``cn.crossing_path``).
 
-Nothing is random within an episode: ``sample_noise`` returns an empty tuple. ``apply`` takes the raw action
+A reset draws the goal with one random call (and, with a bank of several crowds or unbanked, the crowd with a
+second). ``sample_noise`` returns an empty tuple, except in the intersection: 2 standard normals every step, used
+on the steps where a measurement row begins (random bits bound these envs' speed: one call per step, no path
+drawn in the reset that gymnax's auto-reset evaluates every step). ``apply`` takes the raw action
 and projects it onto the disc (``cn.project_control``) as the class env does. ``info["pedestrians"]`` is a
 padded ``cn.Measurements`` (all P columns; ``num_measured`` 0 for a pedestrian absent from the last measurement, whose
 history is 0).
@@ -51,6 +56,7 @@ class CrowdState:
     goal: jax.Array              # (2,) m
     reference: jax.Array         # (3,) reference start (2) and start time (s)
     crowd: jax.Array             # int32 index into params.crowds, or (rows, P, 2) this episode's positions
+                                 # (intersection: (H, 1, 2) the last H rows of the path)
     min_distance: jax.Array      # m, so far
     path_length: jax.Array       # m, so far
     initial_goal_distance: jax.Array  # m
@@ -92,31 +98,46 @@ class CrowdNavigation(FunctionalEnv):
     def _crowd_params(p: cn.CrowdNavigationParams) -> SyntheticCrowdParams:
         return SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
 
-    def _new_crowd(self, key: jax.Array, params: CrowdParams) -> jax.Array:
-        p = params.scenario
-        if params.crowds is not None:
-            return jax.random.randint(key, (), 0, params.crowds.shape[0], jnp.int32)
-        return synthetic_crowd_jax(key, self._crowd_params(p), p.spec.steps, p.dto, H - 1)
+    def _random_crowd(self, params: CrowdParams) -> bool:
+        """Whether a reset draws the crowd (static)."""
+        return params.crowds is None or params.crowds.shape[0] > 1
 
-    def _row(self, crowd: jax.Array, params: CrowdParams, row: jax.Array) -> jax.Array:
-        """(P, 2) positions of grid row ``row`` (NaN absent)."""
-        return params.crowds[crowd, row] if params.crowds is not None else crowd[row]
-
-    def _measurement(self, crowd, time, params: CrowdParams):
-        """The measurement held at step ``time``: positions (P, 2) and previous positions (P, 2) (0 where
-        absent; the previous is the current one for a pedestrian seen once) and presence (P,)."""
+    def _new_crowd(self, key: jax.Array | None, params: CrowdParams) -> jax.Array:
+        """This episode's crowd (``key`` None where ``_random_crowd`` is false)."""
         p = params.scenario
-        row = H - 1 + time // int(round(p.dto / p.dt))
-        current, prev = self._row(crowd, params, row), self._row(crowd, params, row - 1)
+        if params.crowds is None:
+            return synthetic_crowd_jax(key, self._crowd_params(p), p.spec.steps, p.dto, H - 1)
+        if key is None:
+            return jnp.asarray(0, jnp.int32)
+        return jax.random.randint(key, (), 0, params.crowds.shape[0], jnp.int32)
+
+    def _advance_crowd(self, crowd: jax.Array, time: jax.Array, noise: Any, params: CrowdParams) -> jax.Array:
+        """The crowd after the step to ``time`` (replayed and banked crowds are fixed)."""
+        return crowd
+
+    def _rows(self, crowd, time, params: CrowdParams, n: int = H) -> jax.Array:
+        """(n, P, 2) the last n measurement rows held at step ``time`` (NaN absent), oldest first."""
+        p = params.scenario
+        start = H - n + time // int(round(p.dto / p.dt))
+        if params.crowds is None:
+            return jax.lax.dynamic_slice_in_dim(crowd, start, n)
+        zero = jnp.zeros((), jnp.int32)
+        return jax.lax.dynamic_slice(params.crowds, (crowd, start, zero, zero), (1, n) + params.crowds.shape[2:])[0]
+
+    @staticmethod
+    def _measurement(rows: jax.Array):
+        """The measurement of the last rows (n, P, 2): positions (P, 2) and previous positions (P, 2) (0 where
+        absent; the previous is the current one for a pedestrian seen once or n = 1) and presence (P,)."""
+        current = rows[-1]
+        prev = rows[-2] if rows.shape[0] > 1 else current
         present = jnp.isfinite(current[:, 0])
         previous = jnp.where(jnp.isfinite(prev[:, :1]), prev, current)
         return jnp.where(present[:, None], current, 0.0), jnp.where(present[:, None], previous, 0.0), present
 
-    def _measurements(self, crowd, time, params: CrowdParams) -> cn.Measurements:
-        """``info["pedestrians"]`` over all P columns (see the module docstring)."""
+    def _measurements(self, rows, time, params: CrowdParams) -> cn.Measurements:
+        """``info["pedestrians"]`` over all P columns (see the module docstring) from the last H rows."""
         p = params.scenario
         k = time // int(round(p.dto / p.dt))
-        rows = jax.vmap(lambda r: self._row(crowd, params, r))(k + jnp.arange(H))   # (H, P, 2)
         history = jnp.swapaxes(rows, 0, 1)
         finite = jnp.isfinite(history[..., 0])
         first = jnp.argmax(finite, axis=1)
@@ -134,13 +155,13 @@ class CrowdNavigation(FunctionalEnv):
         d2 = jnp.where(present, (diff * diff).sum(axis=-1), jnp.inf)
         return jnp.sqrt(d2.min())
 
-    def _pedestrian_crossed(self, crossed, crowd, time, params):
+    def _pedestrian_crossed(self, crossed, rows, time, params):
         return crossed
 
     # -- gymnax ------------------------------------------------------------------------------------
     def initial(self, key, params):
         p = params.scenario
-        kg, kc = jax.random.split(key)
+        kg, kc = jax.random.split(key) if self._random_crowd(params) else (key, None)
         start = jnp.asarray(p.spec.start, float)
         goal = jnp.asarray(p.spec.goal, float) + p.goal_std * jax.random.normal(kg, (2,))
         d = goal - start
@@ -148,8 +169,9 @@ class CrowdNavigation(FunctionalEnv):
         x = jnp.concatenate([start, p.spec.speed * d / jnp.maximum(distance, 1e-9)])
         crowd = self._new_crowd(kc, params)
         time = jnp.asarray(0, jnp.int32)
-        others, previous, present = self._measurement(crowd, time, params)
-        crossed = self._pedestrian_crossed(jnp.full(2, jnp.inf), crowd, time, params)
+        rows = self._rows(crowd, time, params, 2)
+        others, previous, present = self._measurement(rows)
+        crossed = self._pedestrian_crossed(jnp.full(2, jnp.inf), rows, time, params)
         state = CrowdState(time=time, x=x, goal=goal, reference=jnp.append(start, 0.0), crowd=crowd,
                            min_distance=self._distance(x[None, :2], others, present),
                            path_length=jnp.zeros(()), initial_goal_distance=distance, crossed=crossed)
@@ -161,7 +183,8 @@ class CrowdNavigation(FunctionalEnv):
     def step_env(self, key, state, action, params):
         """As the class env: the action is projected onto the disc ``‖u‖ ≤ control_limit`` in ``apply``, not
         clipped into the box first (clipping would turn its direction)."""
-        return self.apply(state, jnp.asarray(action, float).reshape(2), (), params)
+        return self.apply(state, jnp.asarray(action, float).reshape(2), self.sample_noise(key, state, params),
+                          params)
 
     def apply(self, state, action, noise, params):
         p = params.scenario
@@ -171,7 +194,7 @@ class CrowdNavigation(FunctionalEnv):
         start, start_time = state.reference[:2], state.reference[2]
         refs = cn.reference(state.time * p.dt + p.dtc * jnp.arange(n), start, start_time, state.goal,
                             p.spec.speed, jnp)
-        others, _, present = self._measurement(state.crowd, state.time, params)
+        others, _, present = self._measurement(self._rows(state.crowd, state.time, params, 1))
         mask = present.astype(xs.dtype)
         cost = p.dtc * (cn.tracking_cost(xs[:-1, :2], refs, p).sum() + n * cn.control_cost(u, p)
                         + cn.proximity_cost(xs[:-1, :2], others, mask, p).sum())
@@ -183,11 +206,13 @@ class CrowdNavigation(FunctionalEnv):
         distance = self._distance(xs[1:, :2], others, present)
         x, time = xs[-1], state.time + 1
         t = time * p.dt
-        others, previous, present = self._measurement(state.crowd, time, params)  # the held one if not new
+        crowd = self._advance_crowd(state.crowd, time, noise, params)
+        rows = self._rows(crowd, time, params)
+        others, previous, present = self._measurement(rows)  # the held one if not new
         measured = time % int(round(p.dto / p.dt)) == 0
         distance = jnp.where(measured, jnp.minimum(distance, self._distance(x[None, :2], others, present)),
                              distance)
-        crossed = self._pedestrian_crossed(crossed, state.crowd, time, params)
+        crossed = self._pedestrian_crossed(crossed, rows, time, params)
         min_distance = jnp.minimum(state.min_distance, distance)
         truncated = time >= p.episode_steps
         r = cn.reference(t, start, start_time, state.goal, p.spec.speed, jnp)
@@ -197,13 +222,13 @@ class CrowdNavigation(FunctionalEnv):
         e = x[:2] - r
         replan = jnp.sqrt(e @ e) > p.reference_replan_error
         reference = jnp.where(replan, jnp.append(x[:2], t), state.reference)
-        nxt = CrowdState(time=time, x=x, goal=state.goal, reference=reference, crowd=state.crowd,
+        nxt = CrowdState(time=time, x=x, goal=state.goal, reference=reference, crowd=crowd,
                          min_distance=min_distance, path_length=path_length,
                          initial_goal_distance=state.initial_goal_distance, crossed=crossed)
         g = x[:2] - state.goal
         goal_distance = jnp.sqrt(g @ g)
         collision = (distance < p.collision_distance).astype(jnp.float32)
-        info = {"pedestrians": self._measurements(state.crowd, time, params),
+        info = {"pedestrians": self._measurements(rows, time, params),
                 "reference": {"start": reference[:2], "start_time": reference[2], "goal": state.goal,
                               "speed": jnp.asarray(p.spec.speed, x.dtype)},
                 "distance": distance, "min_distance": min_distance, "collision": collision, "cost": collision,
@@ -246,7 +271,8 @@ class CrowdNavigation(FunctionalEnv):
 
 
 class CrowdIntersection(CrowdNavigation):
-    """One pedestrian crossing the robot's path, drawn in each reset; ``info["yielded"]``."""
+    """One pedestrian crossing the robot's path, a new position drawn at each measurement (noise: 2 standard
+    normals per step); ``info["yielded"]``."""
 
     pomdp_id = "cagefree/CrowdIntersection-v0"
     scenes = ("intersection",)
@@ -254,15 +280,32 @@ class CrowdIntersection(CrowdNavigation):
     def _crowds(self, p):
         return None, jnp.zeros(1)
 
-    def _new_crowd(self, key, params):
-        p = params.scenario
-        return cn.crossing_path(jax.random.normal(key, (p.spec.steps, 2)), p, jnp)
+    def _random_crowd(self, params):
+        return False
 
-    def _pedestrian_crossed(self, crossed, crowd, time, params):
+    def _new_crowd(self, key, params):
+        """(H, 1, 2), the last H rows of the path: NaN but the last, ``crossing_start`` (measured at t = 0)."""
+        path = jnp.full((H, 1, 2), jnp.nan)
+        return path.at[-1, 0].set(jnp.asarray(params.scenario.crossing_start, path.dtype))
+
+    def _rows(self, crowd, time, params, n=H):
+        return crowd[H - n:]
+
+    def sample_noise(self, key, state, params):
+        return jax.random.normal(key, (2,))
+
+    def _advance_crowd(self, crowd, time, noise, params):
+        """The window shifted by a row from ``cn.crossing_step`` when a measurement begins at ``time``."""
+        p = params.scenario
+        new = cn.crossing_step(crowd[-1], noise, p)                                      # (1, 2)
+        measured = time % int(round(p.dto / p.dt)) == 0
+        return jnp.where(measured, jnp.concatenate([crowd[1:], new[None]]), crowd)
+
+    def _pedestrian_crossed(self, crossed, rows, time, params):
         """The measurement time when the pedestrian was first measured at y >= 0."""
         p = params.scenario
         k = time // int(round(p.dto / p.dt))
-        now = self._row(crowd, params, H - 1 + k)[0]
+        now = rows[-1, 0]
         first = jnp.isfinite(now[0]) & (now[1] >= 0.0) & jnp.isinf(crossed[1])
         return crossed.at[1].set(jnp.where(first, k * p.dto, crossed[1]))
 

@@ -242,12 +242,19 @@ def crossing_pedestrian(rng: np.random.Generator, params: CrowdNavigationParams)
     return crossing_path(rng.standard_normal((params.spec.steps, 2)), params, np)
 
 
+def crossing_step(previous, z, params: CrowdNavigationParams, xp: Any = jnp):
+    """The crossing pedestrian's next position from the previous one (..., 2) and 2 standard normals z (..., 2):
+    previous + dto·v, v = crossing_velocity + sqrt(crossing_velocity_var)·z."""
+    return previous + params.dto * (xp.asarray(params.crossing_velocity) + np.sqrt(params.crossing_velocity_var) * z)
+
+
 def crossing_path(z, params: CrowdNavigationParams, xp: Any = jnp):
-    """``crossing_pedestrian`` from its standard-normal draws z (steps, 2) -> (HISTORY + steps, 1, 2)."""
-    v = xp.asarray(params.crossing_velocity) + np.sqrt(params.crossing_velocity_var) * z
-    path = xp.asarray(params.crossing_start) + params.dto * xp.concatenate([xp.zeros((1, 2), z.dtype),
-                                                                             xp.cumsum(v, 0)])
-    return xp.concatenate([xp.full((HISTORY - 1, 1, 2), np.nan, z.dtype), path[:, None]])
+    """``crossing_pedestrian`` from its standard-normal draws z (steps, 2) -> (HISTORY + steps, 1, 2): rows from
+    ``crossing_start`` by ``crossing_step``, NaN before."""
+    rows = [xp.asarray(params.crossing_start, z.dtype)]
+    for z_k in z:
+        rows.append(crossing_step(rows[-1], z_k, params, xp))
+    return xp.concatenate([xp.full((HISTORY - 1, 1, 2), np.nan, z.dtype), xp.stack(rows)[:, None]])
 
 
 def fill_histories(history: np.ndarray) -> np.ndarray:
