@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__version__ = "0.7.0"
+__version__ = "0.8.0"
 __all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "__version__"]
 
 ENV_IDS: dict[str, str] = {
@@ -53,14 +53,15 @@ class VectorEntryPoint:
     def __init__(self, env_id: str):
         self.env_id = env_id
 
-    def __call__(self, num_envs: int = 1, config=None, render_mode=None, max_episode_steps=None, **kwargs):
+    def __call__(self, num_envs: int = 1, config=None, render_mode=None, max_episode_steps=None, max_resets="auto",
+                 **kwargs):
         from cagefree.functional.vector import FunctionalVectorEnv
 
         kwargs.pop("pomdp_id", None), kwargs.pop("filter", None)  # the belief ids' registration kwargs
         if kwargs:
             raise ValueError(f"unknown argument(s) {sorted(kwargs)} for the functional vector env of {self.env_id}; "
-                             "it takes num_envs and config")
-        return FunctionalVectorEnv(self.env_id, num_envs, config, render_mode, max_episode_steps)
+                             "it takes num_envs, config and max_resets")
+        return FunctionalVectorEnv(self.env_id, num_envs, config, render_mode, max_episode_steps, max_resets)
 
     def __repr__(self) -> str:
         return f"VectorEntryPoint({self.env_id!r})"

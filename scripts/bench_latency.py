@@ -75,6 +75,10 @@ THROUGHPUT_TARGETS = {"cagefree/PedestrianCrossing-v0": (1_000_000, 100), "cagef
                       "cagefree/ObjectManipulationBelief-v0": (50_000, 20),
                       "cagefree/MotionCommunicationBelief-v0": (50_000, 20)}
 THROUGHPUT_SIZES = (1, 64, 1024, 4096)
+PLAIN_SCAN_LIMIT = {"cagefree/MotionCommunicationBelief-v0": 256}
+"""Largest N of the plain ``vmap(env.step)`` scan per id: the motion-communication belief's scan of gymnax steps
+(a first-lap fit per env per step) stopped making progress at N = 1,024 on this machine (XLA CPU, jax 0.10.2:
+every thread waiting, reproduced 3 times; N = 256 runs), so its larger N run sparse resets only."""
 SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication", "highway",
             "throughput")
 CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
@@ -138,9 +142,11 @@ def timed_rate(run, steps_per_call: int, min_seconds: float = 1.0, max_calls: in
     return calls * steps_per_call / (time.perf_counter() - start)
 
 
-def functional_scan(env_id: str, config: dict | None, num_envs: int, horizon: int):
+def functional_scan(env_id: str, config: dict | None, num_envs: int, horizon: int, max_resets: int | None = None):
     """A compiled ``jit(scan(vmap(step)))`` of ``num_envs`` envs over ``horizon`` steps with random actions:
-    ``run(key) -> summed reward``."""
+    ``run(key) -> summed reward + summed observations`` (both consumed, so XLA cannot drop the work of an env whose
+    reward is constant). ``max_resets``: ``cagefree.functional.step_batch``'s resets per round (None: gymnax's
+    ``vmap(env.step)``, a reset per env per step)."""
     import jax
 
     from cagefree import functional
@@ -154,9 +160,9 @@ def functional_scan(env_id: str, config: dict | None, num_envs: int, horizon: in
         def body(state, k):
             ka, ks = jax.random.split(k)
             action = jax.vmap(space.sample)(jax.random.split(ka, num_envs))
-            _, state, reward, *_ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(ks, num_envs), state,
-                                                                        action, params)
-            return state, reward.sum()
+            obs, state, reward, *_ = functional.step_batch(env, jax.random.split(ks, num_envs), state, action,
+                                                           params, max_resets)
+            return state, reward.sum() + obs.sum()
 
         return jax.lax.scan(body, state, jax.random.split(key, horizon))[1].sum()
 
@@ -171,9 +177,14 @@ def throughput_rows(data_dir: Path, env_steps: int, vector_steps: int = 20, hori
 
     sizes = " | ".join(f"scan N={n:,}" for n in THROUGHPUT_SIZES)
     lines = ["", "Functional envs (steps/s; random actions, resets inside the timing; compile = first scan call at "
-             "N = 1,024):", "", f"| env | class env | Sync ×16 | vector_entry_point ×1,024 | {sizes} | compile (s) | "
-             "scan N=1,024 / class | target |", "|---|---|---|---|" + "---|" * len(THROUGHPUT_SIZES) + "---|---|---|"]
+             "N = 1,024, of the sparse-reset scan for the ids whose reset is costly; the sparse-reset column is "
+             "`step_batch` with the env's default `max_resets`, for those ids; the belief one's plain scan runs to "
+             "N = 256 only, see PLAIN_SCAN_LIMIT):", "",
+             f"| env | class env | Sync ×16 | vector_entry_point ×1,024 | {sizes} | sparse resets N=1,024 | "
+             "compile (s) | best N=1,024 / class | target |",
+             "|---|---|---|---|" + "---|" * len(THROUGHPUT_SIZES) + "---|---|---|---|"]
     from cagefree import functional
+    from cagefree.functional.batch import default_max_resets
 
     notes = []
     for env_id, (target, ratio_target) in THROUGHPUT_TARGETS.items():
@@ -197,9 +208,15 @@ def throughput_rows(data_dir: Path, env_steps: int, vector_steps: int = 20, hori
         venv.action_space.seed(0)
         actions = venv.action_space.sample()
         venv.step(actions)  # compile
+        venv.step(actions)
         vector_rate = timed_rate(lambda: venv.step(actions), 1024, max_calls=vector_steps)
+        env, params = functional.make(env_id, config)
+        max_resets = default_max_resets(env, params, 1024)
         rates, compile_time = [], None
         for n in THROUGHPUT_SIZES:
+            if n > PLAIN_SCAN_LIMIT.get(env_id, n):
+                rates.append(float("nan"))
+                continue
             run = functional_scan(env_id, config, n, horizon)
             start = time.perf_counter()
             run(jax.random.PRNGKey(0)).block_until_ready()
@@ -208,9 +225,18 @@ def throughput_rows(data_dir: Path, env_steps: int, vector_steps: int = 20, hori
             keys = iter(np.asarray(jax.random.split(jax.random.PRNGKey(1), 1000)))  # NumPy: no dispatch per key
             rates.append(timed_rate(lambda: run(next(keys)).block_until_ready(), n * horizon))
         scan_1024 = rates[THROUGHPUT_SIZES.index(1024)]
+        sparse = "—"
+        if max_resets is not None:
+            run = functional_scan(env_id, config, 1024, horizon, max_resets)
+            start = time.perf_counter()
+            run(jax.random.PRNGKey(0)).block_until_ready()
+            compile_time = time.perf_counter() - start
+            keys = iter(np.asarray(jax.random.split(jax.random.PRNGKey(2), 1000)))
+            sparse_rate = timed_rate(lambda: run(next(keys)).block_until_ready(), 1024 * horizon)
+            sparse, scan_1024 = f"{sparse_rate:,.0f}", sparse_rate
         met = scan_1024 >= target and scan_1024 / base >= ratio_target
-        cells = " | ".join(f"{r:,.0f}" for r in rates)
-        lines.append(f"| {env_id} | {base:,.0f} | {sync_rate:,.0f} | {vector_rate:,.0f} | {cells} | "
+        cells = " | ".join("—" if np.isnan(r) else f"{r:,.0f}" for r in rates)
+        lines.append(f"| {env_id} | {base:,.0f} | {sync_rate:,.0f} | {vector_rate:,.0f} | {cells} | {sparse} | "
                      f"{compile_time:.1f} | {scan_1024 / base:,.0f}× | ≥ {target:,} and ≥ {ratio_target}× "
                      f"({'met' if met else 'missed'}) |")
         print(lines[-1], flush=True)

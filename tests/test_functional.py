@@ -115,6 +115,40 @@ def test_vector_env_refuses_bad_arguments():
         venv.reset(options={"x": 1})
 
 
+def _same_steps(env_id, config, n, max_resets, steps, x64, atol):
+    """``step_batch`` with ``max_resets`` against gymnax's ``vmap(env.step)`` from the same keys and states."""
+    with jax.enable_x64(x64):
+        env, params = F.make(env_id, config)
+        space = env.action_space(params)
+        key = jax.random.PRNGKey(0)
+        _, state = jax.vmap(env.reset, (0, None))(jax.random.split(key, n), params)
+        gymnax_step = jax.jit(lambda k, s, a: jax.vmap(env.step, (0, 0, 0, None))(k, s, a, params))
+        sparse_step = jax.jit(lambda k, s, a: F.step_batch(env, k, s, a, params, max_resets))
+        ended = 0
+        for _ in range(steps):
+            key, ka, ks = jax.random.split(key, 3)
+            action, keys = jax.vmap(space.sample)(jax.random.split(ka, n)), jax.random.split(ks, n)
+            ref, out = gymnax_step(keys, state, action), sparse_step(keys, state, action)
+            for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(out)):
+                np.testing.assert_allclose(np.asarray(b, np.float64), np.asarray(a, np.float64), rtol=0, atol=atol)
+            ended += int(np.sum(ref[3] | ref[4]))
+            state = ref[1]
+        assert ended >= n  # every env reset at least once, more than max_resets of them in one step
+
+
+def test_step_batch_resets_only_the_ended_envs_and_equals_gymnax_step():
+    # all 64 envs end together every 5 steps: 8 rounds of 8 resets
+    _same_steps("cagefree/PedestrianCrossing-v0", {"max_steps": 5}, 64, 8, 11, x64=False, atol=0.0)
+    # the costly first-lap fit (float64: the float32 fit's rounding depends on the batch it runs in)
+    _same_steps("cagefree/MotionCommunicationBelief-v0", {"max_steps": 2}, 6, 4, 5, x64=True, atol=1e-6)
+    with pytest.raises(ValueError, match="max_resets"):
+        F.step_batch(None, None, None, None, None, 0)
+    with pytest.raises(ValueError, match="max_resets"):
+        F.FunctionalVectorEnv(IDS[0], 2, max_resets=1.5)
+    assert F.FunctionalVectorEnv("cagefree/MotionCommunicationBelief-v0", 64).max_resets == 4
+    assert F.FunctionalVectorEnv("cagefree/PedestrianCrossing-v0", 64).max_resets is None
+
+
 def test_sb3_ppo_trains_on_the_functional_vec_env():
     torch = pytest.importorskip("torch")
     from stable_baselines3 import PPO

@@ -22,9 +22,10 @@ from typing import Any
 from cagefree import BELIEF_IDS, FUNCTIONAL_IDS
 from cagefree.functional._base import (BeliefFunctionalEnv, BeliefState, FunctionalEnv, FunctionalParams,
                                        prepare_action)
+from cagefree.functional.batch import step_batch
 
 __all__ = ["FUNCTIONAL_IDS", "BeliefFunctionalEnv", "BeliefState", "FunctionalEnv", "FunctionalParams",
-           "FunctionalVectorEnv", "ids", "make", "prepare_action", "sb3_vec_env"]
+           "FunctionalVectorEnv", "ids", "make", "prepare_action", "sb3_vec_env", "step_batch"]
 
 
 def ids() -> list[str]:

@@ -84,6 +84,11 @@ class FunctionalEnv(environment.Environment):
     def is_terminated(self, state: Any, params: FunctionalParams) -> jax.Array:
         return jnp.asarray(False)
 
+    def costly_reset(self, params: FunctionalParams) -> bool:
+        """Whether a reset costs much more than a step (then the vector adapters reset only the ended envs:
+        ``cagefree.functional.batch.step_batch``)."""
+        return False
+
     @property
     def num_actions(self) -> int:
         space = self.action_space(self.default_params)
@@ -137,6 +142,10 @@ class BeliefFunctionalEnv(FunctionalEnv):
 
     def filter(self, params: FunctionalParams):
         return self.make_filter(self.pomdp.model(params))
+
+    def costly_reset(self, params: FunctionalParams) -> bool:
+        """The POMDP's, or the filter's ``costly_initial`` (an initialisation such as a pose fit)."""
+        return bool(getattr(self.filter(params), "costly_initial", False)) or self.pomdp.costly_reset(params)
 
     def initial(self, key, params):
         obs, pomdp_state = self.pomdp.initial(key, params)

@@ -98,6 +98,10 @@ class CrowdNavigation(FunctionalEnv):
     def _crowd_params(p: cn.CrowdNavigationParams) -> SyntheticCrowdParams:
         return SyntheticCrowdParams(num_pedestrians=p.synthetic_pedestrians)
 
+    def costly_reset(self, params: CrowdParams) -> bool:
+        """Unbanked (``bank_size=None``): every reset simulates a social-force crowd."""
+        return params.crowds is None and params.scenario.scene == "synthetic"
+
     def _random_crowd(self, params: CrowdParams) -> bool:
         """Whether a reset draws the crowd (static)."""
         return params.crowds is None or params.crowds.shape[0] > 1
@@ -285,7 +289,7 @@ class CrowdIntersection(CrowdNavigation):
 
     def _new_crowd(self, key, params):
         """(H, 1, 2), the last H rows of the path: NaN but the last, ``crossing_start`` (measured at t = 0)."""
-        path = jnp.full((H, 1, 2), jnp.nan)
+        path = jnp.full((H, 1, 2), jnp.nan, jnp.result_type(float))  # not weak-typed: as apply returns it
         return path.at[-1, 0].set(jnp.asarray(params.scenario.crossing_start, path.dtype))
 
     def _rows(self, crowd, time, params, n=H):

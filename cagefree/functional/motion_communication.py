@@ -59,6 +59,10 @@ class MotionCommunication(FunctionalEnv):
                                          window=window)
         return self._obs(state), state
 
+    def costly_reset(self, params) -> bool:
+        """The first lap (n noisy projections) costs about 4 steps."""
+        return True
+
     def sample_noise(self, key, state, params):
         k_motion, k_pixel = jax.random.split(key)
         return {"process": jax.random.normal(k_motion, (mc.STATE_DIM,), jnp.float32),

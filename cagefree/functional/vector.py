@@ -7,6 +7,8 @@ step (``AutoresetMode.SAME_STEP``, as gymnax does): where an env's episode ended
 episode's first observation and ``info["final_obs"]`` / ``info["final_info"]`` hold the last one (masks
 ``info["_final_obs"]``, ``info["_final_info"]``). ``info`` carries the scenario's per-step metrics as arrays of
 length N (pytrees, such as a crowd's measurements, with NumPy leaves), each with its ``_name`` mask (all True).
+``max_resets``: resets computed per step round (``cagefree.functional.batch.step_batch``); ``"auto"`` resets
+every env every step (gymnax's way) unless the env's reset is costly, then ⌈N / 16⌉ per round.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ from gymnasium.vector.utils import batch_space
 from gymnax.environments import spaces as gymnax_spaces
 
 from cagefree.actions import check_batch_action
+from cagefree.functional.batch import check_max_resets, default_max_resets, step_batch
 from cagefree.seeding import check_seed
 
 MAX_ENVS = 2**20  # num_envs bound: states and observations of more copies would not fit in memory
@@ -64,7 +67,8 @@ class FunctionalVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": [], "jax": True}
 
     def __init__(self, env_id: str, num_envs: int = 1, config: Mapping[str, Any] | None = None,
-                 render_mode: str | None = None, max_episode_steps: int | None = None):
+                 render_mode: str | None = None, max_episode_steps: int | None = None,
+                 max_resets: int | None | str = "auto"):
         from cagefree.functional import make
 
         if render_mode is not None:
@@ -80,6 +84,8 @@ class FunctionalVectorEnv(gym.vector.VectorEnv):
         self.single_observation_space = gymnasium_space(self.env.observation_space(self.params))
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.max_resets = default_max_resets(self.env, self.params, self.num_envs) if max_resets == "auto" \
+            else check_max_resets(max_resets)
         self._reset_fn = jax.jit(jax.vmap(self.env.reset, (0, None)))
         self._step_fn = jax.jit(self._step_all)
         self._state = None
@@ -90,7 +96,7 @@ class FunctionalVectorEnv(gym.vector.VectorEnv):
         """One compiled step of all envs: (key', obs, state, reward, terminated, truncated, info)."""
         key, sub = jax.random.split(key)
         keys = jax.random.split(sub, self.num_envs)
-        out = jax.vmap(self.env.step, (0, 0, 0, None))(keys, state, action, self.params)
+        out = step_batch(self.env, keys, state, action, self.params, self.max_resets)
         return (key, *out)
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):

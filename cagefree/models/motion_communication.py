@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import jax.numpy as jnp
 import numpy as np
@@ -587,6 +587,7 @@ class MotionCommunicationFilter:
     solvers' paths pick different ones."""
 
     model: MotionCommunicationModel
+    costly_initial: ClassVar[bool] = True  # the first-lap fit: ~10 steps' work (functional.batch)
 
     @property
     def observation_low(self) -> np.ndarray:
