@@ -53,7 +53,8 @@ def stand_in_row(env_id, seed, ret, length):
     """An episode row with every key ``run_episode`` gives (the env class's episode metrics included)."""
     from gymnasium.envs.registration import load_env_creator
 
-    metrics = load_env_creator(gym.spec(env_id).entry_point).episode_metrics
+    spec = gym.spec(env_id)  # a belief id's entry point builds its POMDP's env, whose class holds the metrics
+    metrics = load_env_creator(gym.spec(spec.kwargs.get("pomdp_id", env_id)).entry_point).episode_metrics
     return {"seed": seed, "return": ret, "length": length, "step_time_median": 0.01, "step_time_p95": 0.02,
             "first_step_time": 0.5, **{name: [0.0] * length if how == "curve" else 0.0
                                        for name, (_, how) in metrics.items()}}
