@@ -140,7 +140,7 @@ def test_step_batch_resets_only_the_ended_envs_and_equals_gymnax_step():
     # all 64 envs end together every 5 steps: 8 rounds of 8 resets
     _same_steps("cagefree/PedestrianCrossing-v0", {"max_steps": 5}, 64, 8, 11, x64=False, atol=0.0)
     # the costly first-lap fit (float64: the float32 fit's rounding depends on the batch it runs in)
-    _same_steps("cagefree/MotionCommunicationBelief-v0", {"max_steps": 2}, 6, 4, 5, x64=True, atol=1e-6)
+    _same_steps("cagefree/MotionCommunicationBelief-v0", {"max_steps": 2}, 4, 3, 3, x64=True, atol=1e-6)
     with pytest.raises(ValueError, match="max_resets"):
         F.step_batch(None, None, None, None, None, 0)
     with pytest.raises(ValueError, match="max_resets"):

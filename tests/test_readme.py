@@ -1,5 +1,7 @@
-"""The README's Python examples run as written (the quickstart and the pendulum on a user's own model)."""
+"""The README's Python examples run as written (the quickstart and the pendulum on a user's own model); a block
+inside a list item runs dedented."""
 import re
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -13,4 +15,4 @@ def test_readme_has_examples():
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_readme_example_runs(index):
-    exec(compile(BLOCKS[index], f"README.md python block {index}", "exec"), {"__name__": "readme"})
+    exec(compile(textwrap.dedent(BLOCKS[index]), f"README.md python block {index}", "exec"), {"__name__": "readme"})
