@@ -14,6 +14,7 @@ from cagefree import geometry
 from cagefree.filters import pose_fit
 from cagefree.models import motion_communication as mc
 from functional_helpers import assert_same_mean
+from test_geometry import C_FLU, K, look_at, planar_points  # test_geometry's scenes
 
 RAW, BELIEF = "cagefree/MotionCommunication-v0", "cagefree/MotionCommunicationBelief-v0"
 P = mc.MotionCommunicationParams()
@@ -160,27 +161,8 @@ def test_belief_distribution_matches_the_class_env():
 
 
 # -- the JAX fit against the SciPy oracle ----------------------------------------------------------------
-K = geometry.intrinsics(640, 480, np.deg2rad(60.0), np.deg2rad(45.0))
-C_FLU = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
 EYE = np.eye(3)
 FIT = jax.jit(lambda pixels, visible: mc.fit_class_poses_jax(pixels, visible, P))  # compiled once per dtype
-
-
-def planar_points():
-    """test_geometry's scene: 12 points on one ellipse and 6 on another, both in the x-z plane."""
-    a = np.linspace(0, 2 * np.pi, 12, endpoint=False)
-    b = np.linspace(0, 2 * np.pi, 6, endpoint=False) + 0.3
-    first = np.stack([1.0 * np.cos(a), np.zeros_like(a), 0.6 * np.sin(a)], axis=1)
-    second = np.stack([0.4 * np.cos(b) + 0.2, np.zeros_like(b), 0.8 * np.sin(b)], axis=1)
-    return np.vstack([first, second])
-
-
-def look_at(position, target, C=EYE):
-    forward = (target - position) / np.linalg.norm(target - position)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    R_cw = np.stack([right, np.cross(forward, right), forward])
-    return np.concatenate([Rotation.from_matrix(R_cw.T @ C).as_rotvec(), position])
 
 
 def same_pose(a, b, tol):
