@@ -56,9 +56,10 @@ def test_relative_links_resolve():
 
 
 def test_ci_reads_install_and_test_commands():
-    """.ci/run installs with the README's install line minus its trailing `&& cagefree ...` and runs its test command."""
+    """.ci/run runs the README's install line as written (the install, then `cagefree leaderboard`: a fresh
+    clone's first command must work) and its test command."""
     readme_block = re.search(r"^```bash\n(.*?)^```$", (ROOT / "README.md").read_text(), flags=re.S | re.M).group(1)
     install, test_cmd = readme_block.strip("\n").split("\n")
     assert install.startswith("pip install ") and install.endswith(" && cagefree leaderboard")
     ci = subprocess.run(["bash", str(ROOT / ".ci" / "run"), "--print"], capture_output=True, text=True, check=True)
-    assert ci.stdout.split("\n")[:2] == [install.removesuffix(" && cagefree leaderboard"), test_cmd]
+    assert ci.stdout.split("\n")[:2] == [install, test_cmd]

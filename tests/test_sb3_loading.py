@@ -152,10 +152,10 @@ def test_missing_or_garbage_model_files_are_clear_errors(trained, tmp_path, monk
     (tmp_path / "bad_sidecar.json").write_text("[1]")
     with pytest.raises(ValueError, match="JSON object"):
         verify_model(tmp_path / "bad_sidecar.zip")
-    import cagefree.training
+    import cagefree.training.files
 
     size = trained[1].stat().st_size
-    monkeypatch.setattr(cagefree.training, "MAX_MODEL_BYTES", size - 1)
+    monkeypatch.setattr(cagefree.training.files, "MAX_MODEL_BYTES", size - 1)
     with pytest.raises(ValueError, match=f"has {size} bytes; an SB3 model may have at most {size - 1}"):
         verify_model(trained[1])
     with zipfile.ZipFile(tmp_path / "bomb.zip", "w", zipfile.ZIP_DEFLATED) as z:

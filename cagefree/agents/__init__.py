@@ -24,6 +24,7 @@ from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
 from cagefree.agents.rssac import RSSAC, NominalSearch
 from cagefree.agents.sacbp import SACBP
+from cagefree.agents.mlp_policy import MLPPolicy
 from cagefree.agents.sb3 import SB3Agent
 from cagefree.config import load_yaml, merge_config
 
@@ -123,6 +124,21 @@ for _name, _factory in {
 }.items():
     register(_name, _factory)
 
+
+def _learned(algo: str) -> Callable[..., Agent]:
+    def factory(env: gym.Env, path: str | None = None, deterministic: bool = True) -> Agent:
+        """The shipped ``algo`` policy of ``env``'s id (``cagefree.baselines``), or the policy at ``path``."""
+        from cagefree import baselines
+
+        return baselines.load(algo, env, path, deterministic)
+
+    factory.__name__ = f"{algo}_baseline"
+    return factory
+
+
+for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env's id, or path=<model.zip>
+    register(_algo, _learned(_algo))
+
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

@@ -69,6 +69,15 @@ class BaseAgent:
             return cls(*args)
         return cls(*args, merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting"))
 
+    def check_compatible(self, env: gym.Env) -> None:
+        """ValueError unless the env's spaces have this agent's space types and shapes (bounds may differ: a
+        shorter episode changes the time bound of an observation, not what a trained policy reads)."""
+        for what, mine, theirs in (("action", self.action_space, env.action_space),
+                                   ("observation", self.observation_space, env.observation_space)):
+            if type(mine) is not type(theirs) or mine.shape != theirs.shape \
+                    or getattr(mine, "n", None) != getattr(theirs, "n", None):
+                raise ValueError(f"{type(self).__name__} was trained with {what} space {mine}; this env has {theirs}")
+
     # -- compiled state and pickling ---------------------------------------------------------------
     def _build(self) -> None:
         """Make the compiled functions (jitted closures cannot be pickled)."""

@@ -172,15 +172,6 @@ class SB3Agent(BaseAgent):
             agent.check_compatible(env)
         return agent
 
-    def check_compatible(self, env: gym.Env) -> None:
-        """Raise ValueError unless the env's spaces have the model's types and shapes (bounds may differ: a
-        shorter episode changes the time bound of an observation, not what the policy reads)."""
-        for what, mine, theirs in (("action", self.action_space, env.action_space),
-                                   ("observation", self.observation_space, env.observation_space)):
-            if type(mine) is not type(theirs) or mine.shape != theirs.shape \
-                    or getattr(mine, "n", None) != getattr(theirs, "n", None):
-                raise ValueError(f"the SB3 model was trained with {what} space {mine}; this env has {theirs}")
-
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
         obs = self.check_observation(observation)
         if self.observation_normalization is not None:

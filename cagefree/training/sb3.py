@@ -13,122 +13,20 @@ from __future__ import annotations
 
 import ast
 import hashlib
-import io
 import json
-import re
-import zipfile
+import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
+
 import numpy as np
 
 from cagefree.config import CONFIG_DIR
 from cagefree.jax_setup import check_threads
+from cagefree.training.files import sidecar_path, space_to_json
 
 ALGOS = ("ppo", "sac")
-MAX_MODEL_BYTES = 2**30  # a model zip, and the sum of its entries unpacked, are at most 1 GiB
-_SHA256 = re.compile(r"[0-9a-f]{64}")
-
-
-def sidecar_path(model_path: str | Path) -> Path:
-    """The metadata file ``train`` writes next to a model: ``<name>.json``."""
-    return Path(model_path).with_suffix(".json")
-
-
-def read_sidecar(model_path: str | Path) -> dict[str, Any]:
-    """A model's sidecar metadata ({} where it has none); ValueError if it is not a JSON object or its
-    ``sha256`` is not 64 lowercase hex digits."""
-    path = sidecar_path(model_path)
-    if not path.exists():
-        return {}
-    try:
-        meta = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"the sidecar {path} is not valid JSON: {exc}") from exc
-    if not isinstance(meta, dict):
-        raise ValueError(f"the sidecar {path} must hold a JSON object, got {type(meta).__name__}")
-    if "sha256" in meta:
-        check_sha256(meta["sha256"], f"{path}: sha256")
-    return meta
-
-
-def check_sha256(value: Any, what: str) -> str:
-    """``value`` if it is a sha256 hex digest (64 lowercase hex digits), else ValueError naming ``what``."""
-    if not (isinstance(value, str) and _SHA256.fullmatch(value)):
-        raise ValueError(f"{what}={value!r} is invalid: expected 64 lowercase hex digits")
-    return value
-
-
-def model_file(path: str | Path) -> Path:
-    """The zip of a model path as SB3 resolves it (``path`` or ``path.zip``); FileNotFoundError if none."""
-    path = Path(path)
-    if path.is_file():
-        return path
-    if path.with_suffix(".zip").is_file():
-        return path.with_suffix(".zip")
-    raise FileNotFoundError(f"no SB3 model at {path} (expected a .zip written by scripts/train_sb3.py)")
-
-
-def read_model(path: str | Path, sha256: str | None = None) -> tuple[Path, bytes]:
-    """The model's file and bytes, read once and verified: a zip with a ``data`` entry whose sha256 equals
-    the sidecar's ``sha256`` (where it has one) and ``sha256`` (where given, e.g. a shipped model's recorded
-    hash). Raises FileNotFoundError (no file) or ValueError (not such a zip, over ``MAX_MODEL_BYTES``, or a
-    hash differs)."""
-    path = model_file(path)
-    if path.stat().st_size > MAX_MODEL_BYTES:
-        raise ValueError(f"{path} has {path.stat().st_size} bytes; an SB3 model may have at most {MAX_MODEL_BYTES}")
-    content = path.read_bytes()
-    digest = hashlib.sha256(content).hexdigest()
-    recorded = read_sidecar(path).get("sha256")
-    for what, expected in ((f"its sidecar {sidecar_path(path)} records", recorded), ("sha256= expects", sha256)):
-        if expected is not None and check_sha256(expected, "sha256") != digest:
-            raise ValueError(f"{path} has sha256 {digest}, but {what} {expected}: the file was changed after "
-                             "its hash was recorded; restore or retrain it")
-    try:
-        with zipfile.ZipFile(io.BytesIO(content)) as archive:
-            if "data" not in archive.namelist():
-                raise ValueError(f"{path} is a zip without a 'data' entry, not an SB3 model")
-            unpacked = sum(info.file_size for info in archive.infolist())
-            if unpacked > MAX_MODEL_BYTES:
-                raise ValueError(f"{path} unpacks to {unpacked} bytes; an SB3 model may have at most {MAX_MODEL_BYTES}")
-    except zipfile.BadZipFile as exc:
-        raise ValueError(f"{path} is not a zip file (an SB3 model is a .zip saved by model.save)") from exc
-    return path, content
-
-
-def verify_model(path: str | Path, sha256: str | None = None) -> Path:
-    """Check a model before any work (see ``read_model``); returns its resolved path."""
-    return read_model(path, sha256)[0]
-
-
-def space_to_json(space: gym.Space) -> dict[str, Any] | None:
-    """A Box or Discrete space as JSON (None for other spaces); ``space_from_json`` inverts it."""
-    if isinstance(space, gym.spaces.Box):
-        return {"type": "Box", "low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
-    if isinstance(space, gym.spaces.Discrete):
-        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
-    return None
-
-
-def space_from_json(spec: Any, what: str = "space") -> gym.Space:
-    """The space ``space_to_json`` wrote; ValueError naming ``what`` for anything else."""
-    try:
-        if spec["type"] == "Box":
-            dtype = np.dtype(spec["dtype"])
-            low, high = np.asarray(spec["low"], np.float64), np.asarray(spec["high"], np.float64)
-            if dtype.kind not in "fiu" or low.shape != high.shape or np.any(np.isnan(low) | np.isnan(high)) \
-                    or np.any(low > high):
-                raise ValueError("needs a numeric dtype and low <= high of one shape")
-            return gym.spaces.Box(low.astype(dtype), high.astype(dtype), dtype=dtype)
-        if spec["type"] == "Discrete":
-            n, start = spec["n"], spec.get("start", 0)
-            if not (isinstance(n, int) and isinstance(start, int) and 1 <= n <= 2**31):
-                raise ValueError("needs an integer n in [1, 2**31] and an integer start")
-            return gym.spaces.Discrete(n, start=start)
-        raise ValueError("type must be Box or Discrete")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{what}={spec!r} is invalid: {exc}") from exc
+EVAL_SEED_OFFSET = 10_000  # evaluation envs during training: seeds never used by the training envs
 
 
 def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
@@ -174,7 +72,8 @@ def parse_kwargs(text: str | dict) -> dict[str, Any]:
 
 def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, out: str | Path = "models",
           env_config: dict | None = None, hyperparams_path: str | Path | None = None, progress: bool = True,
-          threads: int | None = 1):
+          threads: int | None = 1, eval_every: int | None = None, eval_episodes: int = 5,
+          functional: bool | None = None, time_limit: float | None = None):
     """Train ``algo`` on ``env_id`` for ``timesteps`` steps (default: the file's ``n_timesteps``); saves
     ``<out>/<env name>_<algo>_seed<seed>.zip`` and its sidecar ``.json``.
 
@@ -182,6 +81,12 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     leaves torch's default, which on few cores is far slower for these small networks); with 1, XLA is also
     made single-threaded (``use_single_threaded_xla``) if JAX has not started yet. Bad arguments and an env id
     without a recipe raise ValueError before anything is built.
+
+    ``eval_every``: env steps between evaluations of ``eval_episodes`` deterministic episodes on an env seeded
+    ``EVAL_SEED_OFFSET + seed`` (and once before training); the curve goes into the sidecar (``curve``), and
+    ``train_seconds`` excludes the evaluations. ``functional``: train on ``cagefree.functional.sb3_vec_env``
+    (one compiled step for all envs; None: wherever the id has a functional env). ``time_limit``: stop after
+    this many seconds of training (evaluations excluded), for comparisons at equal wall time.
 
     Returns (model, path).
     """
@@ -203,15 +108,17 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     if threads is not None:
         torch.set_num_threads(threads)
     try:
-        return _train(env_id, algo, hp, timesteps, seed, Path(out), env_config, progress)
+        return _train(env_id, algo, hp, timesteps, seed, Path(out), env_config, progress, eval_every, eval_episodes,
+                      functional, time_limit)
     finally:
         torch.set_num_threads(previous)
 
 
 def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int, out: Path,
-           env_config: dict | None, progress: bool):
+           env_config: dict | None, progress: bool, eval_every: int | None = None, eval_episodes: int = 5,
+           functional: bool | None = None, time_limit: float | None = None):
     import stable_baselines3 as sb3
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
     from stable_baselines3.common.env_util import make_vec_env
 
     import cagefree  # noqa: F401
@@ -221,7 +128,14 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
     if "policy_kwargs" in hp:
         hp["policy_kwargs"] = parse_kwargs(hp["policy_kwargs"])
     env_kwargs = {"config": env_config} if env_config else None
-    venv = make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+    from cagefree import functional as fenv
+
+    if functional is None:
+        functional = env_id in fenv.ids()
+    if functional:
+        venv = fenv.sb3_vec_env(env_id, n_envs, seed, env_config)
+    else:
+        venv = make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
     normalize = hp.pop("normalize", False)
     if normalize:  # RL Zoo's VecNormalize; the observation statistics go into the sidecar (SB3Agent applies them)
         from stable_baselines3.common.vec_env import VecNormalize
@@ -233,21 +147,63 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
             from tqdm.auto import tqdm
 
             self.bar = tqdm(total=timesteps, desc=f"{algo} {env_id}", unit="step", disable=not progress)
+            self.started = time.perf_counter()
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
-            return True
+            spent = time.perf_counter() - self.started - (timed.eval_seconds if eval_every else 0.0)
+            return time_limit is None or spent < time_limit
 
         def _on_training_end(self) -> None:
             self.bar.close()
 
+    class TimedEval(EvalCallback):
+        """SB3's EvalCallback with the training wall time (evaluations excluded) at each evaluation."""
+
+        def _on_training_start(self) -> None:
+            self.start, self.eval_seconds, self.walls = time.perf_counter(), 0.0, []
+            self._evaluate(force=True)
+
+        def _evaluate(self, force: bool = False) -> bool:
+            tic = time.perf_counter()
+            self.walls.append(tic - self.start - self.eval_seconds)
+            if force:
+                self.n_calls, saved = self.eval_freq, self.n_calls
+            result = EvalCallback._on_step(self)
+            if force:
+                self.n_calls = saved
+                self.evaluations_timesteps[-1] = 0
+            self.eval_seconds += time.perf_counter() - tic
+            return result
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.eval_freq == 0:
+                return self._evaluate()
+            return True
+
+    callbacks = [Progress()]
+    if eval_every:
+        eval_env = make_vec_env(env_id, n_envs=1, seed=EVAL_SEED_OFFSET + seed, env_kwargs=env_kwargs)
+        if normalize:
+            eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                    **({} if normalize is True else parse_kwargs(normalize)))
+        timed = TimedEval(eval_env, n_eval_episodes=eval_episodes, eval_freq=max(1, eval_every // n_envs),
+                          deterministic=True, verbose=0)
+        callbacks.append(timed)
     model = getattr(sb3, algo.upper())(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
-    model.learn(total_timesteps=timesteps, callback=Progress())
+    started = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=callbacks)
+    train_seconds = time.perf_counter() - started - (timed.eval_seconds if eval_every else 0.0)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{env_id.split('/')[-1]}_{algo}_seed{seed}.zip"
     model.save(path)
     meta = {"env_id": env_id, "env_config": env_config or {}, "algo": algo, "policy": policy,
-            "timesteps": timesteps, "seed": seed, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+            "timesteps": int(model.num_timesteps), "seed": seed, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "trainer": "sb3", "train_seconds": train_seconds}
+    if eval_every:
+        meta["curve"] = {"seeds": [seed], "steps": [int(t) for t in timed.evaluations_timesteps],
+                         "wall_seconds": timed.walls[:len(timed.evaluations_timesteps)],
+                         "returns": [[float(np.mean(r)) for r in timed.evaluations_results]]}
     for key in ("observation_space", "action_space"):
         spec = space_to_json(getattr(model, key))
         if spec is not None:
@@ -258,3 +214,41 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
     sidecar_path(path).write_text(json.dumps(meta, indent=1))
     venv.close()
     return model, path
+
+
+def train_seeds(env_id: str, algo: str, seeds: list[int], timesteps: int | None, out: str | Path,
+                env_config: dict | None = None, hyperparams_path: str | Path | None = None, threads: int | None = 1,
+                backend: str = "serial", progress: bool = True, evaluations: int = 20) -> list[Path]:
+    """``train`` for every seed (one after another, or as Ray tasks with ``backend="ray"``), each evaluated
+    ``evaluations`` times; every sidecar then holds the curve of all seeds (``curve``) and the seed-0
+    conventions of the JAX trainer (``seeds``, ``train_seconds`` summed). Returns the zips in seed order."""
+    if backend not in ("serial", "ray"):
+        raise ValueError(f"backend must be 'serial' or 'ray', got {backend!r}")
+    hp = hyperparameters(env_id, algo, hyperparams_path)
+    total = int(timesteps if timesteps is not None else hp.get("n_timesteps") or 0)
+    if total < 1:
+        raise ValueError(f"give timesteps >= 1 or n_timesteps in the hyper-parameters of {env_id!r}")
+    kwargs = dict(timesteps=total, out=out, env_config=env_config, hyperparams_path=hyperparams_path,
+                  progress=progress and backend == "serial", threads=threads,
+                  eval_every=max(1, total // evaluations))
+    if backend == "ray":
+        import ray
+
+        task = ray.remote(lambda seed: train(env_id, algo, seed=seed, **kwargs)[1])
+        paths = ray.get([task.remote(seed) for seed in seeds])
+    else:
+        paths = [train(env_id, algo, seed=seed, **kwargs)[1] for seed in seeds]
+    metas = [json.loads(sidecar_path(p).read_text()) for p in paths]
+    length = min(len(m["curve"]["steps"]) for m in metas)
+    curve = {"seeds": list(seeds), "steps": metas[0]["curve"]["steps"][:length],
+             "wall_seconds": [float(sum(m["curve"]["wall_seconds"][i] for m in metas)) for i in range(length)],  # all seeds
+             "returns": [m["curve"]["returns"][0][:length] for m in metas]}
+    from cagefree.training.functional import Curve
+
+    for path, meta in zip(paths, metas):
+        meta.update(seeds=list(seeds), curve=curve, plateau=Curve(**curve).plateau(),
+                    train_seconds_all_seeds=float(sum(m["train_seconds"] for m in metas)))
+        tmp = sidecar_path(path).with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(meta, indent=1))
+        tmp.replace(sidecar_path(path))
+    return [Path(p) for p in paths]

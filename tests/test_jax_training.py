@@ -1,0 +1,199 @@
+"""The JAX-native trainer (rejax on the functional envs), its policy files, and the shipped baselines."""
+from __future__ import annotations
+
+import json
+import zipfile
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rejax")
+
+import cagefree  # noqa: E402,F401
+from cagefree import agents, baselines  # noqa: E402
+from cagefree.agents.mlp_policy import MLPPolicy  # noqa: E402
+from cagefree.training import functional as fn  # noqa: E402
+from cagefree.training.cli import main as train_main  # noqa: E402
+
+ENV_ID = "cagefree/PedestrianCrossing-v0"
+TINY = {"ppo": {"total_timesteps": 64, "eval_freq": 32, "num_envs": 4, "num_steps": 8, "num_epochs": 1,
+                "num_minibatches": 2, "normalize_observations": True, "normalize_rewards": True,
+                "agent_kwargs": {"hidden_layer_sizes": [8, 8], "activation": "tanh"}},
+        "sac": {"total_timesteps": 32, "eval_freq": 16, "num_envs": 4, "num_epochs": 1, "buffer_size": 256,
+                "fill_buffer": 8, "batch_size": 8, "normalize_observations": True,
+                "agent_kwargs": {"hidden_layer_sizes": [8, 8], "activation": "relu"}}}
+
+
+def tiny_recipe(tmp_path, algo: str, **changes) -> str:
+    path = tmp_path / f"{algo}.yml"
+    path.write_text(yaml.safe_dump({ENV_ID: {**TINY[algo], **changes}}))
+    return str(path)
+
+
+@pytest.fixture(scope="module", params=["ppo", "sac"])
+def trained(request, tmp_path_factory):
+    """Two seeds of a tiny run, trained together, and their policy files."""
+    algo, tmp = request.param, tmp_path_factory.mktemp(request.param)
+    made, states, curve, info = fn.train_functional(ENV_ID, algo, seeds=(0, 1), recipe_path=tiny_recipe(tmp, algo),
+                                                    eval_episodes=2, progress=False)
+    return algo, made, states, curve, info, tmp
+
+
+def test_recipes_validate_keys_ids_and_budgets(tmp_path):
+    for algo in fn.ALGOS:
+        for env_id in yaml.safe_load((cagefree.config.CONFIG_DIR / "jax" / f"{algo}.yml").read_text()):
+            fn.recipe(env_id, algo)  # every shipped recipe is valid
+    with pytest.raises(ValueError, match="unknown ppo recipe key.*'num_env'"):
+        fn.recipe(ENV_ID, "ppo", tiny_recipe(tmp_path, "ppo", num_env=3))
+    with pytest.raises(ValueError, match="eval_freq must be an integer >= 1, got 0"):
+        fn.recipe(ENV_ID, "ppo", tiny_recipe(tmp_path, "ppo", eval_freq=0))
+    with pytest.raises(ValueError, match="no ppo recipe for 'cagefree/Nope-v0'.*PedestrianCrossing"):
+        fn.recipe("cagefree/Nope-v0", "ppo")
+    with pytest.raises(ValueError, match="algo must be one of"):
+        fn.recipe(ENV_ID, "dqn")
+    with pytest.raises(ValueError, match="seeds must be distinct"):
+        fn.train_functional(ENV_ID, "ppo", seeds=(1, 1), recipe_path=tiny_recipe(tmp_path, "ppo"))
+
+
+def test_training_records_a_curve_per_seed_and_a_plateau_verdict(trained):
+    algo, made, states, curve, info, _ = trained
+    assert info["timesteps"] == TINY[algo]["total_timesteps"]
+    assert curve.steps == [0, TINY[algo]["eval_freq"], 2 * TINY[algo]["eval_freq"]]
+    assert np.asarray(curve.returns).shape == (2, 3) and np.all(np.isfinite(curve.returns))
+    assert curve.wall_seconds[0] == 0.0 and np.all(np.diff(curve.wall_seconds) > 0)
+    verdict = curve.plateau()
+    assert set(verdict) == {"moved", "spread", "reached"} and verdict["reached"] == (verdict["moved"] < verdict["spread"])
+    seed0 = jax.tree.map(lambda x: np.asarray(x[0]), states.actor_ts.params)
+    seed1 = jax.tree.map(lambda x: np.asarray(x[1]), states.actor_ts.params)
+    assert not np.allclose(seed0["params"]["features"]["Dense_0"]["kernel"], seed1["params"]["features"]["Dense_0"]["kernel"])
+
+
+def test_plateau_compares_the_last_fifth_with_the_seed_spread():
+    flat = fn.Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -1, -1.0, -1.1], [-9, -2, -2.0, -2.1]])
+    assert flat.plateau()["reached"] and flat.plateau()["moved"] == pytest.approx(0.1)
+    rising = fn.Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -5, -4.0, -1.0], [-9, -5, -4.0, -1.2]])
+    assert not rising.plateau()["reached"]
+
+
+def test_same_seeds_give_the_same_policy_bytes(trained, tmp_path):
+    algo, made, states, curve, info, tmp = trained
+    again = fn.train_functional(ENV_ID, algo, seeds=(0, 1), recipe_path=tiny_recipe(tmp, algo), eval_episodes=2,
+                                progress=False)
+    layout, arrays = fn.policy_arrays(made, states, 0)
+    layout2, arrays2 = fn.policy_arrays(again[0], again[1], 0)
+    a = fn.save_policy(tmp_path / "a", layout, arrays, {"env_id": ENV_ID})
+    b = fn.save_policy(tmp_path / "b", layout2, arrays2, {"env_id": ENV_ID})
+    assert a.read_bytes() == b.read_bytes()
+    assert again[2].returns == curve.returns
+
+
+def test_a_saved_policy_acts_as_the_trainer_evaluated_it(trained, tmp_path):
+    """MLPPolicy (NumPy, no JAX or rejax) gives the trainer's deterministic action on normalised observations."""
+    algo, made, states, curve, info, _ = trained
+    layout, arrays = fn.policy_arrays(made, states, 1)
+    path = fn.save_policy(tmp_path / "p", layout, arrays, {"env_id": ENV_ID, "algo": algo, **fn.gym_space_json(made)})
+    env = gym.make(ENV_ID)
+    agent = MLPPolicy.load(path, env)
+    obs = np.random.default_rng(0).normal(size=(6, *env.observation_space.shape)).astype(np.float32) * 3
+    seed1 = jax.tree.map(lambda x: x[1], states)
+    normalised = made.normalize_obs(seed1.obs_rms_state, obs)
+    expected = np.asarray(fn._mode(made.actor, seed1.actor_ts.params, normalised))
+    got = np.stack([agent.act(o) for o in obs])
+    np.testing.assert_allclose(got, expected, atol=2e-5)
+    assert all(env.action_space.contains(a) for a in got)
+    with zipfile.ZipFile(path) as archive:
+        assert sorted(archive.namelist()) == ["policy.json", "policy.npz"]
+
+
+def test_policy_files_are_verified_and_checked_against_the_env(trained, tmp_path):
+    algo, made, states, *_ = trained
+    layout, arrays = fn.policy_arrays(made, states, 0)
+    meta = {"env_id": ENV_ID, "algo": algo, **fn.gym_space_json(made)}
+    path = fn.save_policy(tmp_path / "p", layout, arrays, meta)
+    tampered = bytearray(path.read_bytes())
+    tampered[-30] ^= 1
+    path.write_bytes(bytes(tampered))
+    with pytest.raises(ValueError, match="sha256"):
+        MLPPolicy.load(path)
+    path = fn.save_policy(tmp_path / "q", layout, arrays, meta)
+    with pytest.raises(ValueError, match="observation space"):
+        MLPPolicy.load(path, gym.make("cagefree/CrowdIntersection-v0"))
+    short = {k: v for k, v in arrays.items() if k != "head_bias"}
+    with pytest.raises(ValueError, match="lacks the weights"):
+        MLPPolicy.load(fn.save_policy(tmp_path / "r", layout, short, meta))
+    with pytest.raises(ValueError, match="kind='beta'"):
+        MLPPolicy.load(fn.save_policy(tmp_path / "s", {**layout, "kind": "beta"}, arrays, meta))
+
+
+def test_a_categorical_policy_takes_the_most_likely_action():
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    kernel = np.eye(3, 4, dtype=np.float32)
+    arrays = {"head_kernel": kernel, "head_bias": np.zeros(4, np.float32), "obs_mean": np.zeros(3, np.float32),
+              "obs_var": np.ones(3, np.float32)}
+    agent = MLPPolicy({"kind": "categorical", "activation": "tanh", "hidden_layers": 0}, arrays, obs_space,
+                      gym.spaces.Discrete(4))
+    assert agent.act(np.array([0.1, 2.0, -1.0], np.float32)) == 1
+    with pytest.raises(ValueError, match="categorical policy cannot act"):
+        MLPPolicy({"kind": "categorical", "activation": "tanh", "hidden_layers": 0}, arrays, obs_space,
+                  gym.spaces.Box(-1, 1, (4,)))
+
+
+def test_train_command_saves_every_seed_and_ships_seed_0(tmp_path):
+    recipe = tiny_recipe(tmp_path, "ppo")
+    code = train_main(["--env", ENV_ID, "--algo", "ppo", "--hyperparams", recipe, "--seeds", "0", "1", "--out",
+                       str(tmp_path / "models"), "--ship", "--baselines", str(tmp_path / "shipped"), "--figures",
+                       str(tmp_path / "figs"), "--no-progress"])
+    assert code == 0
+    assert sorted(p.name for p in (tmp_path / "models").glob("*.zip")) == [
+        "PedestrianCrossing-v0_ppo_seed0.zip", "PedestrianCrossing-v0_ppo_seed1.zip"]
+    shipped = baselines.available(tmp_path / "shipped")
+    assert list(shipped) == [(ENV_ID, "ppo")]
+    meta = json.loads(shipped[(ENV_ID, "ppo")].with_suffix(".json").read_text())
+    assert meta["seed"] == 0 and meta["seeds"] == [0, 1] and meta["trainer"] == "jax" and meta["timesteps"] == 64
+    assert np.asarray(meta["curve"]["returns"]).shape == (2, 3) and (tmp_path / "figs" / "PedestrianCrossing-v0.png").is_file()
+    agent = agents.make("ppo", gym.make(ENV_ID), path=str(shipped[(ENV_ID, "ppo")]))
+    obs, _ = gym.make(ENV_ID).reset(seed=0)
+    assert gym.make(ENV_ID).action_space.contains(agent.act(obs))
+    with pytest.raises(SystemExit):
+        train_main(["--env", ENV_ID, "--seeds", "1", "--ship"])
+
+
+def test_an_id_without_a_shipped_policy_names_the_training_command(tmp_path):
+    with pytest.raises(ValueError, match="cagefree train --env cagefree/PedestrianCrossing-v0 --algo ppo --ship"):
+        baselines.policy_path("cagefree/PedestrianCrossing-v0", "ppo", tmp_path)
+    with pytest.raises(ValueError, match="has no spec id"):
+        baselines.env_id_of(gym.Env())
+
+
+def test_a_policy_trained_with_an_env_config_refuses_another(trained, tmp_path):
+    algo, made, states, *_ = trained
+    layout, arrays = fn.policy_arrays(made, states, 0)
+    path = fn.save_policy(tmp_path / "p", layout, arrays, {"env_id": ENV_ID, "algo": algo, "env_config": {"kl": 7.78},
+                                                        **fn.gym_space_json(made)})
+    with pytest.raises(ValueError, match=r"trained with kl=7.78, but this env has kl="):
+        baselines.load(algo, gym.make(ENV_ID), path)
+    assert isinstance(baselines.load(algo, gym.make(ENV_ID, config={"kl": 7.78}), path), MLPPolicy)
+    with pytest.raises(ValueError, match=f"is a '{algo}' policy"):
+        baselines.load("sac" if algo == "ppo" else "ppo", gym.make(ENV_ID, config={"kl": 7.78}), path)
+
+
+@pytest.mark.parametrize("key", sorted(baselines.available()), ids=lambda k: f"{k[0].split('/')[-1]}-{k[1]}")
+def test_every_shipped_baseline_is_small_verified_and_acts(key):
+    env_id, algo = key
+    path = baselines.available()[key]
+    assert path.stat().st_size <= 2**20
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["seed"] == 0 and len(meta["seeds"]) >= 3 and meta["timesteps"] >= 1
+    assert np.asarray(meta["curve"]["returns"]).shape[0] == len(meta["seeds"])
+    env = gym.make(env_id, config=meta.get("env_config") or None)
+    agent = agents.make(algo, env)
+    obs, info = env.reset(seed=1_000_000)
+    for _ in range(3):
+        action = agent.act(obs, info)
+        assert env.action_space.contains(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
