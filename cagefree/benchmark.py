@@ -355,9 +355,11 @@ def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def cache_key(run: Run, seeds: list[int]) -> str:
-    """sha256 of everything that changes a run's result (files an agent loads by ``path`` by content)."""
-    files = {}
+def cache_key(run: Run, seeds: list[int], extra_files: Mapping[str, str | Path] | None = None) -> str:
+    """sha256 of everything that changes a run's result (files an agent loads by ``path`` by content, and
+    ``extra_files``: name -> a file the agent reads that its settings do not name, e.g. a registered agent's
+    model)."""
+    files = {name: file_sha256(path) for name, path in (extra_files or {}).items()}
     if "path" in run.settings:  # the model and its sidecar (observation normalisation, see cagefree.training)
         files["path"] = file_sha256(run.settings["path"])
         if sidecar_path(run.settings["path"]).exists():
@@ -403,9 +405,10 @@ def write_cache(path: Path, rows: Rows) -> None:
 
 
 def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, seed: int, cache_dir: Path,
-            reuse: bool = True, n_jobs: int | None = None, backend: str = "local") -> None:
+            reuse: bool = True, n_jobs: int | None = None, backend: str = "local",
+            extra_files: Mapping[str, Mapping[str, str | Path]] | None = None) -> None:
     """Fill ``results`` (run key -> rows) run by run, from ``cache_dir`` where valid (and ``reuse``); every
-    finished run is cached."""
+    finished run is cached. ``extra_files``: run key -> files that join its cache key (``cache_key``)."""
     from tqdm.auto import tqdm
 
     from cagefree import agents
@@ -413,7 +416,7 @@ def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, see
     for key, run in tqdm(unique.items(), desc="runs", file=sys.stderr):
         n = min(episodes, run.max_episodes or episodes)
         seeds = [seed + i for i in range(n)]
-        path = cache_dir / f"{cache_key(run, seeds)}.json"
+        path = cache_dir / f"{cache_key(run, seeds, (extra_files or {}).get(key))}.json"
         rows = read_cache(path, seeds, run.metrics) if reuse else None
         if rows is None:
             factory = partial(agents.make, run.agent, **run.settings)

@@ -74,3 +74,15 @@ experiments:
     runs:
       - {label: "RSSAC θ=0", agent: rssac}
       - {label: "RSSAC θ=1", agent: rssac, settings: {theta: 1.0}}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): Fig 4.2's min distance (its safety axis) on the
+# synthetic crowd (no data files needed; the scene the shipped PPO baseline trains on); the Fig 4.2 planners.
+leaderboard:
+  env: {scene: synthetic}
+  metric: {key: min_distance, title: "min distance (m)", better: higher}
+  runs:
+    - {label: "RSSAC", agent: rssac}
+    - {label: "Nominal search", agent: nominal_search}
+    - {label: "Exhaustive search", agent: exhaustive_search, max_episodes: 30}
+    - {label: "BIC", agent: bic}
+  quick: {episodes: 2, max_steps: 50}
+  full: {episodes: 100, max_steps: null}

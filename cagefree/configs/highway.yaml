@@ -35,3 +35,15 @@ experiments:
       - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}   # ~1 s per step here: 20 × 30 steps
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): crashes on highway_fast, the experiment of the
+# SB3 PPO baseline (trained on HighwayFast-v0); the crash rate = crashes / episodes.
+leaderboard:
+  env_id: cagefree/HighwayFast-v0
+  metric: {key: crashed, title: "crash rate", better: lower, digits: 2}
+  runs:
+    - {label: "iLQG", agent: ilqg}
+    - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}
+    - {label: "PETS", agent: pets}
+    - {label: "Random", agent: random}
+  quick: {episodes: 2, max_steps: 10}
+  full: {episodes: 50, max_steps: null}

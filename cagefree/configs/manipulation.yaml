@@ -32,3 +32,12 @@ experiments:
     runs:
       - {label: "SACBP", agent: sacbp}
       - {label: "MCTS-DPW", agent: mcts_dpw}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): Fig 3.3's residual norm at the end of the episode.
+leaderboard:
+  metric: {key: residual_norm_final, title: "residual norm (final)", better: lower}
+  runs:
+    - {label: "SACBP", agent: sacbp}
+    - {label: "MCTS-DPW", agent: mcts_dpw}
+    - {label: "Position controller", agent: position_controller}
+  quick: {episodes: 2, max_steps: 25}
+  full: {episodes: 20, max_steps: null}

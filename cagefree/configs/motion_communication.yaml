@@ -35,3 +35,12 @@ experiments:
     figure: fig2_5
     runs:
       - {label: "Random", agent: random, max_episodes: 1}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): Fig 2.6's classification error at the end.
+leaderboard:
+  metric: {key: classification_error_final, title: "classification error (final)", better: lower}
+  runs:
+    - {label: "MCTS-DPW", agent: mcts_dpw}
+    - {label: "Greedy", agent: greedy}
+    - {label: "Random", agent: random}
+  quick: {episodes: 2, max_steps: 5}
+  full: {episodes: 30, max_steps: null}

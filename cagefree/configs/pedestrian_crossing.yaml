@@ -60,3 +60,14 @@ summary_columns:
   - {key: step_time_median, title: "step time median (s)", format: median}
   - {key: step_time_p95, title: "step time p95 (s)", format: median}
   - {key: theta_ratio_mean, title: "θ*/θ_max", format: mean_std}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): Table 5.1's setting, min separation under the
+# kl = 32.02 truth; the Table 5.1 planners.
+leaderboard:
+  env: {kl: 32.02}
+  metric: {key: min_separation, title: "min separation (m)", better: higher}
+  runs:
+    - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}}
+    - {label: "iLQG", agent: ilqg}
+    - {label: "PETS", agent: pets}
+  quick: {episodes: 3, max_steps: 40}
+  full: {episodes: 30, max_steps: null}

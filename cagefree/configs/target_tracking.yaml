@@ -32,3 +32,13 @@ experiments:
       - {label: "SACBP", agent: sacbp}
       - {label: "Greedy", agent: greedy}
       - {label: "MCTS-DPW", agent: mcts_dpw}
+# `cagefree leaderboard` (schema in cagefree/leaderboard.py): Fig 3.1's worst entropy at the end of the episode.
+leaderboard:
+  metric: {key: worst_entropy_final, title: "worst entropy (final)", better: lower}
+  runs:
+    - {label: "SACBP", agent: sacbp}
+    - {label: "Greedy", agent: greedy}
+    - {label: "MCTS-DPW", agent: mcts_dpw}
+    - {label: "Random walk", agent: random}
+  quick: {episodes: 2, max_steps: 50}
+  full: {episodes: 20, max_steps: null}
