@@ -32,10 +32,21 @@ def load(target: str) -> Callable[[list[str]], int | None]:
     return getattr(importlib.import_module(module), function)
 
 
+class _OneLineCommands(argparse.HelpFormatter):
+    """argparse's help, with each subcommand and its help on one line (argparse measures the subcommand names
+    without their extra indent, so that a long name starts its help on the next line)."""
+
+    def add_argument(self, action: argparse.Action) -> None:
+        super().add_argument(action)
+        if isinstance(action, argparse._SubParsersAction):
+            longest = max(map(len, action.choices), default=0)
+            self._action_max_length = max(self._action_max_length, longest + self._current_indent + 4)
+
+
 def parser() -> argparse.ArgumentParser:
     """The top-level parser: one subparser per ``COMMANDS`` entry, without options of its own (``-h`` and
     everything else after the subcommand go to the tool)."""
-    top = argparse.ArgumentParser(prog="cagefree", description=__doc__.split("\n\n")[0],
+    top = argparse.ArgumentParser(prog="cagefree", description=__doc__.split("\n\n")[0], formatter_class=_OneLineCommands,
                                   epilog="Run 'cagefree COMMAND --help' for a command's options.")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (_, help_text) in COMMANDS.items():
