@@ -26,8 +26,9 @@ with ``path=<zip>``; its model and sidecar join the run's cache key. Episodes us
 Runs go through ``cagefree.benchmark`` (``run_specs``, ``resolve_runs``, ``compute``) and share its cache
 (``--cache-dir``, default ``results/leaderboard/cache``): a rerun computes only what changed. Writes
 ``<out>/leaderboard.md`` (per scenario: agents ranked by the metric's mean ± standard error over episodes,
-episodes, real-time factor = median planner step time / env step duration ``dt``, env steps a baseline
-trained for; plus the command and the machine) and ``<out>/leaderboard.png`` (a panel per scenario), and
+episodes, real-time factor = median planner step time / env step duration ``dt`` (the median over every
+``act`` call but each episode's first: a planner that replans every k-th step shows its cheap calls), env
+steps a baseline trained for; plus the command and the machine) and ``<out>/leaderboard.png`` (a panel per scenario), and
 prints the Markdown.
 """
 from __future__ import annotations
@@ -278,7 +279,7 @@ def table(board: Board) -> str:
     steps = f"at most {board.max_steps} steps" if board.max_steps else "the env's full length"
     lines = [f"## {s.scenario}\n",
              f"`{s.env_id}`, env `{benchmark.canonical_json(s.env)}`; {board.episodes} episodes of {steps} per agent, "
-             f"seeds from {HELD_OUT_SEED:_}; {metric.better} is better.\n",
+             f"seeds from {HELD_OUT_SEED:,}; {metric.better} is better.\n",
              f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained |",
              "|---|---|---|---|---|---|"]
     for rank, entry in enumerate(ranked(board), 1):
@@ -306,8 +307,8 @@ def machine() -> str:
 def markdown(boards: Sequence[Board], command: str, mode: str) -> str:
     """The whole ``leaderboard.md``."""
     head = ["# Leaderboard\n",
-            f"Planners and shipped RL baselines (`{BASELINE_SUFFIX.strip(' ()')}`) on held-out seeds, `--{mode}` "
-            "mode. Real-time factor = median planner step time / env step duration (< 1: faster than real "
+            f"Each scenario's planners and its shipped RL baselines (marked{BASELINE_SUFFIX}) on held-out seeds, "
+            f"`--{mode}` mode, ranked by the headline metric. Real-time factor = median planner step time / env step duration (< 1: faster than real "
             "time); s.e. = standard error of the mean over episodes.\n",
             f"Command: `{command}`\n", f"Machine: {machine()}; {datetime.date.today().isoformat()}.\n"]
     return "\n".join(head + [table(board) for board in boards])
