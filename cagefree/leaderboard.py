@@ -27,7 +27,7 @@ Runs go through ``cagefree.benchmark`` (``run_specs``, ``resolve_runs``, ``compu
 (``--cache-dir``, default ``results/leaderboard/cache``): a rerun computes only what changed. Writes
 ``<out>/leaderboard.md`` (per scenario: agents ranked by the metric's mean ± standard error over episodes,
 episodes, real-time factor = median planner step time / env step duration ``dt`` (the median over every
-``act`` call but each episode's first: a planner that replans every k-th step shows its cheap calls), env
+``act`` call but the first, compiling one: a planner that replans every k-th step shows its cheap calls), env
 steps a baseline trained for; plus the command and the machine) and ``<out>/leaderboard.png`` (a panel per scenario), and
 prints the Markdown.
 """
