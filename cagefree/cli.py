@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 from collections.abc import Callable
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -46,7 +47,8 @@ class _OneLineCommands(argparse.HelpFormatter):
 def parser() -> argparse.ArgumentParser:
     """The top-level parser: one subparser per ``COMMANDS`` entry, without options of its own (``-h`` and
     everything else after the subcommand go to the tool)."""
-    top = argparse.ArgumentParser(prog="cagefree", description=__doc__.split("\n\n")[0], formatter_class=_OneLineCommands,
+    top = argparse.ArgumentParser(prog="cagefree", description=__doc__.split("\n\n")[0],
+                                  formatter_class=_OneLineCommands,
                                   epilog="Run 'cagefree COMMAND --help' for a command's options.")
     sub = top.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (_, help_text) in COMMANDS.items():
@@ -57,8 +59,6 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Dispatch ``argv`` (default ``sys.argv[1:]``): ``COMMAND ARGS...`` -> that tool's ``main(ARGS)``; returns
     its exit status (0 where it returns None). No or an unknown command: usage and exit status 2."""
-    import sys
-
     argv = list(sys.argv[1:] if argv is None else argv)
     top = parser()
     if not argv or argv[0] not in COMMANDS:

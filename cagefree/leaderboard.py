@@ -19,8 +19,8 @@ has a ``leaderboard:`` section; this module reads every scenario fact from there
 Agent settings are the config's ``agents:`` defaults with each run's ``settings`` on top. Every shipped RL
 baseline of the env id (``cagefree.baselines.available()``: (env id, algo) -> model zip with a JSON sidecar;
 no such module, or an empty mapping, means no baselines) joins the runs as ``<ALGO> (RL baseline)``, built
-with ``cagefree.agents.make(algo, env)`` where ``algo`` is a registered agent name, else as the ``sb3`` agent
-with ``path=<zip>``; its model and sidecar join the run's cache key. Episodes use the seeds
+with ``cagefree.agents.make(algo, env)`` (left out with a warning where no agent is registered as ``algo``);
+its model and sidecar join the run's cache key. Episodes use the seeds
 ``HELD_OUT_SEED, HELD_OUT_SEED + 1, ...``, which no training run uses (training seeds are small integers).
 
 Runs go through ``cagefree.benchmark`` (``run_specs``, ``resolve_runs``, ``compute``) and share its cache
@@ -28,8 +28,8 @@ Runs go through ``cagefree.benchmark`` (``run_specs``, ``resolve_runs``, ``compu
 ``<out>/leaderboard.md`` (per scenario: agents ranked by the metric's mean ± standard error over episodes,
 episodes, real-time factor = median planner step time / env step duration ``dt`` (the median over every
 ``act`` call but the first, compiling one: a planner that replans every k-th step shows its cheap calls), env
-steps a baseline trained for; plus the command and the machine) and ``<out>/leaderboard.png`` (a panel per scenario), and
-prints the Markdown.
+steps a baseline trained for; plus the command and the machine) and ``<out>/leaderboard.png`` (a panel per
+scenario), and prints the Markdown.
 """
 from __future__ import annotations
 
@@ -42,6 +42,7 @@ import platform
 import shlex
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -198,15 +199,16 @@ def available_baselines(env_id: str) -> dict[str, Path]:
     return {algo: Path(path) for (env, algo), path in sorted(baselines.available().items()) if env == env_id}
 
 
-def baseline_spec(algo: str, path: Path, env_id: str) -> dict[str, Any]:
-    """The run spec of a shipped baseline: the registered agent ``algo`` if there is one, else ``sb3``."""
+def baseline_spec(algo: str, path: Path, env_id: str) -> dict[str, Any] | None:
+    """The run spec of a shipped baseline, built by ``agents.make(algo, env)``; None (with a warning) where no
+    agent is registered as ``algo``."""
     from cagefree import agents
 
-    if algo in agents.REGISTRY:
-        agent, settings = algo, {}
-    else:
-        agent, settings = "sb3", {"path": str(path), "algo": algo}
-    return {"label": algo.upper() + BASELINE_SUFFIX, "agent": agent, "settings": settings, "env_id": env_id}
+    if algo not in agents.REGISTRY:
+        warnings.warn(f"leaving out the shipped {algo} baseline of {env_id} ({path}): no agent is registered as "
+                      f"{algo!r} (cagefree.agents.register)", stacklevel=2)
+        return None
+    return {"label": algo.upper() + BASELINE_SUFFIX, "agent": algo, "settings": {}, "env_id": env_id}
 
 
 def scenario_names() -> list[str]:
@@ -225,7 +227,8 @@ def plan(scenario: str, mode: str, episodes: int | None = None, max_steps: int |
     section = check_section(cfg, name, allow_external_modules)
     episodes = episodes or section.modes[mode]["episodes"]
     max_steps = max_steps or section.modes[mode]["max_steps"]
-    models = available_baselines(section.env_id)
+    models = {algo: path for algo, path in available_baselines(section.env_id).items()
+              if baseline_spec(algo, path, section.env_id) is not None}
     specs = [baseline_spec(algo, path, section.env_id) for algo, path in models.items()]
     bench_cfg = {"env_id": section.env_id, "env": section.env, "experiments": {"leaderboard": {"runs": section.runs}}}
     runs = benchmark.resolve_runs(benchmark.run_specs(bench_cfg, None, specs, None, allow_external_modules), {},
@@ -307,9 +310,9 @@ def machine() -> str:
 def markdown(boards: Sequence[Board], command: str, mode: str) -> str:
     """The whole ``leaderboard.md``."""
     head = ["# Leaderboard\n",
-            f"Each scenario's planners and its shipped RL baselines (marked{BASELINE_SUFFIX}) on held-out seeds, "
-            f"`--{mode}` mode, ranked by the headline metric. Real-time factor = median planner step time / env step duration (< 1: faster than real "
-            "time); s.e. = standard error of the mean over episodes.\n",
+            f"Each scenario's planners and its shipped RL baselines (\"<ALGO>{BASELINE_SUFFIX}\") on held-out seeds, "
+            f"`--{mode}` mode, ranked by the headline metric. Real-time factor = median planner step time / env "
+            "step duration (< 1: faster than real time); s.e. = standard error of the mean over episodes.\n",
             f"Command: `{command}`\n", f"Machine: {machine()}; {datetime.date.today().isoformat()}.\n"]
     return "\n".join(head + [table(board) for board in boards])
 

@@ -22,7 +22,8 @@ def tiny_config(**section):
     """The pedestrian-crossing config with a cheap leaderboard section (iLQG with a short horizon, random)."""
     cfg = copy.deepcopy(load_yaml("pedestrian_crossing"))
     cfg["agents"]["ilqg"] = {"theta": 0.0, "horizon": 5}
-    cfg["leaderboard"] = {"env": {"kl": 32.02}, "metric": {"key": "min_separation", "title": "min sep", "better": "higher"},
+    cfg["leaderboard"] = {"env": {"kl": 32.02},
+                          "metric": {"key": "min_separation", "title": "min sep", "better": "higher"},
                           "runs": [{"label": "iLQG", "agent": "ilqg"}, {"label": "Random", "agent": "random"}],
                           "quick": {"episodes": 1, "max_steps": 4}, "full": {"episodes": 2, "max_steps": None},
                           **section}
@@ -154,6 +155,12 @@ def patch_baselines(monkeypatch, mapping):
     monkeypatch.setattr(baselines, "available", lambda: dict(mapping), raising=False)
 
 
+@pytest.fixture(autouse=True)
+def no_shipped_baselines(monkeypatch):
+    """No shipped baselines unless a test patches some in: the tables hold exactly the configured runs."""
+    patch_baselines(monkeypatch, {})
+
+
 def test_shipped_baselines_join_the_table(tmp_path, monkeypatch, ppo_zip):
     from cagefree.agents.sb3 import SB3Agent
 
@@ -183,13 +190,17 @@ def test_shipped_baselines_join_the_table(tmp_path, monkeypatch, ppo_zip):
     assert {r[1]: r for r in table_rows((out / "leaderboard.md").read_text())}["PPO (RL baseline)"][5] == "300"
 
 
-def test_an_unregistered_algo_runs_as_the_sb3_agent(tmp_path):
-    spec = leaderboard.baseline_spec("td3", tmp_path / "m.zip", PC)
-    assert spec["agent"] == "sb3" and spec["settings"] == {"path": str(tmp_path / "m.zip"), "algo": "td3"}
-    assert leaderboard.baseline_spec("random", tmp_path / "m.zip", PC)["agent"] == "random"
+def test_an_unregistered_algo_is_left_out_with_a_warning(tmp_path, monkeypatch):
+    patch_baselines(monkeypatch, {(PC, "td3"): tmp_path / "m.zip"})
+    with pytest.warns(UserWarning, match="no agent is registered as 'td3'"):
+        _, runs, files, trained, _, _ = leaderboard.plan(write(tmp_path, tiny_config()), "quick")
+    assert [r.label for r in runs] == ["iLQG", "Random"] and files == {} and trained == {}
 
 
 def test_no_baselines_module_means_none(monkeypatch):
+    import cagefree
+
+    monkeypatch.delattr(cagefree, "baselines", raising=False)  # imported by an earlier test
     monkeypatch.setitem(sys.modules, "cagefree.baselines", None)  # import raises ImportError
     assert leaderboard.available_baselines(PC) == {}
 
