@@ -21,7 +21,7 @@ from collections.abc import Callable
 COMMANDS: dict[str, tuple[str, str]] = {
     "leaderboard": ("cagefree.leaderboard:main", "planners vs shipped RL baselines, every scenario"),
     "benchmark": ("cagefree.benchmark:main", "a scenario config's experiments: CSV, tables, figures"),
-    "train": ("cagefree.training.cli:main", "train a Stable-Baselines3 baseline"),
+    "train": ("cagefree.training.cli:main", "train a learned baseline: PPO or SAC, 3 seeds"),
     "latency": ("cagefree.latency:main", "planner latency and env throughput tables"),
     "predictors": ("cagefree.predictors.evaluate:main", "ADE/FDE of the pedestrian predictors (ETH/UCY)"),
 }
