@@ -4,8 +4,9 @@ and ``cagefree/HighwayIntersection-v0`` (``intersection-v2``).
 The adapter configures highway-env through highway-env's own config: continuous (throttle, steering) actions
 in [-1, 1]² and an absolute, unnormalised ``Kinematics`` observation of the ``vehicles`` nearest vehicles
 (the ego first). ``gym.make(id, config={...})`` passes highway-env's keys to highway-env and the keys of
-``cagefree.models.highway.HighwayParams`` to the adapter; anything else raises ``ValueError`` (as do
-``action`` and ``observation``, which the adapter sets). Every highway-env key is checked before highway-env
+``cagefree.models.highway.HighwayParams`` to the adapter; anything else raises ``ValueError`` (as does a
+highway-env ``action`` or ``observation`` dict: the adapter sets them from its own ``action`` and
+``observation`` options, below). Every highway-env key is checked before highway-env
 sees it (``HIGHWAY_KEYS``: type, finiteness, range); a bad value raises ``ValueError`` naming the key, the
 value and what is allowed. highway-env itself is not copied: its envs, roads and IDM/MOBIL drivers run
 unchanged.
@@ -21,6 +22,23 @@ reset), then time (s). Reward and termination are highway-env's own; episodes ar
 the episode's destination where there is one). The reset info's ``action`` is the zero action (highway-env
 reports an unseeded random sample there).
 The planners' model is ``env.unwrapped.model`` (``cagefree.models.highway.HighwayModel``).
+
+Options for learned policies (adapter keys; the planners need the defaults, and ``env.unwrapped.model``
+raises ``ValueError`` naming the option otherwise):
+
+- ``observation="absolute"`` (default): the observation above. ``"relative"``: highway-env's own observation,
+  as its SB3 recipes train on: the id's own ``Kinematics`` config (highway-fast-v0: highway-env's default
+  features presence, x, y, vx, vy and ranges; intersection-v2: its 7 features and ±100 m, ±20 m/s ranges) made
+  relative and normalised (``absolute: False, normalize: True, clip: True``), ``vehicles`` rows, flattened to
+  (vehicles × features,) float32 in [-1, 1] (clipped by highway-env, so the Box is [-1, 1], tighter than the
+  unbounded one highway-env declares). The ego row keeps absolute coordinates scaled by the ranges, the
+  others are relative to the ego. No route points and no time.
+- ``action="continuous"`` (default): (throttle, steering) in [-1, 1]² as above. ``"discrete_meta"``:
+  highway-env's ``DiscreteMetaAction`` (``Discrete(5)``: LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER); the
+  ``stage_cost``'s control term then uses the ego controller's last (acceleration, steering), mapped to [-1, 1].
+
+``info`` (``state``, ``cost``, ``stage_cost``, ``crashed``, ``speed``, ...) is computed from the true scene in
+every mode: the same seed and actions give the same ``info`` whatever the ``observation``.
 """
 from __future__ import annotations
 
@@ -99,30 +117,57 @@ class HighwayAdapterEnv(CagefreeEnv):
         import highway_env  # noqa: F401  (registers highway-env's ids)
 
         config = dict(config or {})
-        ours = {k: config.pop(k) for k in list(config) if k in {f.name for f in dataclasses.fields(hw.HighwayParams)}}
+        fields = {f.name for f in dataclasses.fields(hw.HighwayParams)}
+        # a highway-env action/observation dict stays a highway-env key (refused below); a string is our option
+        ours = {k: config.pop(k) for k in list(config)
+                if k in fields and not (k in hw.ADAPTER_SET_KEYS and isinstance(config[k], dict))}
         self._setup(hw.HighwayParams(**self.defaults), ours, render_mode)
         p = self.params
         config = self._check_highway_config(config)
         self._fixed_destination = "destination" in config
-        highway_config = {**config, "action": {"type": "ContinuousAction"},
-                          "observation": {"type": "Kinematics", "vehicles_count": p.vehicles,
-                                          "features": list(hw.FEATURES), "absolute": True, "normalize": False,
-                                          "clip": False, "see_behind": True, "order": "sorted"}}
-        self.highway = gym.make(self.highway_id, config=highway_config, render_mode=render_mode)
+        absolute = {"type": "Kinematics", "vehicles_count": p.vehicles, "features": list(hw.FEATURES),
+                    "absolute": True, "normalize": False, "clip": False, "see_behind": True, "order": "sorted"}
+        observation = absolute
+        if p.observation == "relative":  # highway-env observes both at once (intersection-v2 spawns after)
+            relative = {**self._highway_class().default_config()["observation"], "vehicles_count": p.vehicles,
+                        "absolute": False, "normalize": True, "clip": True}
+            observation = {"type": "TupleObservation", "observation_configs": [relative, absolute]}
+        action = {"type": "ContinuousAction" if p.action == "continuous" else "DiscreteMetaAction"}
+        self.highway = gym.make(self.highway_id, config={**config, "action": action, "observation": observation},
+                                render_mode=render_mode)
         self._highway_config = json.loads(json.dumps(
             {k: v for k, v in self.highway.unwrapped.config.items() if k != "destination" or self._fixed_destination},
             default=repr))
         self.ego_params = hw.EgoParams.from_highway_config(self.highway.unwrapped.config)
-        self.model = hw.HighwayModel(self.ego_params, p)
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._model = hw.HighwayModel(self.ego_params, p)
+        if p.action == "continuous":
+            self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        else:
+            self.action_space = spaces.Discrete(int(self.highway.action_space.n))
         duration = float(self.highway.unwrapped.config["duration"])
         self._episode_steps = min(p.max_steps, math.ceil(duration * self.ego_params.policy_frequency - 1e-9))
-        low = np.full(p.observation_dim, -np.inf, np.float32)
-        high = np.full(p.observation_dim, np.inf, np.float32)
-        low[-1], high[-1] = 0.0, self._episode_steps * self.dt
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        if p.observation == "relative":
+            self.observation_space = spaces.Box(-1.0, 1.0, (int(np.prod(self.highway.observation_space[0].shape)),),
+                                                np.float32)
+        else:
+            low = np.full(p.observation_dim, -np.inf, np.float32)
+            high = np.full(p.observation_dim, np.inf, np.float32)
+            low[-1], high[-1] = 0.0, self._episode_steps * self.dt
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._drivers = self._driver_class()
         self._driver_constants = _pristine(self._drivers)
+
+    @property
+    def model(self) -> hw.HighwayModel:
+        """The planners' model; ValueError unless the env has the absolute observation and continuous actions
+        the model reads and drives."""
+        p = self.params
+        if p.observation != "absolute" or p.action != "continuous":
+            raise ValueError(f"the planners' HighwayModel reads the absolute observation and drives continuous "
+                             f"actions, but this env was made with config observation={p.observation!r}, "
+                             f"action={p.action!r}; make it with observation='absolute', action='continuous' "
+                             f"(the defaults) to use a planner")
+        return self._model
 
     def _check_highway_config(self, config: dict[str, Any]) -> dict[str, Any]:
         """The user's highway-env keys, checked by ``HIGHWAY_KEYS`` and the rules between keys (on the config
@@ -130,8 +175,9 @@ class HighwayAdapterEnv(CagefreeEnv):
         defaults = self._highway_class().default_config()
         forced = hw.ADAPTER_SET_KEYS & set(config)
         if forced:
-            raise ValueError(f"the adapter sets highway-env's {sorted(forced)} itself (continuous actions, absolute "
-                             f"Kinematics); configure the adapter's keys instead")
+            raise ValueError(f"the adapter sets highway-env's {sorted(forced)} itself; use the adapter's options "
+                             f"observation= one of {list(hw.OBSERVATIONS)} and action= one of {list(hw.ACTIONS)} "
+                             f"(strings) instead")
         allowed = set(defaults) - hw.ADAPTER_SET_KEYS
         unknown = set(config) - allowed
         if unknown:
@@ -216,19 +262,22 @@ class HighwayAdapterEnv(CagefreeEnv):
         self._steps = 0
         self._plan_route()
         self._begin_episode()
-        obs = self._obs(kinematics)
-        # highway-env's reset info reports an (unseeded) random action sample; no action was taken: zeros
-        return obs, self._info({**info, "action": np.zeros(2, np.float32)}, obs, np.zeros(2))
+        obs, absolute = self._obs(kinematics)
+        # highway-env's reset info reports an (unseeded) random action sample; no action was taken: zeros (IDLE)
+        none = (np.zeros(2, np.float32) if self.params.action == "continuous"
+                else self.highway.unwrapped.action_type.actions_indexes["IDLE"])
+        return obs, self._info({**info, "action": none}, absolute, np.zeros(2))
 
     def step(self, action):
         self._check_step()
         u = check_action(action, self.action_space)
         self._set_drivers()
-        kinematics, reward, terminated, truncated, info = self.highway.step(u.astype(np.float32))
+        kinematics, reward, terminated, truncated, info = self.highway.step(
+            u.astype(np.float32) if self.params.action == "continuous" else u)
         self._steps += 1
         truncated = truncated or self._steps >= self._episode_steps
-        obs = self._obs(kinematics)
-        info = self._info(info, obs, u)
+        obs, absolute = self._obs(kinematics)
+        info = self._info(info, absolute, u if self.params.action == "continuous" else self._controller_action())
         if terminated or truncated:
             self._end_episode()
             info["is_success"] = bool(not info["crashed"] and self._arrived())
@@ -244,12 +293,30 @@ class HighwayAdapterEnv(CagefreeEnv):
         destination = env.config.get("destination")
         return bool(has_arrived(env.vehicle)) and (not destination or env.vehicle.lane_index[1] == destination)
 
-    def _obs(self, kinematics) -> np.ndarray:
+    def _obs(self, kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """highway-env's observation -> (the observation of this env's ``observation`` option, the absolute one)."""
+        if self.params.observation == "relative":
+            relative, absolute = kinematics
+            return np.asarray(relative, np.float32).ravel(), self._absolute_obs(absolute)
+        obs = self._absolute_obs(kinematics)
+        return obs, obs
+
+    def _absolute_obs(self, kinematics) -> np.ndarray:
+        """The absolute observation (module docstring) from absolute Kinematics rows."""
         return np.concatenate([np.asarray(kinematics, np.float64).ravel(), self._route_points().ravel(),
                                [self._steps * self.dt]]).astype(np.float32)
 
-    def _info(self, info: dict, obs: np.ndarray, u: np.ndarray) -> dict:
-        x, _ = self.model.split_observation(obs)
+    def _controller_action(self) -> np.ndarray:
+        """The ego controller's last (acceleration, steering) as a ContinuousAction in [-1, 1]² (what
+        ``stage_cost`` weighs under ``action="discrete_meta"``)."""
+        applied = self.highway.unwrapped.vehicle.action
+        (a_lo, a_hi), (s_lo, s_hi) = self.ego_params.acceleration_range, self.ego_params.steering_range
+        return np.clip([2 * (applied["acceleration"] - a_lo) / (a_hi - a_lo) - 1,
+                        2 * (applied["steering"] - s_lo) / (s_hi - s_lo) - 1], -1.0, 1.0)
+
+    def _info(self, info: dict, absolute: np.ndarray, u: np.ndarray) -> dict:
+        """highway-env's info plus ours, from the absolute observation ``absolute`` whatever the ``observation``."""
+        x, _ = self._model.split_observation(absolute)
         return {**info, "state": x, "cost": float(bool(info["crashed"])),
                 "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
 

@@ -112,6 +112,8 @@ def ego_step(x, action, params: EgoParams, xp: Any = jnp):
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")  # the Kinematics observation the adapter asks for
 ADAPTER_SET_KEYS = frozenset({"action", "observation"})  # highway-env config keys the adapter sets itself
+OBSERVATIONS = ("absolute", "relative")   # HighwayParams.observation; the planners read "absolute"
+ACTIONS = ("continuous", "discrete_meta")  # HighwayParams.action; the planners drive "continuous"
 FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term vanishes
 
 
@@ -131,6 +133,9 @@ class HighwayParams(Validated):
     collision_scale: float = param(3.0, ge=0.01, le=1e3)  # s, m
     softmin_temperature: float = param(0.25, ge=1e-3, le=1e6)  # m², of the squared distances to the route's segments
     speed_noise: float = param(1.0, ge=1e-3, le=100)     # m/s per step: the others' constant-velocity noise (std)
+    # what the env shows and takes (``cagefree.envs.highway``); the planners need the defaults
+    observation: str = param("absolute", choices=OBSERVATIONS)  # "relative": highway-env's own normalised Kinematics
+    action: str = param("continuous", choices=ACTIONS)   # "discrete_meta": highway-env's DiscreteMetaAction
 
     @property
     def others(self) -> int:
