@@ -229,11 +229,13 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False,
 
 _REDUCERS: dict[str, Callable[[list[float]], float]] = {
     "min": np.min, "max": np.max, "mean": np.mean, "sum": np.sum, "final": lambda v: v[-1],
+    "final_finite": lambda v: v[-1] if np.isfinite(v[-1]) else np.nan,
     "any": lambda v: float(np.any(np.asarray(v) > 0))}
 
 
 def reduce_metric(values: list[float], how: str, dt: float | None = None):
-    """Episode reduction of a per-step info value: min, max, mean, sum, final, any (1.0 if any is > 0),
+    """Episode reduction of a per-step info value: min, max, mean, sum, final,
+    final_finite (the final value, nan where it is not finite: e.g. a time that is inf until an event), any (1.0 if any is > 0),
     curve (the whole list), or ``at:<seconds>s`` (the value after round(seconds / dt) steps, nan if the episode
     was shorter; ``dt`` = the env's seconds per step). nan for min … any on an empty list."""
     if how.startswith("at:"):

@@ -12,8 +12,11 @@ time (s); then for the K nearest pedestrians (by the last measurement) their las
 positions relative to the robot, ``(dx, dy, dx_prev, dy_prev)`` each (K·4, m, zeros where absent), and a
 presence mask (K,). Pedestrians are measured every 0.4 s and held in between.
 Action (2,) float32: acceleration (m/s²); outside ``‖u‖ ≤ 5`` it is scaled onto the disc.
-Reward: minus the cost of ``cagefree.models.crowd_navigation`` over the step (plus the terminal cost at the end).
-Episodes are truncated at the scene's horizon (10 s; UNIV 20 s); nothing terminates them.
+Reward (``config["reward"]``): ``"thesis"`` (default) minus the cost of ``cagefree.models.crowd_navigation`` over
+the step (plus the terminal cost at the end); episodes are truncated at the scene's horizon (10 s; UNIV 20 s) and
+nothing terminates them. ``"crowdnav"``: CrowdNav's reward (``cn.crowdnav_reward``: +1 on reaching the goal,
+−0.25 on a collision, a discomfort penalty within 0.2 m of a pedestrian's body); a collision or reaching the
+goal (within ``goal_radius`` = 0.2 m) then terminates the episode, truncated at the horizon as before.
 
 ``info``: ``pedestrians``, a ``Measurements`` named tuple: ``.ids`` (P,), ``.history`` (P, 8, 2) the last 8
 measurements, oldest first (the first one repeated before a pedestrian was seen), ``.num_measured`` (P,) how
@@ -23,7 +26,11 @@ than 2 m off); ``distance`` (min centre distance over this step's 0.02-s sub-ste
 far), ``collision`` (distance < 0.4 m), ``cost`` (the constraint cost as in Safety-Gymnasium: ``collision``,
 1.0 or 0.0), ``intrusion`` (distance < 0.8 m), ``goal_distance``,
 ``normalized_goal_distance``, ``path_length``, ``state`` (the robot); ``is_success`` at the end (within
-0.5 m of the goal, no collision); intersection: ``yielded`` (the pedestrian crossed y = 0 before the robot
+0.5 m of the goal, no collision); CrowdNav's metrics in every reward mode: ``success`` (1.0 once the goal was
+reached, within ``goal_radius``), ``time_to_goal`` (s when first reached, inf before: NaN-free, so that equal
+steps give equal info; the episode metric is NaN when never reached), ``discomfort`` (1.0 when
+this step's distance is below ``collision_distance + discomfort_distance`` = 0.6 m; its episode mean is
+CrowdNav's discomfort frequency); intersection: ``yielded`` (the pedestrian crossed y = 0 before the robot
 crossed x = 0).
 """
 from __future__ import annotations
@@ -48,7 +55,8 @@ class CrowdNavigationEnv(CagefreeEnv):
     episode_metrics = {"min_distance": ("min_distance", "min"),
                        "normalized_goal_distance": ("normalized_goal_distance", "final"),
                        "collision": ("collision", "any"), "intrusion": ("intrusion", "mean"),
-                       "path_length": ("path_length", "final")}
+                       "path_length": ("path_length", "final"), "success": ("success", "final"),
+                       "time_to_goal": ("time_to_goal", "final_finite"), "discomfort": ("discomfort", "mean")}
     scenes = ("synthetic", "eth", "hotel", "univ")
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
@@ -108,6 +116,7 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._step = 0
         self._initial_goal_distance = float(np.linalg.norm(start - self._goal))
         self._path_length = 0.0
+        self._goal_time = math.inf  # s when the goal was first reached (inf: not yet)
         self._crossed = {"robot": np.inf, "pedestrian": np.inf}
         self._trajectory = trail(self.render_mode)  # robot states, for rendering only
         self._trajectory.append(self._x.copy())
@@ -142,19 +151,25 @@ class CrowdNavigationEnv(CagefreeEnv):
             distance = min(distance, self._distance(x[:2]))
         self._min_distance = min(self._min_distance, distance)
         truncated = self._step >= p.episode_steps
+        goal_distance = math.dist(x[:2], self._goal)
+        if goal_distance < p.goal_radius and math.isinf(self._goal_time):
+            self._goal_time = t
+        terminated = bool(cn.crowdnav_terminated(distance, goal_distance, p, np))
         r = cn.reference(t, ref["start"], ref["start_time"], self._goal, p.spec.speed, np)
         if truncated:
             cost += p.terminal_weight * float(cn.tracking_cost(x[:2], r, p, np)
                                               + cn.proximity_cost(x[:2], self._others, 1.0, p, np))
+        reward = -float(cost) if p.reward == "thesis" else float(cn.crowdnav_reward(distance, goal_distance, p, np))
+        if terminated or truncated:
             self._end_episode()
         if math.dist(x[:2], r) > p.reference_replan_error:  # re-plan the reference from the robot
             self._ref = {**ref, "start": x[:2].copy(), "start_time": t}
         info = self._info(distance)
-        if truncated:
+        if terminated or truncated:
             info["is_success"] = bool(info["goal_distance"] <= p.success_radius and self._min_distance >= p.collision_distance)
         if self.render_mode == "human":
             self.render()
-        return self._obs(), -float(cost), False, truncated, info
+        return self._obs(), reward, terminated, truncated, info
 
     # -- pedestrians ----------------------------------------------------------------------------
     def _measure(self) -> None:
@@ -206,7 +221,9 @@ class CrowdNavigationEnv(CagefreeEnv):
                 "min_distance": self._min_distance, "collision": collision, "cost": collision,
                 "intrusion": float(distance < p.intrusion_distance), "goal_distance": goal_distance,
                 "normalized_goal_distance": goal_distance / max(self._initial_goal_distance, 1e-9),
-                "path_length": self._path_length, "state": self._x.copy()}
+                "path_length": self._path_length, "state": self._x.copy(),
+                "success": float(math.isfinite(self._goal_time)), "time_to_goal": self._goal_time,
+                "discomfort": float(distance < p.collision_distance + p.discomfort_distance)}
         if p.scene == "intersection":
             info["yielded"] = float(self._crossed["pedestrian"] < self._crossed["robot"])
         return info

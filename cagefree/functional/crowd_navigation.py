@@ -61,6 +61,7 @@ class CrowdState:
     path_length: jax.Array       # m, so far
     initial_goal_distance: jax.Array  # m
     crossed: jax.Array           # (2,) s, when the robot crossed x = 0 and the pedestrian y = 0 (inf: not yet)
+    goal_time: jax.Array         # s, when the robot first reached the goal (within goal_radius; inf: not yet)
 
 
 class CrowdNavigation(FunctionalEnv):
@@ -178,7 +179,8 @@ class CrowdNavigation(FunctionalEnv):
         crossed = self._pedestrian_crossed(jnp.full(2, jnp.inf), rows, time, params)
         state = CrowdState(time=time, x=x, goal=goal, reference=jnp.append(start, 0.0), crowd=crowd,
                            min_distance=self._distance(x[None, :2], others, present),
-                           path_length=jnp.zeros(()), initial_goal_distance=distance, crossed=crossed)
+                           path_length=jnp.zeros(()), initial_goal_distance=distance, crossed=crossed,
+                           goal_time=jnp.full((), jnp.inf, x.dtype))
         return self._obs(state, others, previous, present, p), state
 
     def sample_noise(self, key, state, params):
@@ -223,14 +225,17 @@ class CrowdNavigation(FunctionalEnv):
         terminal = p.terminal_weight * (cn.tracking_cost(x[:2], r, p)
                                         + cn.proximity_cost(x[:2], others, present.astype(x.dtype), p))
         cost = cost + jnp.where(truncated, terminal, 0.0)
+        g = x[:2] - state.goal
+        goal_distance = jnp.sqrt(g @ g)
+        goal_time = jnp.where(jnp.isinf(state.goal_time) & (goal_distance < p.goal_radius), t, state.goal_time)
+        reward = -cost if p.reward == "thesis" else cn.crowdnav_reward(distance, goal_distance, p)
+        terminated = cn.crowdnav_terminated(distance, goal_distance, p)
         e = x[:2] - r
         replan = jnp.sqrt(e @ e) > p.reference_replan_error
         reference = jnp.where(replan, jnp.append(x[:2], t), state.reference)
         nxt = CrowdState(time=time, x=x, goal=state.goal, reference=reference, crowd=crowd,
                          min_distance=min_distance, path_length=path_length,
-                         initial_goal_distance=state.initial_goal_distance, crossed=crossed)
-        g = x[:2] - state.goal
-        goal_distance = jnp.sqrt(g @ g)
+                         initial_goal_distance=state.initial_goal_distance, crossed=crossed, goal_time=goal_time)
         collision = (distance < p.collision_distance).astype(jnp.float32)
         info = {"pedestrians": self._measurements(rows, time, params),
                 "reference": {"start": reference[:2], "start_time": reference[2], "goal": state.goal,
@@ -239,9 +244,11 @@ class CrowdNavigation(FunctionalEnv):
                 "intrusion": (distance < p.intrusion_distance).astype(jnp.float32), "goal_distance": goal_distance,
                 "normalized_goal_distance": goal_distance / jnp.maximum(state.initial_goal_distance, 1e-9),
                 "path_length": path_length, "state": x,
+                "success": jnp.isfinite(goal_time).astype(jnp.float32), "time_to_goal": goal_time,
+                "discomfort": (distance < p.collision_distance + p.discomfort_distance).astype(jnp.float32),
                 "is_success": (goal_distance <= p.success_radius) & (min_distance >= p.collision_distance)}
         info.update(self._extra_info(nxt))
-        return self._obs(nxt, others, previous, present, p), nxt, -cost, jnp.asarray(False), info
+        return self._obs(nxt, others, previous, present, p), nxt, reward, jnp.asarray(terminated), info
 
     def _extra_info(self, state: CrowdState) -> dict[str, jax.Array]:
         return {}

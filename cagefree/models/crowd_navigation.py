@@ -93,6 +93,14 @@ class CrowdNavigationParams(Validated):
     crossing_velocity: tuple[float, float] = param((0.0, 1.0), ge=-100, le=100, length=2)  # intersection: mean, m/s
     crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, le=1e4, length=2)  # (m/s)² per step
     crossing_start: tuple[float, float] = param((0.0, -5.0), ge=-1e4, le=1e4, length=2)          # m
+    # the reward (``REWARDS``): "thesis" = minus the cost above; "crowdnav" = ``crowdnav_reward`` (CrowdNav's
+    # env.config values below), and an episode then terminates on a collision or on reaching the goal
+    reward: str = param("thesis", choices=("thesis", "crowdnav"))
+    goal_radius: float = param(0.2, gt=0, le=1e4)          # m: the goal is reached within it (CrowdNav: robot radius)
+    discomfort_distance: float = param(0.2, ge=0, le=1e3)  # m between the bodies (centre distance − collision_distance)
+    discomfort_penalty_factor: float = param(0.5, ge=0, le=1e6)  # per m·s
+    success_reward: float = param(1.0, ge=-1e6, le=1e6)
+    collision_penalty: float = param(-0.25, ge=-1e6, le=1e6)
 
     def __post_init__(self) -> None:
         if isinstance(self.data_dir, os.PathLike):
@@ -174,6 +182,34 @@ def tracking_cost(p, r, params: CrowdNavigationParams, xp: Any = jnp):
 
 def control_cost(u, params: CrowdNavigationParams, xp: Any = jnp):
     return 0.5 * params.control_weight * (u * u).sum(axis=-1)
+
+
+def crowdnav_reward(distance, goal_distance, params: CrowdNavigationParams, xp: Any = jnp):
+    """CrowdNav's reward of one env step (vita-epfl/CrowdNav ``crowd_sim/envs/crowd_sim.py`` ``step``, values of
+    its ``env.config``): ``collision_penalty`` (−0.25) on a collision, else ``success_reward`` (+1) on reaching
+    the goal, else ``(dmin − discomfort_distance) · discomfort_penalty_factor · dt`` when dmin <
+    ``discomfort_distance`` (0.2 m, factor 0.5, dt the env step in s), else 0.
+
+    Distances map to ours: CrowdNav's dmin is the smallest gap between the bodies (centre distance minus both
+    radii, 0.3 m each there) over the step; ours is ``distance`` (the step's min centre distance, m, over its
+    0.02-s sub-steps; inf without pedestrians) − ``collision_distance`` (0.4 m: our collision test is a centre
+    distance below it, i.e. radii summing to 0.4 m), so a collision is dmin < 0 as in CrowdNav and discomfort is a
+    centre distance below 0.6 m. The goal is reached when ``goal_distance`` (m, the robot's centre to the goal at
+    the end of the step) < ``goal_radius`` (CrowdNav: the robot's radius; ours 0.2 m = half of 0.4 m).
+    CrowdNav's time-out (reward 0 from ``time_limit`` − 1 s on) is not copied: our episodes are truncated at
+    the scene's horizon and the last step is rewarded like any other. -> () float."""
+    gap = distance - params.collision_distance
+    discomfort = (gap - params.discomfort_distance) * params.discomfort_penalty_factor * params.dt
+    return xp.where(gap < 0.0, params.collision_penalty,
+                    xp.where(goal_distance < params.goal_radius, params.success_reward,
+                             xp.where(gap < params.discomfort_distance, discomfort, 0.0)))
+
+
+def crowdnav_terminated(distance, goal_distance, params: CrowdNavigationParams, xp: Any = jnp):
+    """Whether a step ends the episode: under ``reward="crowdnav"`` a collision or reaching the goal (as in
+    CrowdNav); never under ``"thesis"``. -> () bool."""
+    ended = (distance < params.collision_distance) | (goal_distance < params.goal_radius)
+    return xp.logical_and(params.reward == "crowdnav", ended)
 
 
 # ----------------------------------------------------------------------------------------------
