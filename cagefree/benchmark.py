@@ -296,7 +296,8 @@ def run_specs(cfg: dict[str, Any], names: list[str] | None, sb3: list[dict[str, 
                  "env": {**env, **(run.get("env") or {}), **(env_overrides or {})},
                  "max_episodes": _max_episodes(run)} for run in exp["runs"]]
         ids = {run["env_id"] for run in runs}
-        out[name] = runs + [{**spec, "env": {**env, **(env_overrides or {})}} for spec in sb3 if spec["env_id"] in ids]
+        out[name] = runs + [{**spec, "env": {**env, **(spec.get("env") or {}), **(env_overrides or {})}}
+                            for spec in sb3 if spec["env_id"] in ids]
         for run in out[name]:
             check_env_id(run["env_id"], f"experiment {name!r}, run {run['label']!r}", allow_external_modules)
     ids = {run["env_id"] for runs in out.values() for run in runs}

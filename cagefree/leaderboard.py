@@ -189,26 +189,31 @@ def row_keys(run: benchmark.Run) -> list[str]:
     return [*evaluation.ROW_KEYS, "is_success", *(k for k, how in run.metrics.items() if how != "curve")]
 
 
-def available_baselines(env_id: str) -> dict[str, Path]:
-    """algo -> model zip of the shipped RL baselines trained on ``env_id`` (``cagefree.baselines.available``,
-    imported here; none where that module does not exist)."""
+def available_baselines(env_id: str) -> list[tuple[str, Path, dict[str, Any]]]:
+    """(algo, model zip, env config it was trained with) of every shipped RL baseline of ``env_id``
+    (``cagefree.baselines.shipped``, imported here; none where that module does not exist)."""
     try:
         from cagefree import baselines
     except ImportError:
-        return {}
-    return {algo: Path(path) for (env, algo), path in sorted(baselines.available().items()) if env == env_id}
+        return []
+    return [(meta["algo"], Path(path), dict(meta.get("env_config") or {}))
+            for meta, path in baselines.shipped() if meta["env_id"] == env_id]
 
 
-def baseline_spec(algo: str, path: Path, env_id: str) -> dict[str, Any] | None:
-    """The run spec of a shipped baseline, built by ``agents.make(algo, env)``; None (with a warning) where no
-    agent is registered as ``algo``."""
+def baseline_spec(algo: str, path: Path, env_id: str, env_config: Mapping[str, Any] | None = None
+                  ) -> dict[str, Any] | None:
+    """The run spec of a shipped baseline: ``agents.make(algo, env, path=path)`` on the section's env with the
+    config the policy was trained with on top (a reward convention, an observation option); None (with a
+    warning) where no agent is registered as ``algo``."""
     from cagefree import agents
 
     if algo not in agents.REGISTRY:
         warnings.warn(f"leaving out the shipped {algo} baseline of {env_id} ({path}): no agent is registered as "
                       f"{algo!r} (cagefree.agents.register)", stacklevel=2)
         return None
-    return {"label": algo.upper() + BASELINE_SUFFIX, "agent": algo, "settings": {}, "env_id": env_id}
+    variant = "".join(f" {k}={v}" for k, v in sorted((env_config or {}).items()))
+    return {"label": algo.upper() + variant + BASELINE_SUFFIX, "agent": algo, "settings": {"path": str(path)},
+            "env_id": env_id, "env": dict(env_config or {})}
 
 
 def scenario_names() -> list[str]:
@@ -227,15 +232,18 @@ def plan(scenario: str, mode: str, episodes: int | None = None, max_steps: int |
     section = check_section(cfg, name, allow_external_modules)
     episodes = episodes or section.modes[mode]["episodes"]
     max_steps = max_steps or section.modes[mode]["max_steps"]
-    models = {algo: path for algo, path in available_baselines(section.env_id).items()
-              if baseline_spec(algo, path, section.env_id) is not None}
-    specs = [baseline_spec(algo, path, section.env_id) for algo, path in models.items()]
+    specs, paths = [], []
+    for algo, path, env_config in available_baselines(section.env_id):
+        spec = baseline_spec(algo, path, section.env_id, env_config)
+        if spec is not None:
+            specs.append(spec)
+            paths.append(path)
     bench_cfg = {"env_id": section.env_id, "env": section.env, "experiments": {"leaderboard": {"runs": section.runs}}}
     runs = benchmark.resolve_runs(benchmark.run_specs(bench_cfg, None, specs, None, allow_external_modules), {},
                                   max_steps, cfg.get("agents"))["leaderboard"]
     check_metric(section, row_keys(runs[0]))
     files, trained = {}, {}
-    for spec, path in zip(specs, models.values()):
+    for spec, path in zip(specs, paths):
         run = next(r for r in runs if r.label == spec["label"])
         sidecar = sidecar_path(path)
         files[run.key] = {"model": path, **({"sidecar": sidecar} if sidecar.exists() else {})}

@@ -78,5 +78,5 @@ def test_sb3_training_and_agent(tmp_path):
     agent = agents.make("sb3", env, path=str(path))
     rows = evaluate(agent, env, episodes=2, seed=0)
     assert len(rows) == 2 and all(r["length"] == 8 for r in rows)
-    with pytest.raises(FileNotFoundError, match="train_sb3"):
+    with pytest.raises(FileNotFoundError, match="cagefree train"):
         agents.SB3Agent.load(tmp_path / "missing.zip")

@@ -168,6 +168,19 @@ def test_an_id_without_a_shipped_policy_names_the_training_command(tmp_path):
         baselines.env_id_of(gym.Env())
 
 
+def test_the_policy_of_an_env_config_is_picked_by_the_env(trained, tmp_path):
+    """Two shipped policies of one id: the default-config one for a default env, the specific one otherwise."""
+    algo, made, states, *_ = trained
+    layout, arrays = fn.policy_arrays(made, states, 0)
+    spaces = fn.gym_space_json(made)
+    for stem, config in (("default", {}), ("kl", {"kl": 7.78})):
+        fn.save_policy(tmp_path / stem, layout, arrays, {"env_id": ENV_ID, "algo": algo, "env_config": config, **spaces})
+    assert baselines.available(tmp_path) == {(ENV_ID, algo): tmp_path / "default.zip"}
+    assert baselines.policy_path(ENV_ID, algo, tmp_path, gym.make(ENV_ID)) == tmp_path / "default.zip"
+    assert baselines.policy_path(ENV_ID, algo, tmp_path, gym.make(ENV_ID, config={"kl": 7.78})) == tmp_path / "kl.zip"
+    assert baselines.variant_name({"reward": "crowdnav", "kl": 7.78}) == "_kl-7.78_reward-crowdnav"
+
+
 def test_a_policy_trained_with_an_env_config_refuses_another(trained, tmp_path):
     algo, made, states, *_ = trained
     layout, arrays = fn.policy_arrays(made, states, 0)
@@ -180,16 +193,17 @@ def test_a_policy_trained_with_an_env_config_refuses_another(trained, tmp_path):
         baselines.load("sac" if algo == "ppo" else "ppo", gym.make(ENV_ID, config={"kl": 7.78}), path)
 
 
-@pytest.mark.parametrize("key", sorted(baselines.available()), ids=lambda k: f"{k[0].split('/')[-1]}-{k[1]}")
-def test_every_shipped_baseline_is_small_verified_and_acts(key):
-    env_id, algo = key
-    path = baselines.available()[key]
+@pytest.mark.parametrize("path", [path for _, path in baselines.shipped()], ids=lambda p: p.stem)
+def test_every_shipped_baseline_is_small_verified_and_acts(path):
+    """Each shipped policy: at most 1 MB, seed 0 of >= 3 seeds with their curves, and agents.make(algo, env)
+    on an env made with its config loads exactly it and acts inside the action space."""
     assert path.stat().st_size <= 2**20
     meta = json.loads(path.with_suffix(".json").read_text())
     assert meta["seed"] == 0 and len(meta["seeds"]) >= 3 and meta["timesteps"] >= 1
     assert np.asarray(meta["curve"]["returns"]).shape[0] == len(meta["seeds"])
-    env = gym.make(env_id, config=meta.get("env_config") or None)
-    agent = agents.make(algo, env)
+    env = gym.make(meta["env_id"], config=meta.get("env_config") or None)
+    assert baselines.policy_path(meta["env_id"], meta["algo"], env=env) == path
+    agent = agents.make(meta["algo"], env)
     obs, info = env.reset(seed=1_000_000)
     for _ in range(3):
         action = agent.act(obs, info)

@@ -1,6 +1,7 @@
 """cagefree leaderboard: the configs' `leaderboard:` sections, a tiny run end to end (Markdown, PNG, cache),
 shipped RL baselines joining the table, and that the module stays generic."""
 import copy
+import json
 import re
 import sys
 import types
@@ -146,13 +147,15 @@ def ppo_zip(tmp_path_factory):
 
 
 def patch_baselines(monkeypatch, mapping):
-    """``cagefree.baselines.available`` returns ``mapping`` (a stand-in module where there is none yet)."""
+    """``cagefree.baselines.shipped`` returns the policies of ``mapping`` ((env id, algo) -> zip, trained on the
+    default config; a stand-in module where there is none)."""
     try:
         from cagefree import baselines
     except ImportError:
         baselines = types.ModuleType("cagefree.baselines")
         monkeypatch.setitem(sys.modules, "cagefree.baselines", baselines)
-    monkeypatch.setattr(baselines, "available", lambda: dict(mapping), raising=False)
+    monkeypatch.setattr(baselines, "shipped", lambda: [({"env_id": e, "algo": a, "env_config": {}}, path)
+                                                       for (e, a), path in mapping.items()], raising=False)
 
 
 @pytest.fixture(autouse=True)
@@ -167,9 +170,10 @@ def test_shipped_baselines_join_the_table(tmp_path, monkeypatch, ppo_zip):
     patch_baselines(monkeypatch, {(PC, "ppo"): ppo_zip, ("cagefree/HighwayFast-v0", "sac"): tmp_path / "other.zip"})
     built = []
 
-    def ppo(env):
+    def ppo(env, path=None):
         built.append(env.unwrapped.params.kl)
-        return SB3Agent.load(ppo_zip, env=env)
+        assert path == str(ppo_zip)
+        return SB3Agent.load(path, env=env)
 
     monkeypatch.setitem(agents.REGISTRY, "ppo", ppo)
     cfg = tiny_config(runs=[{"label": "Random", "agent": "random"}])
@@ -178,13 +182,14 @@ def test_shipped_baselines_join_the_table(tmp_path, monkeypatch, ppo_zip):
     assert leaderboard.main(argv) == 0
     rows = {r[1]: r for r in table_rows((out / "leaderboard.md").read_text())}
     assert set(rows) == {"Random", "PPO (RL baseline)"}  # the other env id's baseline stays out
-    assert rows["PPO (RL baseline)"][5] == "256" and rows["Random"][5] == ""  # env steps trained (sidecar)
+    trained = json.loads(ppo_zip.with_suffix(".json").read_text())["timesteps"]  # SB3 rounds 256 up to a rollout
+    assert rows["PPO (RL baseline)"][5] == f"{trained:,}" and rows["Random"][5] == ""  # env steps trained (sidecar)
     assert built == [32.02]  # made by agents.make("ppo", env) on the leaderboard's env
 
     labels, real = [], evaluation.evaluate
     monkeypatch.setattr(evaluation, "evaluate", lambda *a, **k: labels.append(k["progress"]) or real(*a, **k))
     sidecar = ppo_zip.with_suffix(".json")
-    sidecar.write_text(sidecar.read_text().replace('"timesteps": 256', '"timesteps": 300'))
+    sidecar.write_text(sidecar.read_text().replace(f'"timesteps": {trained}', '"timesteps": 300'))
     assert leaderboard.main(argv) == 0
     assert labels == ["PPO (RL baseline)"]  # the changed sidecar is a new cache key; Random's entry is reused
     assert {r[1]: r for r in table_rows((out / "leaderboard.md").read_text())}["PPO (RL baseline)"][5] == "300"
@@ -202,7 +207,7 @@ def test_no_baselines_module_means_none(monkeypatch):
 
     monkeypatch.delattr(cagefree, "baselines", raising=False)  # imported by an earlier test
     monkeypatch.setitem(sys.modules, "cagefree.baselines", None)  # import raises ImportError
-    assert leaderboard.available_baselines(PC) == {}
+    assert leaderboard.available_baselines(PC) == []
 
 
 def test_leaderboard_names_no_scenario():

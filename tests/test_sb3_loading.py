@@ -139,7 +139,7 @@ def test_model_is_checked_against_its_sha256(trained, tmp_path):
 
 
 def test_missing_or_garbage_model_files_are_clear_errors(trained, tmp_path, monkeypatch):
-    with pytest.raises(FileNotFoundError, match="train_sb3"):
+    with pytest.raises(FileNotFoundError, match="cagefree train"):
         verify_model(tmp_path / "missing.zip")
     (tmp_path / "garbage.zip").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a zip"):

@@ -56,6 +56,7 @@ def test_train_writes_sidecar_that_the_benchmark_reads(tmp_path):
                     progress=False)
     meta = json.loads(path.with_suffix(".json").read_text())
     spaces = {key: meta.pop(key) for key in ("observation_space", "action_space")}
+    assert meta.pop("trainer") == "sb3" and 0 < meta.pop("train_seconds") < 600
     assert meta == {"env_id": env_id, "env_config": {"num_targets": 2}, "algo": "ppo", "policy": "MlpPolicy",
                     "timesteps": 16, "seed": 3, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
     assert spaces["action_space"]["type"] == "Box" and spaces["observation_space"]["dtype"] == "float32"

@@ -31,6 +31,16 @@ class Agent(Protocol):
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray: ...
 
 
+def check_trained_spaces(agent: Any, env: gym.Env) -> None:
+    """ValueError unless the env's spaces have a trained policy's space types and shapes (bounds may differ: a
+    shorter episode changes the time bound of an observation, not what a trained policy reads)."""
+    for what, mine, theirs in (("action", agent.action_space, env.action_space),
+                               ("observation", agent.observation_space, env.observation_space)):
+        if type(mine) is not type(theirs) or mine.shape != theirs.shape \
+                or getattr(mine, "n", None) != getattr(theirs, "n", None):
+            raise ValueError(f"{type(agent).__name__} was trained with {what} space {mine}; this env has {theirs}")
+
+
 class BaseAgent:
     """Base class: SB3-style ``predict`` on top of ``act`` so ``evaluate_policy`` scores any agent, and a
     generator ``_rng`` for the agent's own draws, reseeded by ``reset(seed)``.
@@ -68,15 +78,6 @@ class BaseAgent:
                 raise ValueError(f"{cls.__name__} takes no settings, got {sorted(overrides)}")
             return cls(*args)
         return cls(*args, merge_config(cls.Settings(), overrides, what=f"{cls.__name__} setting"))
-
-    def check_compatible(self, env: gym.Env) -> None:
-        """ValueError unless the env's spaces have this agent's space types and shapes (bounds may differ: a
-        shorter episode changes the time bound of an observation, not what a trained policy reads)."""
-        for what, mine, theirs in (("action", self.action_space, env.action_space),
-                                   ("observation", self.observation_space, env.observation_space)):
-            if type(mine) is not type(theirs) or mine.shape != theirs.shape \
-                    or getattr(mine, "n", None) != getattr(theirs, "n", None):
-                raise ValueError(f"{type(self).__name__} was trained with {what} space {mine}; this env has {theirs}")
 
     # -- compiled state and pickling ---------------------------------------------------------------
     def _build(self) -> None:

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from cagefree.actions import clip_action
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_trained_spaces
 from cagefree.training.files import read_model, read_sidecar, space_from_json
 
 KINDS = ("gaussian", "squashed_gaussian", "categorical")
@@ -101,3 +101,6 @@ class MLPPolicy(BaseAgent):
             agent.check_compatible(env)
         return agent
 
+    def check_compatible(self, env: gym.Env) -> None:
+        """ValueError unless the env's spaces have the policy's space types and shapes (``check_trained_spaces``)."""
+        check_trained_spaces(self, env)

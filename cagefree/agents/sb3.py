@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from cagefree.actions import clip_action
-from cagefree.agents.base import BaseAgent
+from cagefree.agents.base import BaseAgent, check_trained_spaces
 from cagefree.config import Validated, merge_config, param
 from cagefree.training import check_sha256, read_model, read_sidecar, space_from_json
 
@@ -171,6 +171,10 @@ class SB3Agent(BaseAgent):
         if env is not None:
             agent.check_compatible(env)
         return agent
+
+    def check_compatible(self, env: gym.Env) -> None:
+        """ValueError unless the env's spaces have the model's space types and shapes (``check_trained_spaces``)."""
+        check_trained_spaces(self, env)
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
         obs = self.check_observation(observation)

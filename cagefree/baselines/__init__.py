@@ -15,16 +15,36 @@ import gymnasium as gym
 BASELINE_DIR = Path(__file__).resolve().parent
 
 
-def available(directory: str | Path | None = None) -> dict[tuple[str, str], Path]:
-    """(env id, algo) -> zip of every shipped policy (a policy whose sidecar is unreadable is left out)."""
-    found = {}
+def shipped(directory: str | Path | None = None) -> list[tuple[dict[str, Any], Path]]:
+    """(sidecar, zip) of every shipped policy (one whose sidecar is unreadable or zip missing is left out)."""
+    found = []
     for sidecar in sorted(Path(directory or BASELINE_DIR).glob("*.json")):
         try:
             meta = json.loads(sidecar.read_text())
-            found[(meta["env_id"], meta["algo"])] = sidecar.with_suffix(".zip")
+            meta["env_id"], meta["algo"]
         except (ValueError, KeyError, TypeError):
             continue
-    return {key: path for key, path in found.items() if path.is_file()}
+        if sidecar.with_suffix(".zip").is_file():
+            found.append((meta, sidecar.with_suffix(".zip")))
+    return found
+
+
+def available(directory: str | Path | None = None) -> dict[tuple[str, str], Path]:
+    """(env id, algo) -> zip of the shipped policy trained on the id's default config (where one (env id,
+    algo) has policies for several configs, e.g. two reward conventions, the default one)."""
+    found: dict[tuple[str, str], tuple[int, Path]] = {}
+    for meta, path in shipped(directory):
+        key, specific = (meta["env_id"], meta["algo"]), len(meta.get("env_config") or {})
+        if key not in found or specific < found[key][0]:
+            found[key] = (specific, path)
+    return {key: path for key, (_, path) in found.items()}
+
+
+def variant_name(env_config: dict[str, Any]) -> str:
+    """The file-name suffix of a policy trained with ``env_config`` ('' for the default config)."""
+    import re
+
+    return "".join(f"_{re.sub(r'[^A-Za-z0-9.]+', '-', f'{k}-{v}')}" for k, v in sorted(env_config.items()))
 
 
 def training_command(env_id: str, algo: str) -> str:
@@ -32,14 +52,25 @@ def training_command(env_id: str, algo: str) -> str:
     return f"cagefree train --env {env_id} --algo {algo} --ship"
 
 
-def policy_path(env_id: str, algo: str, directory: str | Path | None = None) -> Path:
-    """The shipped zip of ``(env_id, algo)``; ValueError naming the training command if there is none."""
-    shipped = available(directory)
-    if (env_id, algo) not in shipped:
-        have = sorted(e for e, a in shipped if a == algo)
-        raise ValueError(f"no shipped {algo} policy for {env_id!r} (shipped {algo}: {have}); train one with "
-                         f"`{training_command(env_id, algo)}`, or pass path= to a model of your own")
-    return shipped[(env_id, algo)]
+def policy_path(env_id: str, algo: str, directory: str | Path | None = None, env: gym.Env | None = None) -> Path:
+    """The shipped zip of ``(env_id, algo)``: with ``env``, the one trained with the most of ``env``'s settings
+    (``check_env_config``); ValueError naming the training command if there is none."""
+    candidates = [(meta, path) for meta, path in shipped(directory) if (meta["env_id"], meta["algo"]) == (env_id, algo)]
+    if env is not None:
+        def fits(meta: dict[str, Any]) -> bool:
+            try:
+                check_env_config(env, meta.get("env_config") or {}, "")
+                return True
+            except ValueError:
+                return False
+
+        candidates = [(meta, path) for meta, path in candidates if fits(meta)]
+    if not candidates:
+        have = sorted({meta["env_id"] for meta, _ in shipped(directory) if meta["algo"] == algo})
+        raise ValueError(f"no shipped {algo} policy for {env_id!r}{' with this config' if env is not None else ''} "
+                         f"(shipped {algo}: {have}); train one with `{training_command(env_id, algo)}`, or pass "
+                         "path= to a model of your own")
+    return max(candidates, key=lambda c: len(c[0].get("env_config") or {}))[1]
 
 
 def env_id_of(env: gym.Env) -> str:
@@ -70,7 +101,7 @@ def load(algo: str, env: gym.Env, path: str | Path | None = None, deterministic:
     from cagefree.agents.sb3 import SB3Agent
     from cagefree.training.files import read_sidecar
 
-    path = Path(path) if path is not None else policy_path(env_id_of(env), algo)
+    path = Path(path) if path is not None else policy_path(env_id_of(env), algo, env=env)
     meta = read_sidecar(path)
     if meta.get("algo") not in (None, algo):
         raise ValueError(f"{path} is a {meta['algo']!r} policy, not {algo!r} (its sidecar says so)")

@@ -84,5 +84,6 @@ leaderboard:
     - {label: "Nominal search", agent: nominal_search}
     - {label: "Exhaustive search", agent: exhaustive_search, max_episodes: 30}
     - {label: "BIC", agent: bic}
+    - {label: "Random", agent: random}
   quick: {episodes: 2, max_steps: 50}
   full: {episodes: 100, max_steps: null}

@@ -39,5 +39,6 @@ leaderboard:
     - {label: "SACBP", agent: sacbp}
     - {label: "MCTS-DPW", agent: mcts_dpw}
     - {label: "Position controller", agent: position_controller}
+    - {label: "Random", agent: random}
   quick: {episodes: 2, max_steps: 25}
   full: {episodes: 20, max_steps: null}

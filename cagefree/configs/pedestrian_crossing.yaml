@@ -69,5 +69,6 @@ leaderboard:
     - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}}
     - {label: "iLQG", agent: ilqg}
     - {label: "PETS", agent: pets}
+    - {label: "Random", agent: random}
   quick: {episodes: 3, max_steps: 40}
   full: {episodes: 30, max_steps: null}

@@ -58,10 +58,13 @@ def train_jax(env_id: str, algo: str, seeds: list[int], timesteps: int | None, o
 
 
 def ship(path: Path, baseline_dir: Path, figure_dir: Path) -> Path:
-    """Copy a trained policy (zip + sidecar) into ``baseline_dir`` as ``<env name>_<algo>.zip`` and redraw
+    """Copy a trained policy (zip + sidecar) into ``baseline_dir`` as ``<env name>_<algo>[_<key>-<value>...].zip``
+    (the suffix names a non-default env config) and redraw
     the env's learning-curve figure from every shipped sidecar of that env."""
+    from cagefree.baselines import variant_name
+
     meta = json.loads(sidecar_path(path).read_text())
-    name = f"{meta['env_id'].split('/')[-1]}_{meta['algo']}"
+    name = f"{meta['env_id'].split('/')[-1]}_{meta['algo']}{variant_name(meta.get('env_config') or {})}"
     baseline_dir.mkdir(parents=True, exist_ok=True)
     target = baseline_dir / f"{name}.zip"
     shutil.copyfile(path, target)

@@ -29,7 +29,8 @@ def plot(env_id: str, sidecars: Sequence[Mapping[str, Any]], path: str | Path) -
         mean, std = returns.mean(0), returns.std(0)
         finals.append(abs(mean[-1]))
         lows.append(np.min(mean - std))
-        label = f"{meta['algo'].upper()} ({meta.get('trainer', 'sb3')}, {len(returns)} seeds)"
+        config = ", ".join(f"{k}={v}" for k, v in sorted((meta.get("env_config") or {}).items()))
+        label = f"{meta['algo'].upper()} ({meta.get('trainer', 'sb3')}, {len(returns)} seeds{', ' + config if config else ''})"
         for ax, x in zip(axes, (np.asarray(curve["steps"], float), np.asarray(curve["wall_seconds"], float))):
             (line,) = ax.plot(x, mean, label=label)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.25)
