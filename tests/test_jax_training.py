@@ -17,6 +17,7 @@ from cagefree import agents, baselines  # noqa: E402
 from cagefree.agents.mlp_policy import MLPPolicy  # noqa: E402
 from cagefree.training import functional as fn  # noqa: E402
 from cagefree.training.cli import main as train_main  # noqa: E402
+from cagefree.training.curves import Curve  # noqa: E402
 
 ENV_ID = "cagefree/PedestrianCrossing-v0"
 TINY = {"ppo": {"total_timesteps": 64, "eval_freq": 32, "num_envs": 4, "num_steps": 8, "num_epochs": 1,
@@ -72,10 +73,28 @@ def test_training_records_a_curve_per_seed_and_a_plateau_verdict(trained):
 
 
 def test_plateau_compares_the_last_fifth_with_the_seed_spread():
-    flat = fn.Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -1, -1.0, -1.1], [-9, -2, -2.0, -2.1]])
+    flat = Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -1, -1.0, -1.1], [-9, -2, -2.0, -2.1]])
     assert flat.plateau()["reached"] and flat.plateau()["moved"] == pytest.approx(0.1)
-    rising = fn.Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -5, -4.0, -1.0], [-9, -5, -4.0, -1.2]])
+    rising = Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -5, -4.0, -1.0], [-9, -5, -4.0, -1.2]])
     assert not rising.plateau()["reached"]
+
+
+def test_seeds_trained_apart_share_one_curve_in_every_sidecar(tmp_path):
+    from cagefree.training.curves import merge_seed_sidecars
+
+    paths = []
+    for seed, returns in ((0, [-5.0, -2.0, -1.0]), (3, [-6.0, -3.0, -2.0])):
+        path = tmp_path / f"s{seed}.zip"
+        path.write_bytes(b"")
+        path.with_suffix(".json").write_text(json.dumps({"seed": seed, "train_seconds": 2.0, "curve": {
+            "seeds": [seed], "steps": [0, 10, 20], "wall_seconds": [0.0, 1.0, 2.0], "returns": [returns]}}))
+        paths.append(path)
+    merge_seed_sidecars(paths, [0, 3])
+    for path in paths:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        assert meta["seeds"] == [0, 3] and meta["curve"]["returns"] == [[-5.0, -2.0, -1.0], [-6.0, -3.0, -2.0]]
+        assert meta["curve"]["wall_seconds"] == [0.0, 2.0, 4.0] and meta["train_seconds_all_seeds"] == 4.0
+        assert meta["plateau"]["reached"] is False  # moved 1.0 over the last fifth, spread 0.5
 
 
 def test_same_seeds_give_the_same_policy_bytes(trained, tmp_path):

@@ -34,8 +34,20 @@ def trainer_for(env_id: str, algo: str, recipe_path: str | None = None) -> str:
 
 
 def train_jax(env_id: str, algo: str, seeds: list[int], timesteps: int | None, out: Path,
-              env_config: dict | None, recipe_path: str | None = None, progress: bool = True) -> list[Path]:
-    """Train every seed together on the functional env; returns the saved zips (seed order)."""
+              env_config: dict | None, recipe_path: str | None = None, progress: bool = True,
+              backend: str = "serial") -> list[Path]:
+    """Train every seed together on the functional env (``backend="ray"``: each seed as its own Ray task, for a
+    cluster); returns the saved zips (seed order)."""
+    if backend == "ray":
+        import ray
+
+        from cagefree.training.curves import merge_seed_sidecars
+
+        task = ray.remote(lambda seed: train_jax(env_id, algo, [seed], timesteps, out, env_config, recipe_path,
+                                                 False)[0])
+        paths = [Path(p) for p in ray.get([task.remote(seed) for seed in seeds])]
+        merge_seed_sidecars(paths, seeds)
+        return paths
     from importlib.metadata import version
 
     import cagefree
@@ -92,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hyperparams", default=None,
                         help="a recipe YAML keyed by env id (default: configs/<trainer>/<algo>.yml)")
     parser.add_argument("--backend", choices=("serial", "ray"), default="serial",
-                        help="sb3 trainer: seeds one after another, or as Ray tasks")
+                        help="serial: jax trains the seeds together (vmap), sb3 one after another; ray: a Ray task "
+                             "per seed")
     parser.add_argument("--threads", type=threads_argument, default=1,
                         help=f"sb3 trainer: torch (and XLA) threads, 1..{MAX_THREADS}")
     parser.add_argument("--ship", action="store_true",
@@ -120,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if trainer == "jax":
             paths = train_jax(args.env, args.algo, args.seeds, args.timesteps, out, env_config, args.hyperparams,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, backend=args.backend)
         else:
             from cagefree.training.sb3 import train_seeds
 

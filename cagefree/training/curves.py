@@ -2,11 +2,56 @@
 over the training seeds, one line per (algorithm, trainer) of an env."""
 from __future__ import annotations
 
+import dataclasses
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from cagefree.training.files import sidecar_path
+
+
+@dataclasses.dataclass
+class Curve:
+    """A learning curve of ``len(seeds)`` runs trained together: ``steps`` (E,) env steps per seed at each
+    evaluation, ``wall_seconds`` (E,) training wall time at each (compilation excluded), ``returns`` (S, E)
+    mean evaluation return of each seed."""
+
+    seeds: list[int]
+    steps: list[int]
+    wall_seconds: list[float]
+    returns: list[list[float]]
+
+    def plateau(self) -> dict[str, float | bool]:
+        """Whether the seed-mean evaluation return moved by less than the seed-to-seed spread (std of the
+        final returns) over the last 20% of training: from the last evaluation at or before 80% of the steps
+        to the final one."""
+        returns = np.asarray(self.returns, np.float64)
+        steps = np.asarray(self.steps)
+        start = max(int(np.searchsorted(steps, 0.8 * steps[-1], side="right")) - 1, 0)  # last one at <= 80%
+        mean = returns.mean(0)
+        moved = float(abs(mean[-1] - mean[start]))
+        spread = float(returns[:, -1].std()) if len(returns) > 1 else float("nan")
+        return {"moved": moved, "spread": spread, "reached": bool(moved < spread)}
+
+
+def merge_seed_sidecars(paths: Sequence[str | Path], seeds: Sequence[int]) -> None:
+    """Seeds trained apart (one after another, or as Ray tasks): write the curve of all of them (``curve``, wall
+    times summed: the cost of training them one after another), its ``plateau`` verdict, ``seeds`` and
+    ``train_seconds_all_seeds`` into every seed's sidecar (atomically)."""
+    metas = [json.loads(sidecar_path(p).read_text()) for p in paths]
+    length = min(len(m["curve"]["steps"]) for m in metas)
+    curve = Curve(list(seeds), metas[0]["curve"]["steps"][:length],
+                  [float(sum(m["curve"]["wall_seconds"][i] for m in metas)) for i in range(length)],
+                  [m["curve"]["returns"][0][:length] for m in metas])
+    for path, meta in zip(paths, metas):
+        meta.update(seeds=list(seeds), curve=dataclasses.asdict(curve), plateau=curve.plateau(),
+                    train_seconds_all_seeds=float(sum(m["train_seconds"] for m in metas)))
+        tmp = sidecar_path(path).with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(meta, indent=1))
+        tmp.replace(sidecar_path(path))
 
 
 def plot(env_id: str, sidecars: Sequence[Mapping[str, Any]], path: str | Path) -> Path:

@@ -13,7 +13,6 @@ a zip with ``policy.json`` (layout) and ``policy.npz`` (weights, observation sta
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import io
@@ -30,6 +29,7 @@ import numpy as np
 from gymnax.environments import environment
 
 from cagefree.config import CONFIG_DIR, check_name
+from cagefree.training.curves import Curve
 from cagefree.training.files import sidecar_path, space_to_json
 
 ALGOS = ("ppo", "sac")
@@ -131,29 +131,6 @@ def recipe(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, 
         if not (isinstance(entry.get(key), int) and entry[key] >= 1):
             raise ValueError(f"{path}: {env_id} {key} must be an integer >= 1, got {entry.get(key)!r}")
     return entry
-
-
-@dataclasses.dataclass
-class Curve:
-    """A learning curve of ``len(seeds)`` runs trained together: ``steps`` (E,) env steps per seed at each
-    evaluation, ``wall_seconds`` (E,) training wall time at each (compilation excluded), ``returns`` (S, E)
-    mean evaluation return of each seed."""
-
-    seeds: list[int]
-    steps: list[int]
-    wall_seconds: list[float]
-    returns: list[list[float]]
-
-    def plateau(self) -> dict[str, float | bool]:
-        """Whether the seed-mean evaluation return moved by less than the seed-to-seed spread (std of the
-        final returns) over the last 20% of training."""
-        returns = np.asarray(self.returns, np.float64)
-        steps = np.asarray(self.steps)
-        start = int(np.searchsorted(steps, 0.8 * steps[-1]))
-        mean = returns.mean(0)
-        moved = float(abs(mean[-1] - mean[min(start, len(mean) - 1)]))
-        spread = float(returns[:, -1].std()) if len(returns) > 1 else float("nan")
-        return {"moved": moved, "spread": spread, "reached": bool(moved < spread)}
 
 
 def _mode(actor, params, obs):

@@ -50,6 +50,18 @@ def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> d
     return dict(table[env_id])
 
 
+def recipe_env_config(env_kwargs: Any, env_id: str) -> dict[str, Any]:
+    """The env config of RL Zoo's ``env_kwargs`` entry (``{config: {...}}``: what ``gym.make(id, config=...)``
+    takes); ValueError for anything else."""
+    if env_kwargs is None:
+        return {}
+    if isinstance(env_kwargs, str):
+        env_kwargs = parse_kwargs(env_kwargs)
+    if not (isinstance(env_kwargs, dict) and set(env_kwargs) <= {"config"} and isinstance(env_kwargs.get("config", {}), dict)):
+        raise ValueError(f"the env_kwargs of {env_id!r} must be {{config: {{...}}}}, got {env_kwargs!r}")
+    return dict(env_kwargs.get("config", {}))
+
+
 def parse_kwargs(text: str | dict) -> dict[str, Any]:
     """RL Zoo's ``"dict(key=literal, ...)"`` or ``"{'key': literal}"`` (or a dict) -> dict; anything but
     literals raises ValueError."""
@@ -94,6 +106,7 @@ def train(env_id: str, algo: str, timesteps: int | None = None, seed: int = 0, o
     if threads is not None:
         check_threads(threads)
     n_timesteps = hp.pop("n_timesteps", None)
+    env_config = {**recipe_env_config(hp.pop("env_kwargs", None), env_id), **(env_config or {})} or None
     timesteps = int(timesteps if timesteps is not None else n_timesteps or 0)
     if timesteps < 1:
         raise ValueError(f"give timesteps >= 1 or n_timesteps in the hyper-parameters of {env_id!r}")
@@ -238,17 +251,7 @@ def train_seeds(env_id: str, algo: str, seeds: list[int], timesteps: int | None,
         paths = ray.get([task.remote(seed) for seed in seeds])
     else:
         paths = [train(env_id, algo, seed=seed, **kwargs)[1] for seed in seeds]
-    metas = [json.loads(sidecar_path(p).read_text()) for p in paths]
-    length = min(len(m["curve"]["steps"]) for m in metas)
-    curve = {"seeds": list(seeds), "steps": metas[0]["curve"]["steps"][:length],
-             "wall_seconds": [float(sum(m["curve"]["wall_seconds"][i] for m in metas)) for i in range(length)],  # all seeds
-             "returns": [m["curve"]["returns"][0][:length] for m in metas]}
-    from cagefree.training.functional import Curve
+    from cagefree.training.curves import merge_seed_sidecars
 
-    for path, meta in zip(paths, metas):
-        meta.update(seeds=list(seeds), curve=curve, plateau=Curve(**curve).plateau(),
-                    train_seconds_all_seeds=float(sum(m["train_seconds"] for m in metas)))
-        tmp = sidecar_path(path).with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(meta, indent=1))
-        tmp.replace(sidecar_path(path))
+    merge_seed_sidecars(paths, seeds)
     return [Path(p) for p in paths]

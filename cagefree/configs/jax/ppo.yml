@@ -90,8 +90,8 @@ cagefree/CrowdIntersection-v0:   # as CrowdNavigation-v0 (RL Zoo ppo BipedalWalk
   normalize_rewards: true
   agent_kwargs: {hidden_layer_sizes: [128, 128], activation: tanh}
 cagefree/MotionCommunicationBelief-v0:   # RL Zoo ppo LunarLander-v3 (discrete, 35 actions here): ent_coef 0.01
-  total_timesteps: 600000
-  eval_freq: 30000
+  total_timesteps: 1800000
+  eval_freq: 90000
   num_envs: 64
   num_steps: 30
   num_epochs: 4

@@ -55,10 +55,10 @@ cagefree/MotionCommunicationBelief-v0:   # about 10 minutes on 2 CPU cores (~290
   clip_range: 0.2
   ent_coef: 0.01
   policy_kwargs: "dict(net_arch=[128, 128])"
-cagefree/HighwayFast-v0:   # highway-env's own PPO recipe (scripts/sb3_highway_ppo.py: 6 envs, 2e4 steps); ~10 min here
-  n_timesteps: !!float 2e4
+cagefree/HighwayFast-v0:   # highway-env's own PPO recipe (scripts/sb3_highway_ppo.py) on its own observation and actions
+  n_timesteps: !!float 3e4
   policy: MlpPolicy
-  normalize: "{'norm_obs': True, 'norm_reward': False}"   # our Kinematics rows are absolute, unnormalised (m, m/s)
+  env_kwargs: "dict(config={'observation': 'relative', 'action': 'discrete_meta'})"   # normalised relative Kinematics, DiscreteMetaAction
   n_envs: 6
   n_steps: 128
   batch_size: 64
