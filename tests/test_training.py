@@ -149,3 +149,22 @@ def test_train_sb3_rejects_ids_without_recipe_and_bad_arguments(tmp_path, capsys
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert "no ppo recipe for 'cagefree/RangeOnlyTracking-v0'" in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_every_baseline_id_has_recipes():
+    """PPO on every learned-baseline id, SAC as well on every one with a Box action space (SB3 recipes; the
+    JAX ones cover the ids with a functional env)."""
+    import gymnasium as gym
+
+    from cagefree import functional
+
+    ids = ["PedestrianCrossing-v0", "RangeOnlyTrackingBelief-v0", "ObjectManipulationBelief-v0", "CrowdNavigation-v0",
+           "CrowdIntersection-v0", "MotionCommunicationBelief-v0", "HighwayFast-v0"]
+    jax_recipes = {a: yaml.safe_load((CONFIG_DIR / "jax" / f"{a}.yml").read_text()) for a in ALGOS}
+    for name in ids:
+        env_id = f"cagefree/{name}"
+        box = isinstance(gym.spec(env_id).entry_point and gym.make(env_id).action_space, gym.spaces.Box)
+        for algo in ("ppo", "sac") if box else ("ppo",):
+            hyperparameters(env_id, algo)
+            if env_id in functional.ids():
+                assert env_id in jax_recipes[algo], (env_id, algo)

@@ -15,11 +15,10 @@ import ast
 import hashlib
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
-
-import numpy as np
 
 from cagefree.config import CONFIG_DIR
 from cagefree.jax_setup import check_threads
@@ -171,21 +170,22 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
             self.bar.close()
 
     class TimedEval(EvalCallback):
-        """SB3's EvalCallback with the training wall time (evaluations excluded) at each evaluation."""
+        """SB3's EvalCallback, recording (env steps, training wall time without evaluations, mean return) at each
+        evaluation and once before training."""
 
         def _on_training_start(self) -> None:
-            self.start, self.eval_seconds, self.walls = time.perf_counter(), 0.0, []
+            self.start, self.eval_seconds, self.record = time.perf_counter(), 0.0, []
             self._evaluate(force=True)
 
         def _evaluate(self, force: bool = False) -> bool:
             tic = time.perf_counter()
-            self.walls.append(tic - self.start - self.eval_seconds)
+            wall = tic - self.start - self.eval_seconds
+            saved = self.n_calls
             if force:
-                self.n_calls, saved = self.eval_freq, self.n_calls
+                self.n_calls = self.eval_freq
             result = EvalCallback._on_step(self)
-            if force:
-                self.n_calls = saved
-                self.evaluations_timesteps[-1] = 0
+            self.n_calls = saved
+            self.record.append((0 if force else int(self.num_timesteps), wall, float(self.last_mean_reward)))
             self.eval_seconds += time.perf_counter() - tic
             return result
 
@@ -205,7 +205,9 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
         callbacks.append(timed)
     model = getattr(sb3, algo.upper())(policy, venv, seed=seed, device="cpu", verbose=0, **hp)
     started = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=callbacks)
+    with warnings.catch_warnings():  # evaluation on the Gymnasium env while training on the functional one
+        warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+        model.learn(total_timesteps=timesteps, callback=callbacks)
     train_seconds = time.perf_counter() - started - (timed.eval_seconds if eval_every else 0.0)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{env_id.split('/')[-1]}_{algo}_seed{seed}.zip"
@@ -214,9 +216,8 @@ def _train(env_id: str, algo: str, hp: dict[str, Any], timesteps: int, seed: int
             "timesteps": int(model.num_timesteps), "seed": seed, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "trainer": "sb3", "train_seconds": train_seconds}
     if eval_every:
-        meta["curve"] = {"seeds": [seed], "steps": [int(t) for t in timed.evaluations_timesteps],
-                         "wall_seconds": timed.walls[:len(timed.evaluations_timesteps)],
-                         "returns": [[float(np.mean(r)) for r in timed.evaluations_results]]}
+        steps, walls, returns = (list(column) for column in zip(*timed.record))
+        meta["curve"] = {"seeds": [seed], "steps": steps, "wall_seconds": walls, "returns": [returns]}
     for key in ("observation_space", "action_space"):
         spec = space_to_json(getattr(model, key))
         if spec is not None:

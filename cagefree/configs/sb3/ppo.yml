@@ -55,6 +55,34 @@ cagefree/MotionCommunicationBelief-v0:   # about 10 minutes on 2 CPU cores (~290
   clip_range: 0.2
   ent_coef: 0.01
   policy_kwargs: "dict(net_arch=[128, 128])"
+cagefree/RangeOnlyTrackingBelief-v0:   # RL Zoo ppo LunarLanderContinuous-v3 layout; beliefs are unbounded: VecNormalize
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  n_envs: 16
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.98
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: "dict(net_arch=[128, 128])"
+cagefree/CrowdIntersection-v0:   # as CrowdNavigation-v0 (RL Zoo ppo BipedalWalker-v3 layout)
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: "dict(net_arch=[128, 128])"
 cagefree/HighwayFast-v0:   # highway-env's own PPO recipe (scripts/sb3_highway_ppo.py) on its own observation and actions
   n_timesteps: !!float 3e4
   policy: MlpPolicy
