@@ -11,6 +11,7 @@ has a ``leaderboard:`` section; this module reads every scenario fact from there
       env_id: <gymnasium id>        # the env every agent runs on (default: the config's env_id)
       env: {key: value}             # env overrides, on top of the config's top-level env
       metric: {key: <episode row key>, title: "<column title>", better: higher | lower, digits: 3}
+      also: [{key: <episode row key>, title: "<column title>", digits: 3}]   # more columns, not ranked
       runs:                         # the planners: as an experiment's runs (cagefree.benchmark)
         - {label: "<name>", agent: <registry name>, settings: {}, env: {}, max_episodes: 20}
       quick: {episodes: 2, max_steps: 40}     # --quick; max_steps null: the env's own episode length
@@ -57,7 +58,8 @@ from cagefree.training import read_sidecar, sidecar_path
 HELD_OUT_SEED = 1_000_000  # first evaluation seed: above every training seed
 MODES = ("quick", "full")
 BETTER = ("higher", "lower")
-SECTION_KEYS = ("env_id", "env", "metric", "runs", "quick", "full")
+SECTION_KEYS = ("env_id", "env", "metric", "also", "runs", "quick", "full")
+ALSO_KEYS = ("key", "title", "digits")
 METRIC_KEYS = ("key", "title", "better", "digits")
 MODE_KEYS = ("episodes", "max_steps")
 RUN_KEYS = ("label", "agent", "settings", "env", "max_episodes")
@@ -84,6 +86,7 @@ class Section:
     metric: Metric
     runs: list[dict[str, Any]]
     modes: dict[str, dict[str, Any]]  # mode -> {episodes, max_steps}
+    also: tuple[Metric, ...] = ()  # more columns (mean ± s.e.), not ranked: e.g. goal distance beside min distance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +152,17 @@ def check_section(cfg: Mapping[str, Any], scenario: str, allow_external_modules:
         raise ValueError(f"{where}.metric.better must be one of {list(BETTER)}, got {metric.get('better')!r}")
     headline = Metric(metric["key"], str(metric.get("title", metric["key"])), metric["better"],
                       _int(metric.get("digits", 3), 0, 12, f"{where}.metric.digits"))
+    also = section.get("also") or []
+    if not isinstance(also, list):
+        raise ValueError(f"{where}.also must be a list of {{key, title, digits}}, got {also!r}")
+    columns = []
+    for i, column in enumerate(also):
+        column = _mapping(column, f"{where}.also[{i}]")
+        _unknown(column, ALSO_KEYS, f"{where}.also[{i}]")
+        if not isinstance(column.get("key"), str) or not column["key"]:
+            raise ValueError(f"{where}.also[{i}] needs `key:`, an episode row key, got {column.get('key')!r}")
+        columns.append(Metric(column["key"], str(column.get("title", column["key"])), "",
+                              _int(column.get("digits", 3), 0, 12, f"{where}.also[{i}].digits")))
     runs = section.get("runs")
     if not isinstance(runs, list) or not runs:
         raise ValueError(f"{where}.runs must be a non-empty list of {{label, agent, settings}}, got {runs!r}")
@@ -173,14 +187,16 @@ def check_section(cfg: Mapping[str, Any], scenario: str, allow_external_modules:
         modes[mode] = {"episodes": _int(given["episodes"], 1, evaluation.MAX_EPISODES, f"{where}.{mode}.episodes"),
                        "max_steps": None if max_steps is None else _int(
                            max_steps, 1, evaluation.MAX_EPISODE_STEPS, f"{where}.{mode}.max_steps")}
-    return Section(scenario, env_id, env, headline, [dict(run) for run in runs], modes)
+    return Section(scenario, env_id, env, headline, [dict(run) for run in runs], modes, tuple(columns))
 
 
 def check_metric(section: Section, row_keys: Sequence[str]) -> None:
-    """ValueError unless the headline metric's key is one of ``row_keys`` (the env's episode row keys)."""
-    if section.metric.key not in row_keys:
-        raise ValueError(f"{section.scenario}: leaderboard.metric.key {section.metric.key!r} is not an episode row "
-                         f"key of {section.env_id}; it has {sorted(row_keys)}")
+    """ValueError unless the headline metric's key and every ``also`` key are in ``row_keys`` (the env's
+    episode row keys)."""
+    for what, metric in (("metric", section.metric), *(("also", m) for m in section.also)):
+        if metric.key not in row_keys:
+            raise ValueError(f"{section.scenario}: leaderboard.{what} key {metric.key!r} is not an episode row "
+                             f"key of {section.env_id}; it has {sorted(row_keys)}")
 
 
 def row_keys(run: benchmark.Run) -> list[str]:
@@ -291,16 +307,21 @@ def table(board: Board) -> str:
     lines = [f"## {s.scenario}\n",
              f"`{s.env_id}`, env `{benchmark.canonical_json(s.env)}`; {board.episodes} episodes of {steps} per agent, "
              f"seeds from {HELD_OUT_SEED:,}; {metric.better} is better.\n",
-             f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained |",
-             "|---|---|---|---|---|---|"]
+             f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained |"
+             + "".join(f" {m.title} |" for m in s.also),
+             "|---|---|---|---|---|---|" + "---|" * len(s.also)]
+
+    def cell(entry: Entry, m: Metric) -> str:
+        mean, se, _ = mean_se(metric_values(entry, m.key))
+        return "n/a" if not math.isfinite(mean) else f"{mean:.{m.digits}f}" + (
+            f" ± {se:.{m.digits}f}" if math.isfinite(se) else "")
+
     for rank, entry in enumerate(ranked(board), 1):
-        mean, se, _ = mean_se(metric_values(entry, metric.key))
-        cell = "n/a" if not math.isfinite(mean) else f"{mean:.{metric.digits}f}" + (
-            f" ± {se:.{metric.digits}f}" if math.isfinite(se) else "")
         rtf = real_time_factor(entry)
         trained = f"{entry.timesteps:,}" if entry.timesteps is not None else ("?" if entry.baseline else "")
-        lines.append(f"| {rank} | {entry.label} | {cell} | {len(entry.rows)} | "
-                     f"{'n/a' if not math.isfinite(rtf) else f'{rtf:.3g}'} | {trained} |")
+        lines.append(f"| {rank} | {entry.label} | {cell(entry, metric)} | {len(entry.rows)} | "
+                     f"{'n/a' if not math.isfinite(rtf) else f'{rtf:.3g}'} | {trained} |"
+                     + "".join(f" {cell(entry, m)} |" for m in s.also))
     return "\n".join(lines) + "\n"
 
 

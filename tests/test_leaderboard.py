@@ -215,3 +215,18 @@ def test_leaderboard_names_no_scenario():
                          r"theta|θ|entropy|collision|cagefree/\w+-v\d", re.I)
     found = pattern.findall((ROOT / "cagefree" / "leaderboard.py").read_text())
     assert not found, sorted(set(found))
+
+
+def test_also_columns_are_checked_and_shown(tmp_path):
+    with pytest.raises(ValueError, match="leaderboard.also key 'bogus' is not an episode row key"):
+        leaderboard.plan(write(tmp_path, tiny_config(also=[{"key": "bogus"}])), "quick")
+    with pytest.raises(ValueError, match=r"also\[0\]: unknown key"):
+        leaderboard.check_section(tiny_config(also=[{"key": "collision", "better": "lower"}]), "tiny")
+    out = tmp_path / "out"
+    cfg = tiny_config(runs=[{"label": "Random", "agent": "random"}],
+                      also=[{"key": "collision", "title": "collision rate", "digits": 2}])
+    assert leaderboard.main(["--scenarios", write(tmp_path, cfg), "--out", str(out), "--cache-dir",
+                             str(tmp_path / "cache")]) == 0
+    text = (out / "leaderboard.md").read_text()
+    assert "| env steps trained | collision rate |" in text
+    assert len(table_rows(text)[0]) == 7 and re.fullmatch(r"[01]\.00", table_rows(text)[0][6])

@@ -79,6 +79,12 @@ experiments:
 leaderboard:
   env: {scene: synthetic}
   metric: {key: min_distance, title: "min distance (m)", better: higher}
+  also:   # CrowdNav's metrics beside the thesis'
+    - {key: normalized_goal_distance, title: "goal distance (normalised)"}
+    - {key: collision, title: "collision rate", digits: 2}
+    - {key: success, title: "success rate", digits: 2}
+    - {key: time_to_goal, title: "time to goal (s)", digits: 1}
+    - {key: discomfort, title: "discomfort frequency", digits: 3}
   runs:
     - {label: "RSSAC", agent: rssac}
     - {label: "Nominal search", agent: nominal_search}

@@ -40,6 +40,8 @@ experiments:
 leaderboard:
   env_id: cagefree/HighwayFast-v0
   metric: {key: crashed, title: "crash rate", better: lower, digits: 2}
+  also:
+    - {key: mean_speed, title: "mean speed (m/s)", digits: 1}
   runs:
     - {label: "iLQG", agent: ilqg}
     - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}

@@ -65,6 +65,9 @@ summary_columns:
 leaderboard:
   env: {kl: 32.02}
   metric: {key: min_separation, title: "min separation (m)", better: higher}
+  also:
+    - {key: collision, title: "collision rate", digits: 2}
+    - {key: tracking_error, title: "tracking error (m)", digits: 2}
   runs:
     - {label: "RAT iLQR", agent: rat_ilqr, settings: {kl_bound: 32.02}}
     - {label: "iLQG", agent: ilqg}
