@@ -1,8 +1,8 @@
 """Leaderboard: every scenario's planners and shipped RL baselines on held-out seeds, one headline metric each.
 
-    cagefree leaderboard                       # --quick (default): a few short episodes per agent
-    cagefree leaderboard --full                # the thesis-size experiments (cached: rerun to resume)
-    cagefree leaderboard --scenarios a,b --episodes 5 --out docs
+    cagefree leaderboard                       # --quick (default): a few short episodes; results/leaderboard/
+    cagefree leaderboard --full                # the thesis-size experiments (cached: rerun to resume); docs/
+    cagefree leaderboard --scenarios a,b --episodes 5 --out /tmp/board
 
 A scenario takes part when its config (``configs/<scenario>.yaml``, or a YAML path given in ``--scenarios``)
 has a ``leaderboard:`` section; this module reads every scenario fact from there::
@@ -416,7 +416,8 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.ArgumentParser, argpars
     parser.add_argument("--scenarios", default=None,
                         help="comma-separated config names in configs/ or YAML paths (default: every config "
                              "with a `leaderboard:` section)")
-    parser.add_argument("--out", default="docs", help="folder for leaderboard.md and leaderboard.png (default docs)")
+    parser.add_argument("--out", default=None, help="folder for leaderboard.md and leaderboard.png (default: docs "
+                        "with --full, the committed table; results/leaderboard with --quick)")
     parser.add_argument("--cache-dir", default="results/leaderboard/cache",
                         help="episode cache shared with reruns (default results/leaderboard/cache)")
     parser.add_argument("--episodes", type=benchmark._int_in(1, evaluation.MAX_EPISODES), default=None,
@@ -444,6 +445,7 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = args.scenarios.split(",") if args.scenarios else scenario_names()
     start = time.perf_counter()
     try:
+        args.out = args.out or ("docs" if args.mode == "full" else "results/leaderboard")
         text = run(scenarios, args.mode, args.out, args.cache_dir, args.episodes, args.max_steps, not args.no_cache,
                    args.n_jobs, args.backend, shlex.join(["cagefree", "leaderboard", *argv]),
                    args.allow_external_modules)
