@@ -34,13 +34,22 @@ def tiny_recipe(tmp_path, algo: str, **changes) -> str:
     return str(path)
 
 
+_RUNS: dict[str, tuple] = {}
+
+
+def tiny_run(algo: str, tmp_path_factory):
+    """Two seeds of a tiny run, trained together (once per algorithm for the whole module)."""
+    if algo not in _RUNS:
+        tmp = tmp_path_factory.mktemp(algo)
+        _RUNS[algo] = (*fn.train_functional(ENV_ID, algo, seeds=(0, 1), recipe_path=tiny_recipe(tmp, algo),
+                                            eval_episodes=2, progress=False), tmp)
+    return _RUNS[algo]
+
+
 @pytest.fixture(scope="module", params=["ppo", "sac"])
 def trained(request, tmp_path_factory):
-    """Two seeds of a tiny run, trained together, and their policy files."""
-    algo, tmp = request.param, tmp_path_factory.mktemp(request.param)
-    made, states, curve, info = fn.train_functional(ENV_ID, algo, seeds=(0, 1), recipe_path=tiny_recipe(tmp, algo),
-                                                    eval_episodes=2, progress=False)
-    return algo, made, states, curve, info, tmp
+    """(algo, rejax algorithm, train states, curve, info, folder) of a tiny two-seed run."""
+    return (request.param, *tiny_run(request.param, tmp_path_factory))
 
 
 def test_recipes_validate_keys_ids_and_budgets(tmp_path):
@@ -97,18 +106,6 @@ def test_seeds_trained_apart_share_one_curve_in_every_sidecar(tmp_path):
         assert meta["plateau"]["reached"] is False  # moved 1.0 over the last fifth, spread 0.5
 
 
-def test_same_seeds_give_the_same_policy_bytes(trained, tmp_path):
-    algo, made, states, curve, info, tmp = trained
-    again = fn.train_functional(ENV_ID, algo, seeds=(0, 1), recipe_path=tiny_recipe(tmp, algo), eval_episodes=2,
-                                progress=False)
-    layout, arrays = fn.policy_arrays(made, states, 0)
-    layout2, arrays2 = fn.policy_arrays(again[0], again[1], 0)
-    a = fn.save_policy(tmp_path / "a", layout, arrays, {"env_id": ENV_ID})
-    b = fn.save_policy(tmp_path / "b", layout2, arrays2, {"env_id": ENV_ID})
-    assert a.read_bytes() == b.read_bytes()
-    assert again[2].returns == curve.returns
-
-
 def test_a_saved_policy_acts_as_the_trainer_evaluated_it(trained, tmp_path):
     """MLPPolicy (NumPy, no JAX or rejax) gives the trainer's deterministic action on normalised observations."""
     algo, made, states, curve, info, _ = trained
@@ -160,7 +157,14 @@ def test_a_categorical_policy_takes_the_most_likely_action():
                   gym.spaces.Box(-1, 1, (4,)))
 
 
-def test_train_command_saves_every_seed_and_ships_seed_0(tmp_path):
+@pytest.fixture(scope="module")
+def trained_ppo(tmp_path_factory):
+    return tiny_run("ppo", tmp_path_factory)
+
+
+def test_train_command_saves_every_seed_and_ships_seed_0(tmp_path, trained_ppo):
+    """The command's seed 0 has the weights of the same recipe and seeds trained in the fixture (evaluations
+    draw no training randomness), so this is also the determinism check."""
     recipe = tiny_recipe(tmp_path, "ppo")
     code = train_main(["--env", ENV_ID, "--algo", "ppo", "--hyperparams", recipe, "--seeds", "0", "1", "--out",
                        str(tmp_path / "models"), "--ship", "--baselines", str(tmp_path / "shipped"), "--figures",
@@ -173,6 +177,9 @@ def test_train_command_saves_every_seed_and_ships_seed_0(tmp_path):
     meta = json.loads(shipped[(ENV_ID, "ppo")].with_suffix(".json").read_text())
     assert meta["seed"] == 0 and meta["seeds"] == [0, 1] and meta["trainer"] == "jax" and meta["timesteps"] == 64
     assert np.asarray(meta["curve"]["returns"]).shape == (2, 3) and (tmp_path / "figs" / "PedestrianCrossing-v0.png").is_file()
+    layout, arrays = fn.policy_arrays(trained_ppo[0], trained_ppo[1], 0)
+    again = fn.save_policy(tmp_path / "again", layout, arrays, {})
+    assert again.read_bytes() == shipped[(ENV_ID, "ppo")].read_bytes()  # same seeds, same policy bytes
     agent = agents.make("ppo", gym.make(ENV_ID), path=str(shipped[(ENV_ID, "ppo")]))
     obs, _ = gym.make(ENV_ID).reset(seed=0)
     assert gym.make(ENV_ID).action_space.contains(agent.act(obs))
