@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     sb3_paths, sb3_steps = [], []
     for seed in args.seeds:
         _, path = train(args.env, "ppo", timesteps=10**9, seed=seed, out=out / "sb3", time_limit=per_seed,
-                        functional=True)
+                        functional=True, progress=False)
         sb3_paths.append(path)
         sb3_steps.append(json.loads(path.with_suffix(".json").read_text())["timesteps"])
     env = gym.make(args.env)

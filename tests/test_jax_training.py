@@ -16,7 +16,7 @@ import cagefree  # noqa: E402,F401
 from cagefree import agents, baselines  # noqa: E402
 from cagefree.agents.mlp_policy import MLPPolicy  # noqa: E402
 from cagefree.training import functional as fn  # noqa: E402
-from cagefree.training.cli import main as train_main  # noqa: E402
+from cagefree.training.cli import MAX_SHIPPED_BYTES, main as train_main  # noqa: E402
 from cagefree.training.curves import Curve  # noqa: E402
 
 ENV_ID = "cagefree/PedestrianCrossing-v0"
@@ -137,6 +137,9 @@ def test_policy_files_are_verified_and_checked_against_the_env(trained, tmp_path
     path = fn.save_policy(tmp_path / "q", layout, arrays, meta)
     with pytest.raises(ValueError, match="observation space"):
         MLPPolicy.load(path, gym.make("cagefree/CrowdIntersection-v0"))
+    broken_states = jax.tree.map(lambda x: x * np.nan if x.dtype.kind == "f" else x, states)
+    with pytest.raises(ValueError, match="not finite .training diverged"):
+        fn.policy_arrays(made, broken_states, 0)
     short = {k: v for k, v in arrays.items() if k != "head_bias"}
     with pytest.raises(ValueError, match="lacks the weights"):
         MLPPolicy.load(fn.save_policy(tmp_path / "r", layout, short, meta))
@@ -223,7 +226,7 @@ def test_a_policy_trained_with_an_env_config_refuses_another(trained, tmp_path):
 def test_every_shipped_baseline_is_small_verified_and_acts(path):
     """Each shipped policy: at most 1 MB, seed 0 of >= 3 seeds with their curves, and agents.make(algo, env)
     on an env made with its config loads exactly it and acts inside the action space."""
-    assert path.stat().st_size <= 2**20
+    assert path.stat().st_size <= MAX_SHIPPED_BYTES
     meta = json.loads(path.with_suffix(".json").read_text())
     assert meta["seed"] == 0 and len(meta["seeds"]) >= 3 and meta["timesteps"] >= 1
     assert np.asarray(meta["curve"]["returns"]).shape[0] == len(meta["seeds"])

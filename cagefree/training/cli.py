@@ -20,6 +20,7 @@ from cagefree.training import curves
 from cagefree.training.files import sidecar_path
 
 DEFAULT_SEEDS = (0, 1, 2)
+MAX_SHIPPED_BYTES = 2**20  # the repository ships small policies only
 
 
 def trainer_for(env_id: str, algo: str, recipe_path: str | None = None) -> str:
@@ -77,6 +78,9 @@ def ship(path: Path, baseline_dir: Path, figure_dir: Path) -> Path:
 
     meta = json.loads(sidecar_path(path).read_text())
     name = f"{meta['env_id'].split('/')[-1]}_{meta['algo']}{variant_name(meta.get('env_config') or {})}"
+    if path.stat().st_size > MAX_SHIPPED_BYTES:
+        raise ValueError(f"{path} has {path.stat().st_size} bytes; a shipped policy may have at most "
+                         f"{MAX_SHIPPED_BYTES} (use a smaller network)")
     baseline_dir.mkdir(parents=True, exist_ok=True)
     target = baseline_dir / f"{name}.zip"
     shutil.copyfile(path, target)

@@ -246,8 +246,8 @@ def train_functional(env_id: str, algo: str, seeds: Sequence[int] = (0, 1, 2), t
 def policy_arrays(made, states, index: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The actor of seed ``index`` as (layout, arrays) for ``cagefree.agents.mlp_policy.MLPPolicy``: hidden
     Dense layers ``hidden_<i>_kernel`` (in, out) / ``hidden_<i>_bias``, the head ``head_kernel`` /
-    ``head_bias`` (the Gaussian mean, or the logits), ``log_std`` where the policy has a state-independent
-    one, and ``obs_mean`` / ``obs_var`` (ones and zeros without observation normalisation)."""
+    ``head_bias`` (the Gaussian mean, or the logits), and ``obs_mean`` / ``obs_var`` (zeros and ones without
+    observation normalisation). ValueError if any weight is not finite (the run diverged)."""
     from rejax.networks import DiscretePolicy, GaussianPolicy
 
     pick = jax.tree.map(lambda x: np.asarray(x[index]), states)
@@ -274,7 +274,12 @@ def policy_arrays(made, states, index: int) -> tuple[dict[str, Any], dict[str, n
     if kind != "categorical":
         layout["action_low"] = np.broadcast_to(actor.action_range[0], head["bias"].shape).tolist()
         layout["action_high"] = np.broadcast_to(actor.action_range[1], head["bias"].shape).tolist()
-    return layout, {k: np.asarray(v, np.float32) for k, v in arrays.items()}
+    arrays = {k: np.asarray(v, np.float32) for k, v in arrays.items()}
+    broken = sorted(k for k, v in arrays.items() if not np.all(np.isfinite(v)))
+    if broken:
+        raise ValueError(f"seed index {index}: the trained weights {broken} are not finite (training diverged); "
+                         "lower the learning rate or max_grad_norm in the recipe")
+    return layout, arrays
 
 
 def save_policy(path: str | Path, layout: Mapping[str, Any], arrays: Mapping[str, np.ndarray],
