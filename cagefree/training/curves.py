@@ -56,7 +56,8 @@ def merge_seed_sidecars(paths: Sequence[str | Path], seeds: Sequence[int]) -> No
 
 def plot(env_id: str, sidecars: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
     """Draw the curves recorded in ``sidecars`` (each with ``algo``, ``trainer`` and ``curve``: ``steps``,
-    ``wall_seconds``, ``returns`` (seeds × evaluations)) into the PNG ``path``; returns it."""
+    ``wall_seconds``, ``returns`` (seeds × evaluations)) into the PNG ``path``, a row per sidecar (their
+    returns may have other scales: another reward convention); returns it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -64,28 +65,23 @@ def plot(env_id: str, sidecars: Sequence[Mapping[str, Any]], path: str | Path) -
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-    finals, lows = [], []
-    for meta in sidecars:
-        curve = meta.get("curve")
-        if not curve:
-            continue
+    metas = [m for m in sidecars if m.get("curve")]
+    fig, grid = plt.subplots(max(len(metas), 1), 2, figsize=(10, 3.2 * max(len(metas), 1)), squeeze=False)
+    for axes, meta in zip(grid, metas):
+        curve = meta["curve"]
         returns = np.asarray(curve["returns"], np.float64)
         mean, std = returns.mean(0), returns.std(0)
-        finals.append(abs(mean[-1]))
-        lows.append(np.min(mean - std))
         config = ", ".join(f"{k}={v}" for k, v in sorted((meta.get("env_config") or {}).items()))
         label = f"{meta['algo'].upper()} ({meta.get('trainer', 'sb3')}, {len(returns)} seeds{', ' + config if config else ''})"
         for ax, x in zip(axes, (np.asarray(curve["steps"], float), np.asarray(curve["wall_seconds"], float))):
             (line,) = ax.plot(x, mean, label=label)
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.25)
-    if finals and abs(min(lows)) > 10 * max(max(finals), 1e-9):  # early returns orders of magnitude worse
-        axes[0].set_yscale("symlog", linthresh=max(max(finals), 1e-3))
-    axes[0].set(xlabel="env steps per seed", ylabel="evaluation return", title=env_id)
-    axes[1].set(xlabel="training wall time (s, all seeds)", title="against wall time")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[1].sharey(axes[0])
+        if abs(np.min(mean - std)) > 10 * max(abs(mean[-1]), 1e-9):  # early returns orders of magnitude worse
+            axes[0].set_yscale("symlog", linthresh=max(abs(mean[-1]), 1e-3))
+        axes[0].set(xlabel="env steps per seed", ylabel="evaluation return", title=f"{env_id}: {label}")
+        axes[1].set(xlabel="training wall time (s, all seeds)", title="against wall time")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
