@@ -300,12 +300,18 @@ def metric_values(entry: Entry, key: str) -> list[float]:
     return [float(r.get(key, math.nan)) for r in entry.rows]
 
 
+def shown_env(env: Mapping[str, Any]) -> dict[str, Any]:
+    """``env`` as the table shows it: an absolute path (a data folder) relative to the working directory, so
+    the committed table names no machine's folders."""
+    return {k: os.path.relpath(v) if isinstance(v, str) and os.path.isabs(v) else v for k, v in env.items()}
+
+
 def table(board: Board) -> str:
     """One scenario's Markdown section: a ranked table and what was run."""
     s, metric = board.section, board.section.metric
     steps = f"at most {board.max_steps} steps" if board.max_steps else "the env's full length"
     lines = [f"## {s.scenario}\n",
-             f"`{s.env_id}`, env `{benchmark.canonical_json(s.env)}`; {board.episodes} episodes of {steps} per agent, "
+             f"`{s.env_id}`, env `{benchmark.canonical_json(shown_env(s.env))}`; {board.episodes} episodes of {steps} per agent, "
              f"seeds from {HELD_OUT_SEED:,}; {metric.better} is better.\n",
              f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained |"
              + "".join(f" {m.title} |" for m in s.also),
