@@ -99,6 +99,7 @@ def test_seeds_trained_apart_share_one_curve_in_every_sidecar(tmp_path):
             "seeds": [seed], "steps": [0, 10, 20], "wall_seconds": [0.0, 1.0, 2.0], "returns": [returns]}}))
         paths.append(path)
     merge_seed_sidecars(paths, [0, 3])
+    merge_seed_sidecars(paths, [0, 3])  # idempotent: each sidecar keeps its own seed's curve
     for path in paths:
         meta = json.loads(path.with_suffix(".json").read_text())
         assert meta["seeds"] == [0, 3] and meta["curve"]["returns"] == [[-5.0, -2.0, -1.0], [-6.0, -3.0, -2.0]]

@@ -78,6 +78,13 @@ def ship(path: Path, baseline_dir: Path, figure_dir: Path) -> Path:
 
     meta = json.loads(sidecar_path(path).read_text())
     name = f"{meta['env_id'].split('/')[-1]}_{meta['algo']}{variant_name(meta.get('env_config') or {})}"
+    if meta.get("trainer") == "sb3" and meta["algo"] == "ppo":  # ship the actor only: no torch needed to act
+        from cagefree.training.functional import save_policy
+        from cagefree.training.sb3 import policy_arrays
+
+        layout, arrays = policy_arrays(path)
+        keep = {k: v for k, v in meta.items() if k not in ("sha256", "policy")}
+        path = save_policy(path.with_name(path.stem + "_actor"), layout, arrays, {**keep, "exported_from": path.name})
     if path.stat().st_size > MAX_SHIPPED_BYTES:
         raise ValueError(f"{path} has {path.stat().st_size} bytes; a shipped policy may have at most "
                          f"{MAX_SHIPPED_BYTES} (use a smaller network)")

@@ -42,12 +42,15 @@ def merge_seed_sidecars(paths: Sequence[str | Path], seeds: Sequence[int]) -> No
     times summed: the cost of training them one after another), its ``plateau`` verdict, ``seeds`` and
     ``train_seconds_all_seeds`` into every seed's sidecar (atomically)."""
     metas = [json.loads(sidecar_path(p).read_text()) for p in paths]
-    length = min(len(m["curve"]["steps"]) for m in metas)
-    curve = Curve(list(seeds), metas[0]["curve"]["steps"][:length],
-                  [float(sum(m["curve"]["wall_seconds"][i] for m in metas)) for i in range(length)],
-                  [m["curve"]["returns"][0][:length] for m in metas])
-    for path, meta in zip(paths, metas):
-        meta.update(seeds=list(seeds), curve=dataclasses.asdict(curve), plateau=curve.plateau(),
+    own = [m.get("seed_curve") or m["curve"] for m in metas]  # each seed's own curve (kept: merging is idempotent)
+    if any(len(c["returns"]) != 1 for c in own):
+        raise ValueError(f"merge_seed_sidecars needs single-seed curves, got {[len(c['returns']) for c in own]} rows")
+    length = min(len(c["steps"]) for c in own)
+    curve = Curve(list(seeds), own[0]["steps"][:length],
+                  [float(sum(c["wall_seconds"][i] for c in own)) for i in range(length)],
+                  [c["returns"][0][:length] for c in own])
+    for path, meta, mine in zip(paths, metas, own):
+        meta.update(seeds=list(seeds), curve=dataclasses.asdict(curve), seed_curve=mine, plateau=curve.plateau(),
                     train_seconds_all_seeds=float(sum(m["train_seconds"] for m in metas)))
         tmp = sidecar_path(path).with_suffix(".json.tmp")
         tmp.write_text(json.dumps(meta, indent=1))

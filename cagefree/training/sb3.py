@@ -256,3 +256,41 @@ def train_seeds(env_id: str, algo: str, seeds: list[int], timesteps: int | None,
 
     merge_seed_sidecars(paths, seeds)
     return [Path(p) for p in paths]
+
+
+def policy_arrays(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A trained SB3 PPO ``MlpPolicy`` (tanh or ReLU, Box or Discrete actions) as the framework-free policy file
+    of ``cagefree.agents.MLPPolicy`` (layout, arrays): the actor's Linear layers, the action head (the
+    Gaussian mean or the logits). The value network and the optimizer state are left out: the file only acts.
+    ValueError for any other model, and for one trained with VecNormalize observations (SB3 clips those,
+    MLPPolicy does not)."""
+    import gymnasium as gym
+    import numpy as np
+
+    from cagefree.agents.sb3 import SB3Agent
+    from cagefree.training.files import read_sidecar
+
+    meta = read_sidecar(path)
+    agent = SB3Agent.load(path)
+    policy = agent.policy.policy
+    if meta.get("algo") != "ppo" or meta.get("observation_normalization"):
+        raise ValueError(f"{path}: only SB3 PPO models without observation normalisation export to a policy file")
+    activation = {"Tanh": "tanh", "ReLU": "relu"}.get(policy.activation_fn.__name__)
+    layers = [m for m in policy.mlp_extractor.policy_net if hasattr(m, "weight")]
+    if activation is None or not layers:
+        raise ValueError(f"{path}: activation {policy.activation_fn.__name__} or an empty actor is not exportable")
+    arrays = {}
+    for i, layer in enumerate(layers):
+        arrays[f"hidden_{i}_kernel"] = layer.weight.detach().numpy().T
+        arrays[f"hidden_{i}_bias"] = layer.bias.detach().numpy()
+    arrays["head_kernel"] = policy.action_net.weight.detach().numpy().T
+    arrays["head_bias"] = policy.action_net.bias.detach().numpy()
+    shape = agent.observation_space.shape
+    arrays["obs_mean"], arrays["obs_var"] = np.zeros(shape, np.float32), np.full(shape, 1.0 - 1e-8, np.float32)
+    discrete = isinstance(agent.action_space, gym.spaces.Discrete)
+    layout = {"format": "cagefree-mlp-policy/1", "kind": "categorical" if discrete else "gaussian",
+              "activation": activation, "hidden_layers": len(layers), "obs_epsilon": 1e-8}
+    if not discrete:
+        layout["action_low"] = agent.action_space.low.tolist()
+        layout["action_high"] = agent.action_space.high.tolist()
+    return layout, {k: np.asarray(v, np.float32) for k, v in arrays.items()}
