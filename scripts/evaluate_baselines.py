@@ -2,7 +2,7 @@
 
     python scripts/evaluate_baselines.py --episodes 50 [--json results/baselines.json]
 
-For each (env id, algo) of ``cagefree.baselines.available()``: ``--episodes`` episodes from seed 1,000,000 (no
+For each shipped policy (``cagefree.baselines.shipped()``, every env config): ``--episodes`` episodes from seed 1,000,000 (no
 trainer ever used these), return mean ± standard error, the env's episode metrics, the margin over random in
 standard errors of the difference, and the training cost from the sidecar. Prints a Markdown table.
 """
@@ -32,7 +32,7 @@ def summary(rows: list[dict]) -> dict[str, tuple[float, float]]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--only", default=None, help="a substring of the env ids to evaluate")
+    parser.add_argument("--only", default=None, help="a substring of the policy file names to evaluate")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     from cagefree.jax_setup import use_single_threaded_xla
@@ -47,20 +47,21 @@ def main(argv: list[str] | None = None) -> int:
 
     results = {}
     random_cache: dict[str, dict] = {}
-    for (env_id, algo), path in sorted(baselines.available().items()):
-        if args.only and args.only not in env_id:
+    for meta, path in baselines.shipped():
+        env_id, algo = meta["env_id"], meta["algo"]
+        if args.only and args.only not in path.stem:
             continue
-        meta = json.loads(path.with_suffix(".json").read_text())
         config = meta.get("env_config") or None
         env = gym.make(env_id, config=config)
-        rows = evaluate(agents.make(algo, env), env_id, episodes=args.episodes, seed=HELD_OUT_SEED, config=config)
+        rows = evaluate(agents.make(algo, env, path=str(path)), env_id, episodes=args.episodes, seed=HELD_OUT_SEED,
+                        config=config)
         key = json.dumps([env_id, config])
         if key not in random_cache:
             random_cache[key] = summary(evaluate(agents.make("random", env), env_id, episodes=args.episodes,
                                                  seed=HELD_OUT_SEED, config=config))
         mine, rand = summary(rows), random_cache[key]
         margin = (mine["return"][0] - rand["return"][0]) / np.hypot(mine["return"][1], rand["return"][1])
-        results[f"{env_id} {algo}"] = {"env_id": env_id, "algo": algo, "env_config": config or {},
+        results[path.stem] = {"env_id": env_id, "algo": algo, "env_config": config or {},
                                        "metrics": mine, "random": rand, "margin_se": float(margin),
                                        "timesteps": meta["timesteps"], "seeds": meta.get("seeds"),
                                        "train_seconds": meta.get("train_seconds"), "trainer": meta.get("trainer"),
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|---|---|")
     for r in results.values():
         m, q, p = r["metrics"]["return"], r["random"]["return"], r["plateau"] or {}
-        print(f"| {r['env_id']} | {r['algo']} | {m[0]:.2f} ± {m[1]:.2f} | {q[0]:.2f} ± {q[1]:.2f} | "
+        config = ", ".join(f"{k}={v}" for k, v in sorted(r["env_config"].items()))
+        print(f"| {r['env_id']}{' (' + config + ')' if config else ''} | {r['algo']} | {m[0]:.2f} ± {m[1]:.2f} | {q[0]:.2f} ± {q[1]:.2f} | "
               f"{r['margin_se']:+.1f} | {r['timesteps']:,} | {r['train_seconds'] or float('nan'):.0f} | "
               f"{'yes' if p.get('reached') else 'no'} (moved {p.get('moved', float('nan')):.3g}, spread "
               f"{p.get('spread', float('nan')):.3g}) |")
