@@ -15,7 +15,7 @@ BLOCKS = [(page, index, block)
           for page in PAGES
           for index, block in enumerate(re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S))]
 # Linked before they exist: pages written on another branch. A path here is checked like any other once it exists.
-PENDING = {"docs/baselines.md"}
+PENDING: set[str] = set()
 
 
 def _name(page):
