@@ -116,3 +116,23 @@ def space_from_json(spec: Any, what: str = "space") -> gym.Space:
         raise ValueError("type must be Box or Discrete")
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{what}={spec!r} is invalid: {exc}") from exc
+
+
+def recipe_entry(env_id: str, algo: str, folder: Path, path: str | Path | None = None) -> dict[str, Any]:
+    """The YAML entry of ``env_id`` in ``<folder>/<algo>.yml`` (or ``path``), a recipe file keyed by env id:
+    FileNotFoundError for a missing file, ValueError naming the ids that have one if ``env_id`` has none or
+    for an entry that is not a mapping."""
+    import yaml
+
+    path = Path(path) if path else folder / f"{algo}.yml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no recipe file {path} (a YAML file keyed by env id)")
+    table = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(table, dict):
+        raise ValueError(f"{path} must map env ids to recipes, got {type(table).__name__}")
+    if env_id not in table:
+        raise ValueError(f"{path} has no {algo} recipe for {env_id!r}; the ids with one are {sorted(table)} "
+                         "(add an entry, or pass another file)")
+    if not isinstance(table[env_id], dict):
+        raise ValueError(f"{path}: the entry of {env_id!r} must be a mapping, got {table[env_id]!r}")
+    return dict(table[env_id])

@@ -30,7 +30,7 @@ from gymnax.environments import environment
 
 from cagefree.config import CONFIG_DIR, check_name
 from cagefree.training.curves import Curve
-from cagefree.training.files import sidecar_path, space_to_json
+from cagefree.training.files import recipe_entry, sidecar_path, space_to_json
 
 ALGOS = ("ppo", "sac")
 POLICY_FORMAT = "cagefree-mlp-policy/1"
@@ -111,18 +111,9 @@ class BatchedResets:
 def recipe(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The recipe of ``env_id`` in ``configs/jax/<algo>.yml`` (or ``path``), validated: ValueError naming
     the ids that have one, or the unknown key and the allowed ones."""
-    import yaml
-
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    path = Path(path) if path else CONFIG_DIR / "jax" / f"{algo}.yml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no recipe file {path} (a YAML file keyed by env id)")
-    table = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(table, dict) or env_id not in table:
-        have = sorted(table) if isinstance(table, dict) else []
-        raise ValueError(f"{path} has no {algo} recipe for {env_id!r}; the ids with one are {have}")
-    entry = dict(table[env_id] or {})
+    entry = recipe_entry(env_id, algo, CONFIG_DIR / "jax", path)
     allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"}
     unknown = sorted(set(entry) - allowed)
     if unknown:

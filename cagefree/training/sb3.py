@@ -22,7 +22,7 @@ from typing import Any
 
 from cagefree.config import CONFIG_DIR
 from cagefree.jax_setup import check_threads
-from cagefree.training.files import sidecar_path, space_to_json
+from cagefree.training.files import recipe_entry, sidecar_path, space_to_json
 
 ALGOS = ("ppo", "sac")
 EVAL_SEED_OFFSET = 10_000  # evaluation envs during training: seeds never used by the training envs
@@ -31,22 +31,9 @@ EVAL_SEED_OFFSET = 10_000  # evaluation envs during training: seeds never used b
 def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The YAML entry of ``env_id`` in ``configs/sb3/<algo>.yml`` (or ``path``); ValueError naming the ids
     that have one if ``env_id`` has none, FileNotFoundError if ``path`` does not exist."""
-    import yaml
-
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    path = Path(path) if path else CONFIG_DIR / "sb3" / f"{algo}.yml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no hyper-parameter file {path} (an RL Zoo YAML keyed by env id)")
-    table = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(table, dict):
-        raise ValueError(f"{path} must map env ids to hyper-parameters, got {type(table).__name__}")
-    if env_id not in table:
-        raise ValueError(f"{path} has no {algo} recipe for {env_id!r}; the ids with one are {sorted(table)} "
-                         "(add an entry, or pass another file as hyperparams)")
-    if not isinstance(table[env_id], dict):
-        raise ValueError(f"{path}: the entry of {env_id!r} must be a mapping, got {table[env_id]!r}")
-    return dict(table[env_id])
+    return recipe_entry(env_id, algo, CONFIG_DIR / "sb3", path)
 
 
 def recipe_env_config(env_kwargs: Any, env_id: str) -> dict[str, Any]:
