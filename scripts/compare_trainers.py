@@ -17,8 +17,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from cagefree.jax_setup import use_single_threaded_xla
 
 HELD_OUT_SEED = 1_000_000
@@ -26,9 +24,9 @@ HELD_OUT_SEED = 1_000_000
 
 def held_out(agent, env_id: str, episodes: int) -> tuple[float, float]:
     from cagefree.evaluation import evaluate
+    from cagefree.leaderboard import mean_se
 
-    returns = [row["return"] for row in evaluate(agent, env_id, episodes=episodes, seed=HELD_OUT_SEED)]
-    return float(np.mean(returns)), float(np.std(returns, ddof=1) / np.sqrt(len(returns)))
+    return mean_se([row["return"] for row in evaluate(agent, env_id, episodes=episodes, seed=HELD_OUT_SEED)])[:2]
 
 
 def main(argv: list[str] | None = None) -> int:

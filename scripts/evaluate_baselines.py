@@ -18,15 +18,11 @@ HELD_OUT_SEED = 1_000_000
 
 
 def summary(rows: list[dict]) -> dict[str, tuple[float, float]]:
-    """Mean and standard error of every numeric row entry (non-finite values left out)."""
-    out = {}
-    for key in rows[0]:
-        values = np.array([r[key] for r in rows if isinstance(r.get(key), (int, float, bool))], np.float64)
-        values = values[np.isfinite(values)]
-        if len(values):
-            se = values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else float("nan")
-            out[key] = (float(values.mean()), float(se))
-    return out
+    """Mean and standard error (``cagefree.leaderboard.mean_se``) of every numeric row entry."""
+    from cagefree.leaderboard import mean_se
+
+    stats = {k: mean_se([r[k] for r in rows]) for k in rows[0] if isinstance(rows[0][k], (int, float, bool))}
+    return {k: (mean, se) for k, (mean, se, n) in stats.items() if n}
 
 
 def main(argv: list[str] | None = None) -> int:

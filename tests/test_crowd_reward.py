@@ -12,7 +12,7 @@ import cagefree  # noqa: F401
 from cagefree.functional.crowd_navigation import CrowdIntersection, CrowdNavigation
 from cagefree.models import crowd_navigation as cn
 from cagefree.models.crowd_synthetic import SyntheticCrowdParams, synthetic_crowd
-from test_functional_crowd_navigation import _crossing_noise, _inject
+from test_functional_crowd_navigation import _paired_start
 
 NAV, CROSS = "cagefree/CrowdNavigation-v0", "cagefree/CrowdIntersection-v0"
 CROWDNAV = {"reward": "crowdnav"}
@@ -88,14 +88,7 @@ def _lockstep(env, env_id, config, crowds=None, steps=100, key=3):
     """Class env and functional env on the same pedestrians (as tests/test_functional_crowd_navigation.py);
     -> the episode's final info (class env)."""
     with jax.enable_x64(True):
-        params = env.make_params(config)
-        if crowds is not None:
-            params = params.replace(crowds=crowds)
-        obs, state = env.reset(jax.random.PRNGKey(key), params)
-        cls = gym.make(env_id, config=config).unwrapped
-        cls.reset(seed=0)
-        noises, path = _crossing_noise(params, steps) if isinstance(env, CrowdIntersection) else (None, None)
-        _inject(cls, env, state, params, path)
+        params, _, state, cls, noises = _paired_start(env, env_id, config, key, steps, crowds)
         apply = jax.jit(env.apply)
         c_obs = cls._obs()
         for i in range(steps):

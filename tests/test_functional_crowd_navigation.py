@@ -53,16 +53,23 @@ def _crossing_noise(params, steps: int, seed: int = 2) -> tuple[np.ndarray, np.n
     return noise, cn.crossing_path(z, p, np)
 
 
+def _paired_start(env, env_id, config, key, steps, crowds=None):
+    """A functional env's reset and the class env made to start from the same pedestrians (call inside the
+    x64 context of the comparison) -> (params, obs, state, class env, crossing noises or None)."""
+    params = env.make_params(config)
+    if crowds is not None:
+        params = params.replace(crowds=crowds)
+    obs, state = env.reset(jax.random.PRNGKey(key), params)
+    cls = gym.make(env_id, config=config).unwrapped
+    cls.reset(seed=0)
+    noises, path = _crossing_noise(params, steps) if isinstance(env, CrowdIntersection) else (None, None)
+    _inject(cls, env, state, params, path)
+    return params, obs, state, cls, noises
+
+
 def _lockstep(env, env_id, config, x64, tol, key=3, steps=50, crowds=None):
     with jax.enable_x64(x64):
-        params = env.make_params(config)
-        if crowds is not None:
-            params = params.replace(crowds=crowds)
-        obs, state = env.reset(jax.random.PRNGKey(key), params)
-        cls = gym.make(env_id, config=config).unwrapped
-        cls.reset(seed=0)
-        noises, path = _crossing_noise(params, steps) if isinstance(env, CrowdIntersection) else (None, None)
-        _inject(cls, env, state, params, path)
+        params, obs, state, cls, noises = _paired_start(env, env_id, config, key, steps, crowds)
         np.testing.assert_allclose(np.asarray(obs), cls._obs(), rtol=1e-5, atol=1e-5)
         apply = jax.jit(env.apply)
         rng = np.random.default_rng(1)
