@@ -119,6 +119,50 @@ class BeliefModel(BeliefTransitionModel, Protocol):
 
 
 @runtime_checkable
+class TLQGModel(Protocol):
+    """What T-LQG (``cagefree.agents.tlqg``) plans on: the belief as ONE Gaussian N(x̄, P) over a joint state x
+    (n,) (the robot's exactly known part with zero variance), a discrete step over ``dt``, an observation
+    model with its noise, and belief costs. T-LQG optimises the controls of the nominal trajectory through the
+    EKF covariance recursion ``P⁻ = A P Aᵀ + Q``, ``P⁺ = (I − K H) P⁻``, ``K = P⁻Hᵀ(HP⁻Hᵀ + M R Mᵀ)⁻¹`` with
+    ``A = ∂f/∂x`` at (x, u) and ``H = ∂h/∂x``, ``M = ∂h/∂v``, ``R`` at the next state (x⁺, u), v = 0.
+
+    Methods are pure, jit-able JAX functions of unbatched arrays; the model must be hashable (a frozen
+    dataclass). Optional: ``tlqg_nominal(x) -> u`` (m,), the controller whose roll-out from the current mean
+    is the NLP's initial guess with ``initial_guess="nominal"``.
+    """
+
+    dt: float                       # s, one step of the plan (the env step)
+    action_low: np.ndarray          # (m,)
+    action_high: np.ndarray         # (m,)
+    control_cost_diag: Array        # (m,) Cu: the LQR tracking controller's control weight
+    tlqg_blocks: tuple[tuple[int, int], ...]  # (start, stop) of x for each Gaussian block of the belief
+    tlqg_lqr_state_cost: Array      # (n,) diagonal of Cs, the LQR tracking controller's state weight
+    tlqg_process_noise: Array       # (n, n) process noise per second (T-LQG adds it per step, see the agent)
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def tlqg_joint(self, r: Array, belief: Belief) -> tuple[Array, Array]:
+        """The belief as one Gaussian over x: (mean (n,), covariance (n, n)), zero blocks between the
+        belief's independent blocks and for the exactly known part."""
+
+    def tlqg_step(self, x: Array, u: Array) -> Array:
+        """Noiseless discrete step over dt, x⁺ = f(x (n,), u (m,)) (n,)."""
+
+    def tlqg_observe(self, x: Array, u: Array, v: Array) -> Array:
+        """Observation h(x (n,), u (m,), v) (p,) with the noise v (q,) inside, v ~ N(0, R(x, u))."""
+
+    def tlqg_observation_noise(self, x: Array, u: Array) -> Array:
+        """R(x, u) (q, q), the covariance of v."""
+
+    def tlqg_stage_cost(self, x: Array, P: Array, u: Array) -> Array:
+        """Stage cost per second of the belief N(x, P) reached by the step under u -> ()."""
+
+    def tlqg_terminal_cost(self, x: Array, P: Array) -> Array:
+        """Terminal cost of the belief N(x, P) at the end of the horizon -> ()."""
+
+
+@runtime_checkable
 class SampledCostModel(Protocol):
     """What RSSAC, nominal search and exhaustive search plan on: a deterministic, control-affine system
     whose cost depends on an uncertain world known only through samples (e.g. predicted futures of
@@ -230,7 +274,7 @@ def check_model(model: Any, protocol: type, who: str) -> None:
     missing = missing_members(model, protocol)
     if missing:
         provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
-                                         BeliefTransitionModel, SampledCostModel, BufferedCellModel)
+                                         BeliefTransitionModel, TLQGModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "

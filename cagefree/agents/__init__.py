@@ -24,6 +24,7 @@ from cagefree.agents.pets import PETS
 from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
 from cagefree.agents.rssac import RSSAC, NominalSearch
 from cagefree.agents.sacbp import SACBP
+from cagefree.agents.tlqg import TLQG
 from cagefree.agents.mlp_policy import MLPPolicy
 from cagefree.agents.sb3 import SB3Agent
 from cagefree.config import load_yaml, merge_config
@@ -114,6 +115,7 @@ for _name, _factory in {
     "sacbp": SACBP,              # belief envs (…Belief-v0)
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
+    "tlqg": TLQG,                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR tracking, KL replanning)
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
@@ -140,5 +142,5 @@ for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env
     register(_algo, _learned(_algo))
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "MLPPolicy", "SB3Agent", "SACBP", "TLQG", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

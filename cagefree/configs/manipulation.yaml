@@ -8,6 +8,11 @@ agents:
   mcts_dpw: {depth: 10, n_iterations: 240, exploration_constant: 100.0, k_action: 8.0, alpha_action: 0.2,
              k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model}
   position_controller: {}
+  # T-LQG (reference_code_facts.md §2.7): N = 10 steps of 0.2 s, dth = 25, the position controller's roll-out as
+  # the initial guess of every solve, online Ipopt limits for every solve as the authors' figure runs
+  tlqg: {horizon_steps: 10, kl_threshold: 25.0, initial_guess: nominal, warm_start: false, offline_solves: none,
+         online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000, offline_max_cpu_time: 250.0,
+         scale_process_noise: false}
 reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: residual_norm_t5, title: "residual norm t=5 s", format: mean_std}

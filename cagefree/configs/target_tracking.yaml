@@ -8,6 +8,11 @@ agents:
   mcts_dpw: {depth: 10, n_iterations: 25, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
              k_state: 3.0, alpha_state: 0.1, discount: 1.0, grid_points: 5}
   greedy: {}
+  # T-LQG (reference_code_facts.md §1.6): N = 10 steps of 0.2 s, dth = 1e6, the unit-norm gradient controller's
+  # roll-out as the initial guess of every solve, online Ipopt limits for every solve as the authors' figure runs
+  tlqg: {horizon_steps: 10, kl_threshold: 1000000.0, initial_guess: gradient, gradient_speed: 1.0, warm_start: false,
+         offline_solves: none, online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000,
+         offline_max_cpu_time: 250.0, scale_process_noise: false}
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: worst_entropy_t50, title: "worst entropy t=50 s", format: mean_std}
   - {key: worst_entropy_t100, title: "t=100 s", format: mean_std}

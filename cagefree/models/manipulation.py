@@ -393,6 +393,36 @@ class ManipulationModel:
                                       wrap_state=(THETA,))
         return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dt
 
+    # -- T-LQG (a ``cagefree.protocols.TLQGModel``) over the 11-D state (``reference_code_facts.md`` §2.7) ----
+    tlqg_blocks = ((0, STATE_DIM),)
+    tlqg_lqr_state_cost = property(lambda self: jnp.asarray(self.params.state_cost))  # Cs = Cx
+    tlqg_process_noise = property(lambda self: self.process_noise)  # Q per second
+
+    def tlqg_joint(self, r, belief: GaussianBelief):
+        return belief.mean, belief.cov
+
+    def tlqg_step(self, x, u):
+        """One explicit Euler step of ``dynamics`` over dt (the authors' T-LQG ``f``; θ is not wrapped)."""
+        return x + self.dt * dynamics(x, u)
+
+    def tlqg_observe(self, x, u, v):
+        """The 9-D ``sensor`` reading after control u, additive noise v (9,)."""
+        return sensor(x, u) + v
+
+    def tlqg_observation_noise(self, x, u):
+        return self.sensor_noise
+
+    def tlqg_stage_cost(self, x, P, u):
+        """``belief_cost`` per second."""
+        return belief_cost(x, P, u, self.params)
+
+    def tlqg_terminal_cost(self, x, P):
+        return terminal_belief_cost(x, P, self.params)
+
+    def tlqg_nominal(self, x):
+        """The position controller on the mean (the authors' initial guess)."""
+        return position_controller(x, self.params)
+
 
 def _filter_step(model: ManipulationModel, belief, u, y, t):
     """One env step: dt/dtc prediction cells under u, the update with the reading y, the belief reward;

@@ -17,6 +17,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.linalg import block_diag
 
 from cagefree.config import Validated, param, whole_ratio
 from cagefree.filters import GaussianBelief, UKFParams, flat_size, flatten, ukf_update_augmented, unflatten
@@ -25,6 +26,7 @@ from cagefree.jax_setup import shared_jit
 UKF = UKFParams(alpha=1.0, beta=0.0, kappa=2.0)  # λ = 2 on the 4-dimensional augmented state
 TWO_PI_E = 2.0 * math.pi * math.e
 PER_TARGET = flat_size(2)  # mean (2) and Σ11, Σ12, Σ22 in the belief observation
+TLQG_ROBOT_WEIGHT = 10.0  # T-LQG's LQR tracking weight on the robot position (authors' Cs = diag(10, 10, 0, …))
 
 
 @dataclass(frozen=True)
@@ -209,6 +211,49 @@ class TargetTrackingModel:
         predicted = belief_predict(belief, self.params)
         b_next = self.belief_update(predicted, p_next, self.sample_observation(predicted, p_next, z))
         return p_next, b_next, belief_reward(belief, b_next, u, self.params)
+
+    # -- T-LQG (a ``cagefree.protocols.TLQGModel``): the joint state x = (p, q_1, …, q_K) (2 + 2K,), the robot
+    # exactly known (zero variance), as the authors' T-LQG (``reference_code_facts.md`` §1.6).
+    @property
+    def tlqg_blocks(self) -> tuple[tuple[int, int], ...]:
+        """One Gaussian block per target: x[2 + 2k : 4 + 2k]."""
+        return tuple((2 + 2 * k, 4 + 2 * k) for k in range(self.num_targets))
+
+    @property
+    def tlqg_lqr_state_cost(self) -> jnp.ndarray:
+        """Cs = diag(10, 10, 0, …, 0): the LQR tracks the planned robot path only."""
+        return jnp.concatenate([jnp.full(2, TLQG_ROBOT_WEIGHT), jnp.zeros(2 * self.num_targets)])
+
+    @property
+    def tlqg_process_noise(self) -> jnp.ndarray:
+        """Q per second: target_diffusion·I on every target, 0 on the robot."""
+        return jnp.diag(jnp.concatenate([jnp.zeros(2), jnp.full(2 * self.num_targets, self.params.target_diffusion)]))
+
+    def tlqg_joint(self, p, belief: GaussianBelief):
+        """(p, target means) (2 + 2K,) and blockdiag(0₂, Σ_1, …, Σ_K)."""
+        mean = jnp.concatenate([jnp.asarray(p), belief.mean.reshape(-1)])
+        return mean, block_diag(jnp.zeros((2, 2), mean.dtype), *belief.cov)
+
+    def tlqg_step(self, x, u):
+        """The robot holds velocity u for dt; the targets' means stay."""
+        return jnp.concatenate([robot_motion(x[:2], u, self.dt), x[2:]])
+
+    def tlqg_observe(self, x, u, v):
+        """Ranges ‖p − q_i − v_i‖ (K,) with the noise v (2K,) inside the norm."""
+        return measure(x[:2], x[2:].reshape(-1, 2), v.reshape(-1, 2))
+
+    def tlqg_observation_noise(self, x, u):
+        """R = diag(r_1, r_1, …, r_K, r_K) (2K, 2K), r_i = ``noise_variance`` of target i."""
+        return jnp.diag(jnp.repeat(noise_variance(x[:2], x[2:].reshape(-1, 2), self.params), 2))
+
+    def tlqg_stage_cost(self, x, P, u):
+        """½uᵀCu u per second."""
+        return control_cost(u, self.params)
+
+    def tlqg_terminal_cost(self, x, P):
+        """The information cost h of the targets' blocks of P."""
+        covs = jnp.stack([P[a:b, a:b] for a, b in self.tlqg_blocks])
+        return information_cost(GaussianBelief(x[2:].reshape(-1, 2), covs))
 
 
 @dataclass(frozen=True)
