@@ -134,9 +134,9 @@ class TLQGModel(Protocol):
     dt: float                       # s, one step of the plan (the env step)
     action_low: np.ndarray          # (m,)
     action_high: np.ndarray         # (m,)
-    control_cost_diag: Array        # (m,) Cu: the LQR tracking controller's control weight
+    control_cost_diag: Array        # (m,) Cu: the LQR controller's control weight
     tlqg_blocks: tuple[tuple[int, int], ...]  # (start, stop) of x for each Gaussian block of the belief
-    tlqg_lqr_state_cost: Array      # (n,) diagonal of Cs, the LQR tracking controller's state weight
+    tlqg_lqr_state_cost: Array      # (n,) diagonal of Cs, the LQR controller's state weight
     tlqg_process_noise: Array       # (n, n) process noise per second (T-LQG adds it per step, see the agent)
 
     def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:

@@ -228,3 +228,66 @@ def test_a_nan_objective_is_reported_not_raised():
     plan = planner.solve(x0, P0, guess)
     assert not plan.converged and "Invalid" in plan.status
     assert np.all(np.isfinite(plan.U)) and np.all(np.isfinite(plan.L))
+
+
+def _native_manipulation_nlp(model, x0, P0, N):
+    """The manipulation NLP written directly in CasADi MX expressions, as the authors' ``Opti`` built it
+    (an independent oracle: the formulas of ``reference_code_facts.md`` §2.1, §2.2 and §2.7, not cagefree's)."""
+    import casadi as cs
+
+    p, dt = model.params, model.dt
+    Cs, cu, goal = np.diag(p.state_cost), p.control_cost, np.array(p.goal)
+
+    def f(x, u):
+        th, vx, vy, w, m, J, rx, ry, mu = (x[i] for i in range(2, 11))
+        alpha = (-(rx * cs.sin(th) + ry * cs.cos(th)) * u[0] + (rx * cs.cos(th) - ry * cs.sin(th)) * u[1] + u[2]) / J
+        return x + dt * cs.vertcat(vx, vy, w, (u[0] - mu * vx) / m, (u[1] - mu * vy) / m, alpha, 0, 0, 0, 0, 0)
+
+    def h(x, u):
+        px, py, th, vx, vy, w, m, J, rx, ry, mu = (x[i] for i in range(11))
+        c, s = cs.cos(th), cs.sin(th)
+        rwx, rwy = rx * c - ry * s, rx * s + ry * c
+        alpha = (-(rx * s + ry * c) * u[0] + (rx * c - ry * s) * u[1] + u[2]) / J
+        ax, ay = (u[0] - mu * vx) / m, (u[1] - mu * vy) / m
+        return cs.vertcat(px + rwx, py + rwy, th, vx - w * rwy, vy + w * rwx, w, ax - alpha * rwy - w * w * rwx,
+                          ay + alpha * rwx - w * w * rwy, alpha)
+
+    xs, xn, us, Ps = cs.MX.sym("x", 11), cs.MX.sym("xn", 11), cs.MX.sym("u", 3), cs.MX.sym("P", 11, 11)
+    A, H = cs.jacobian(f(xs, us), xs), cs.jacobian(h(xn, us), xn)
+    pred = A @ Ps @ A.T + np.diag(p.process_noise)
+    K = cs.mrdivide(pred @ H.T, H @ pred @ H.T + np.diag(p.sensor_noise))
+    new = (cs.DM.eye(11) - K @ H) @ pred
+    cov = cs.Function("cov", [xs, xn, us, Ps], [0.5 * (new + new.T)])
+    step = cs.Function("f", [xs, us], [f(xs, us)])
+
+    def state_cost(x, P):
+        e = x[:6] - goal
+        return 0.5 * cs.trace(P @ Cs) + 0.5 * cs.dot(e, cs.DM(Cs[:6, :6]) @ e)
+
+    U = cs.MX.sym("U", 3 * N)
+    x, P, J = cs.DM(x0), cs.DM(P0), 0
+    for k in range(N):
+        u = U[3 * k:3 * k + 3]
+        x_next = step(x, u)
+        P, x = cov(x, x_next, u, P), x_next
+        J = J + (state_cost(x, P) + 0.5 * cu * cs.dot(u, u)) * dt
+    return cs.nlpsol("native", "ipopt", {"x": U, "f": J + state_cost(x, P)},
+                     {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"})
+
+
+def test_manipulation_nlp_matches_a_native_casadi_formulation():
+    """From the prior, the JAX-callback NLP and the authors'-style CasADi expression NLP reach the same optimum
+    (the stage cost's θ error is wrapped in cagefree's and not in the native one: the same for these plans)."""
+    from cagefree.models import manipulation as mp
+
+    model = mp.ManipulationModel()
+    b = mp.prior(model.params)
+    x0, P0 = np.asarray(b.mean, np.float64), np.asarray(b.cov, np.float64)
+    planner = TLQGPlanner(model, TLQGSettings(offline_max_cpu_time=60.0))
+    guess = planner.initial_guess(x0, P0)
+    plan = planner.solve(x0, P0, guess, offline=True)
+    native = _native_manipulation_nlp(model, x0, P0, 10)
+    solution = native(x0=guess.reshape(-1), lbx=-3.0, ubx=3.0)
+    assert plan.converged and native.stats()["success"]
+    assert plan.cost == pytest.approx(float(solution["f"]), rel=1e-8)
+    np.testing.assert_allclose(plan.U.reshape(-1), np.asarray(solution["x"]).reshape(-1), atol=1e-6)

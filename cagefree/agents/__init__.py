@@ -115,7 +115,7 @@ for _name, _factory in {
     "sacbp": SACBP,              # belief envs (…Belief-v0)
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
-    "tlqg": TLQG,                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR tracking, KL replanning)
+    "tlqg": TLQG,                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR on the plan, KL replanning)
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)

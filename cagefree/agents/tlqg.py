@@ -13,9 +13,9 @@ Ipopt (through CasADi, the authors' tool) solves it with exact Hessians. Executi
 on the plan, ``L_k = (Cu + BᵀSB)⁻¹BᵀSA``, ``S ← AᵀSA − AᵀSBL + Cs`` from ``S_N = Cs`` (A, B at the plan's
 (x_k, u_k)), acts ``u = sat(−L_k(µ − x_k) + u_k)`` on the current belief mean µ. Replanning: when the plan
 is used up (N steps) or when the symmetric KL ``½(KL(a‖b) + KL(b‖a))`` between the planned and the current
-belief, summed over the belief's Gaussian blocks, exceeds ``kl_threshold`` (the authors' dth: 1e6 for
-tracking, 25 for manipulation); a covariance that is not positive definite has its eigenvalues floored at
-1e-6 first, as theirs.
+belief, summed over the belief's Gaussian blocks, exceeds ``kl_threshold`` (the authors' dth, per scenario
+in ``configs/``); a covariance that is not positive definite has its eigenvalues floored at 1e-6 first, as
+theirs.
 
 How CasADi gets the model: the objective is ONE jit-compiled JAX function of U (the model's own functions,
 ``jax.jacfwd`` for A, H, M), and CasADi calls it, its gradient and its Hessian (``jax.grad``,
@@ -28,8 +28,9 @@ The authors' choices kept (named QUIRKs in the reference facts, or found in thei
   env's filters use Q·dt); ``scale_process_noise=True`` multiplies it by dt instead.
 - Every solve starts from the roll-out of a controller from the current mean: the unit-norm gradient
   controller ``u = −s·g/(‖g‖ + 1e-10)``, g = ∂/∂u of the terminal cost after one covariance step at u = 0
-  (tracking; the authors' ``gradient_control``, written as ∂/∂u, which points the same way as their ∂/∂p),
-  or the model's ``tlqg_nominal`` (manipulation: the position controller). ``warm_start=True`` starts from
+  (``initial_guess="gradient"``: the authors' ``gradient_control``, written as ∂/∂u, which points the same
+  way as their ∂/∂(robot position) for a velocity-controlled robot), or the model's ``tlqg_nominal``
+  (``initial_guess="nominal"``, e.g. a position controller). ``warm_start=True`` starts from
   the previous solution instead, shifted to now, its tail filled by that controller.
 - The Ipopt limits: online ``max_iter = 50``, ``max_cpu_time = 0.2`` s; offline 3000 and 250 s. The authors'
   figure runs used the online limits for every solve (their ``"tlqg"`` mode; ``offline_solves="none"``), and
