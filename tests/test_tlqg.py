@@ -195,6 +195,11 @@ def test_bad_settings_raise_showing_the_value(key, value):
         agents.make("tlqg", env, **{key: value})
 
 
+def test_the_number_of_decision_variables_is_bounded():
+    with pytest.raises(ValueError, match=r"horizon_steps · action dim <= 2000 decision variables, got 1000 · 3"):
+        agents.make("tlqg", gym.make(MANIPULATION), horizon_steps=1000)
+
+
 def test_nominal_guess_needs_a_nominal_controller():
     env = gym.make(TRACKING)
     with pytest.raises(ValueError, match="tlqg_nominal"):

@@ -60,7 +60,7 @@ from cagefree.jax_setup import shared_jit
 from cagefree.protocols import TLQGModel
 
 MAX_HORIZON_STEPS = 1000
-MAX_DECISION_VARIABLES = 10_000  # horizon_steps · m: Ipopt's dense Hessian of the objective
+MAX_DECISION_VARIABLES = 2000  # horizon_steps · m: a dense Hessian, 2·(this) gradient calls per Ipopt iteration
 DIFFERENCE_STEP = 1e-5  # relative step of the central differences of the gradient (≈ eps^(1/3))
 EIGEN_FLOOR = 1e-6  # the authors' floor on the eigenvalues of a covariance that is not positive definite
 
@@ -79,8 +79,8 @@ class TLQGSettings(Validated):
     offline_max_cpu_time: float = param(250.0, gt=0, le=1e6)     # s
     scale_process_noise: bool = False     # P⁻ = APAᵀ + Q·dt instead of the authors' + Q
     # Ipopt's Hessian of the objective: central differences of the exact (autodiff) gradient, 2·N·m gradient
-    # calls ("differences"); forward-over-reverse autodiff ("autodiff": exact, but on CPU XLA 5-20x slower per
-    # call and minutes to compile); or Ipopt's own limited-memory BFGS ("lbfgs", gradients only)
+    # calls ("differences"); forward-over-reverse autodiff ("autodiff": exact, but on CPU XLA measured 4-50x
+    # slower per call and up to 1.5 min to compile, docs/agents.md#t-lqg); Ipopt's limited-memory BFGS ("lbfgs")
     hessian: str = param("differences", choices=("differences", "autodiff", "lbfgs"))
 
 
