@@ -371,11 +371,10 @@ class TLQGPlanner:
             mean, cov = self._joint(cast(r), jax.tree_util.tree_map(cast, belief))
         return np.asarray(mean, np.float64), np.asarray(cov, np.float64)
 
-    def initial_guess(self, x0, P0, steps: int | None = None) -> np.ndarray:
-        """The initial-guess controller rolled out from N(x0, P0): (steps, m) (default: the horizon)."""
+    def initial_guess(self, x0, P0) -> np.ndarray:
+        """The initial-guess controller rolled out over the horizon from N(x0, P0): (N, m)."""
         with jax.enable_x64(True):
-            U = np.asarray(self._guess(np.asarray(x0, np.float64), np.asarray(P0, np.float64)), np.float64)
-        return U[:steps or self.settings.horizon_steps]
+            return np.asarray(self._guess(np.asarray(x0, np.float64), np.asarray(P0, np.float64)), np.float64)
 
     def solve(self, x0, P0, U0, offline: bool = False) -> Plan:
         """Ipopt from the controls U0 (N, m) with the online or offline limits; a solve that stops early keeps
@@ -438,15 +437,14 @@ class TLQG(BeliefAgent):
 
     def _warm_start(self, x0, P0, k: int) -> np.ndarray:
         """The previous plan's controls from step k on, its tail filled by the guess controller rolled out
-        from where the previous plan's controls leave the current belief."""
-        N = self.settings.horizon_steps
-        head = self.plan.U[k:] if self.plan is not None and k < N else np.zeros((0, self.planner.action_dim))
-        if len(head) == N:
-            return head
+        from where those controls take the current belief (every roll-out over the full horizon: one
+        compiled shape)."""
+        N, m = self.settings.horizon_steps, self.planner.action_dim
+        head = self.plan.U[k:] if k < N else np.zeros((0, m))
         if len(head):
-            X, Ps, _, _ = self.planner.plan_arrays(x0, P0, head)
-            x0, P0 = X[-1], Ps[-1]
-        return np.concatenate([head, self.planner.initial_guess(x0, P0, N - len(head))])
+            X, Ps, _, _ = self.planner.plan_arrays(x0, P0, np.concatenate([head, np.zeros((N - len(head), m))]))
+            x0, P0 = X[len(head)], Ps[len(head)]
+        return np.concatenate([head, self.planner.initial_guess(x0, P0)[:N - len(head)]])
 
     def decide(self, robot, belief, t: float) -> tuple[np.ndarray, dict[str, Any]]:
         s, dt = self.settings, self.model.dt
