@@ -218,7 +218,7 @@ def test_ipopt_stopping_early_is_reported_not_raised():
     plan = planner.solve(x0, P0, guess)
     assert not plan.converged and plan.status == "Maximum_Iterations_Exceeded" and plan.iterations == 0
     np.testing.assert_allclose(plan.U, guess, atol=1e-1)  # the last iterate: the guess pushed into the box
-    env = gym.make(TRACKING, config={"max_steps": 3})
+    env = gym.make(TRACKING, config={"max_steps": 12})  # the smoke test's model: its compiled functions
     agent = agents.make("tlqg", env, online_max_iter=0)
     obs, _ = env.reset(seed=0)
     action = agent.act(obs)
@@ -285,7 +285,7 @@ def test_manipulation_nlp_matches_a_native_casadi_formulation():
     (the stage cost's θ error is wrapped in cagefree's and not in the native one: the same for these plans)."""
     from cagefree.models import manipulation as mp
 
-    model = mp.ManipulationModel()
+    model = mp.ManipulationModel(mp.ManipulationParams(max_steps=4))  # the smoke test's: its compiled functions
     b = mp.prior(model.params)
     x0, P0 = np.asarray(b.mean, np.float64), np.asarray(b.cov, np.float64)
     planner = TLQGPlanner(model, TLQGSettings(offline_max_cpu_time=60.0))
