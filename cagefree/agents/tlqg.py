@@ -9,7 +9,7 @@ follow from them (single shooting, as the authors' CasADi ``Opti``: only U is a 
 
 with A = ∂f/∂x at (x_k, u_k), H = ∂h/∂x and M = ∂h/∂v at (x_{k+1}, u_k, v = 0), R evaluated at (x_{k+1}, u_k)
 (the authors': ``R = obs_cov(f(x, u))``, H taken at ``x_new``), all from a ``cagefree.protocols.TLQGModel``.
-Ipopt (through CasADi, the authors' tool) solves it with exact Hessians. Execution: the finite-horizon LQR
+Ipopt (through CasADi, the authors' tool) solves it with Newton steps (``hessian``). Execution: the finite-horizon LQR
 on the plan, ``L_k = (Cu + BᵀSB)⁻¹BᵀSA``, ``S ← AᵀSA − AᵀSBL + Cs`` from ``S_N = Cs`` (A, B at the plan's
 (x_k, u_k)), acts ``u = sat(−L_k(µ − x_k) + u_k)`` on the current belief mean µ. Replanning: when the plan
 is used up (N steps) or when the symmetric KL ``½(KL(a‖b) + KL(b‖a))`` between the planned and the current
@@ -18,9 +18,11 @@ in ``configs/``); a covariance that is not positive definite has its eigenvalues
 theirs.
 
 How CasADi gets the model: the objective is ONE jit-compiled JAX function of U (the model's own functions,
-``jax.jacfwd`` for A, H, M), and CasADi calls it, its gradient and its Hessian (``jax.grad``,
-``jax.hessian``) through ``casadi.Callback``s, in float64. The model's dynamics and costs are thus defined
-once, in ``cagefree.models``; CasADi never sees an expression of its own.
+``jax.jacfwd`` for A, H, M), and CasADi calls it, its gradient (``jax.value_and_grad``) and its Hessian
+through ``casadi.Callback``s, in float64. The Hessian is by default central differences of that exact
+gradient (``hessian="differences"``; ``jax.hessian`` of the rollout, ``"autodiff"``, is exact but was far
+slower on CPU XLA; ``"lbfgs"`` lets Ipopt approximate it). The model's dynamics and costs are thus defined
+once, by the model; CasADi never sees an expression of its own.
 
 The authors' choices kept (named QUIRKs in the reference facts, or found in their code):
 
