@@ -195,6 +195,8 @@ def run_episode(agent, env: gym.Env, seed: int, record: bool = False,
             _compiled.add(agent)
             first_step_time = elapsed
         last = getattr(agent, "last_info", {}) or {}
+        if getattr(env.unwrapped, "wants_planner_samples", False):  # protocols.PlannerSampleSink
+            env.unwrapped.take_planner_samples(getattr(agent, "world_samples", None))
         for key, value in last.items():
             if isinstance(value, Number | np.number | np.bool_) and key != "compute_time":
                 diagnostics.setdefault(key, []).append(float(value))

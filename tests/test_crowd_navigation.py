@@ -349,3 +349,48 @@ def test_rendering_with_the_planners_predictions():
     assert drawn.shape == plain.shape and (drawn != plain).any()
     with pytest.raises(ValueError, match="shape"):
         env.unwrapped.show_predictions(np.zeros((3, 2)))
+
+
+class _SamplingStub:
+    """An agent that brakes and claims every world sample puts the pedestrian at ``point``."""
+
+    def __init__(self, point):
+        self.point, self.last_info = point, {}
+
+    def reset(self, seed=None):
+        samples = np.zeros((4, 3, 2, 1))
+        samples[:, 1, :, 0] = self.point
+        self.world_samples = None if self.point is None else samples
+
+    def act(self, observation, info=None):
+        return np.zeros(2, np.float32)
+
+
+def test_planner_sample_coupling_draws_the_pedestrian_from_the_planners_samples():
+    from cagefree.evaluation import run_episode
+    coupled = _env(CROSS, pedestrian_truth="planner_samples", max_steps=6)
+    row = run_episode(_SamplingStub((1.0, 2.0)), coupled, seed=3, record=True)
+    measured = [info["pedestrians"].history[0, -1] for info in row["env_infos"]]
+    per = coupled.unwrapped._per_measurement
+    assert row["truth_from_planner"] == 6 // per > 0
+    np.testing.assert_allclose(measured[per - 1], (1.0, 2.0))
+    plain = run_episode(_SamplingStub(None), _env(CROSS, max_steps=6), seed=3, record=True)
+    fallback = run_episode(_SamplingStub(None), coupled, seed=3, record=True)  # no samples: independent draws
+    assert fallback["truth_from_planner"] == 0.0
+    for a, b in zip(plain["env_infos"], fallback["env_infos"]):
+        np.testing.assert_array_equal(a["pedestrians"].history, b["pedestrians"].history)
+    with pytest.raises(ValueError, match="pedestrian_truth"):
+        _env(NAV, pedestrian_truth="planner_samples")
+    with pytest.raises(ValueError, match="shape"):
+        coupled.unwrapped.take_planner_samples(np.zeros((4, 2)))
+
+
+def test_rssac_hands_its_world_samples_over():
+    env = _env(CROSS, pedestrian_truth="planner_samples")
+    agent = agents.make("rssac", env, num_samples=6)
+    obs, info = env.reset(seed=0)
+    agent.reset(seed=0)
+    agent.act(obs, info)
+    assert agent.world_samples.shape[0] == 6 and agent.world_samples.shape[2] == 2
+    env.unwrapped.take_planner_samples(agent.world_samples)
+    assert env.unwrapped._planner_next.shape == (6, 2)

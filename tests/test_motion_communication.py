@@ -208,3 +208,19 @@ def test_vector_envs_step_both_ids():
         assert obs.shape == (2,) + envs.single_observation_space.shape and np.all(np.isfinite(obs))
         assert info["true_class"].shape == (2,)
         envs.close()
+
+
+def test_true_process_noise_scale_scales_the_truth_not_the_filter():
+    """At scale 0 the receiver moves exactly as joint_step says and the senders sit on their waypoints; the
+    MHEKF's Q stays Table 2.1's; the functional env draws the same way."""
+    env = gym.make(RAW, config={"true_process_noise_scale": 0.0, "class_sampling": "seed"})
+    obs, info = env.reset(seed=1)
+    s = info["state"]
+    np.testing.assert_allclose(s[6:], mc.codebook_waypoints(P)[1, -1], atol=1e-6)
+    _, _, _, _, info = env.step(23)
+    np.testing.assert_allclose(info["state"], mc.joint_step(s, 23, 5, 1, P, np), atol=1e-5)
+    scaled = mc.MotionCommunicationParams(true_process_noise_scale=0.1)
+    np.testing.assert_allclose(scaled.true_process_noise_diag, 0.1 * P.process_noise_diag)
+    np.testing.assert_array_equal(scaled.process_noise_diag, P.process_noise_diag)
+    with pytest.raises(ValueError, match="true_process_noise_scale"):
+        gym.make(RAW, config={"true_process_noise_scale": -1.0})

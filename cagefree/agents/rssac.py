@@ -158,6 +158,8 @@ class RSSAC(BaseAgent):
     ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau`` (s after now), ``inserted``,
     ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed`` (a
     non-finite schedule or risk: the shifted previous schedule is executed; ``failure`` gives the reason).
+    ``world_samples``: the last act's world samples (``model.sample_world``), which the evaluation loop hands to
+    an env that asks for them (``protocols.PlannerSampleSink``).
     Non-finite planner inputs (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = RSSACSettings
@@ -185,6 +187,7 @@ class RSSAC(BaseAgent):
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
         self._schedule = np.zeros((self._T, self.model.action_dim), np.float32)
+        self.world_samples = None
 
     def act(self, observation, info=None) -> np.ndarray:
         start = time.perf_counter()
@@ -192,6 +195,7 @@ class RSSAC(BaseAgent):
         check_finite_inputs({"x": x, "t": t, "context": context}, f"{type(self).__name__}: plan_inputs ", info)
         key = jax.random.PRNGKey(self._rng.integers(2**31))
         samples = self.model.sample_world(key, context, self.settings.num_samples)
+        self.world_samples = jax.tree_util.tree_map(np.asarray, samples)  # for a PlannerSampleSink env
         U, diagnostics = self._plan(x, t, self._schedule, context, samples)
         U = np.asarray(U)
         diag = {key_: float(value) for key_, value in diagnostics.items()}

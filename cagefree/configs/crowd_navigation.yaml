@@ -66,6 +66,21 @@ experiments:
       - {label: "α=200", agent: rssac, env: {collision_weight: 200.0}}
       - {label: "λ=0.25", agent: rssac, env: {collision_scale: 0.25}}
       - {label: "λ=0.3", agent: rssac, env: {collision_scale: 0.3}}
+  fig4_6_coupled:  # fig4_6 with the authors' truth: each pedestrian position drawn from RSSAC's own 30 samples
+    figure: fig4_6
+    env_id: cagefree/CrowdIntersection-v0
+    env: {data_dir: null, pedestrian_truth: planner_samples}
+    columns:
+      - {key: yielded, title: "yielded", format: count}
+      - {key: truth_from_planner, title: "coupled draws", format: mean_std}
+    runs:
+      - {label: "θ=0", agent: rssac}
+      - {label: "θ=0.5", agent: rssac, settings: {theta: 0.5}}
+      - {label: "θ=1", agent: rssac, settings: {theta: 1.0}}
+      - {label: "α=150", agent: rssac, env: {collision_weight: 150.0}}
+      - {label: "α=200", agent: rssac, env: {collision_weight: 200.0}}
+      - {label: "λ=0.25", agent: rssac, env: {collision_scale: 0.25}}
+      - {label: "λ=0.3", agent: rssac, env: {collision_scale: 0.3}}
   fig4_4:     # one HOTEL run, θ = 0 and θ = 1 on the same seed, with the sampled predictions
     figure: fig4_4
     record_trajectories: true

@@ -31,6 +31,34 @@ experiments:
     env: {max_steps: 100}
     runs:
       - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
+  # Figs 2.6-2.8 with the truth's process noise at 0.1 × and 0 × Q (the MHEKF still models Q): does the pose
+  # error converge, and does MCTS-DPW's lead in classification error depend on the truth's disturbance?
+  fig2_6_tenth_q:
+    figure: fig2_6
+    env: {true_process_noise_scale: 0.1}
+    runs: *comparison
+  fig2_6_zero_q:
+    figure: fig2_6
+    env: {true_process_noise_scale: 0.0}
+    runs: *comparison
+  fig2_7_tenth_q:
+    figure: fig2_7
+    env: {true_process_noise_scale: 0.1}
+    runs: *comparison
+  fig2_7_zero_q:
+    figure: fig2_7
+    env: {true_process_noise_scale: 0.0}
+    runs: *comparison
+  fig2_8_tenth_q:
+    figure: fig2_8
+    env: {max_steps: 100, true_process_noise_scale: 0.1}
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
+  fig2_8_zero_q:
+    figure: fig2_8
+    env: {max_steps: 100, true_process_noise_scale: 0.0}
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
   fig2_5:     # the first lap's measurements per true class and the prior they give (the envs are reset afresh)
     figure: fig2_5
     runs:

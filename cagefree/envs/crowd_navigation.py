@@ -120,6 +120,8 @@ class CrowdNavigationEnv(CagefreeEnv):
         self._crossed = {"robot": np.inf, "pedestrian": np.inf}
         self._trajectory = trail(self.render_mode)  # robot states, for rendering only
         self._trajectory.append(self._x.copy())
+        self._truth_rng, self._planner_next = crowd_rng, None
+        self._from_planner = 0.0
         self._measure()
         self._min_distance = self._distance(self._x[:2])
         self._predictions = None
@@ -172,10 +174,34 @@ class CrowdNavigationEnv(CagefreeEnv):
         return self._obs(), reward, terminated, truncated, info
 
     # -- pedestrians ----------------------------------------------------------------------------
+    @property
+    def wants_planner_samples(self) -> bool:
+        """``protocols.PlannerSampleSink``: true with ``pedestrian_truth="planner_samples"``."""
+        return self.params.pedestrian_truth == "planner_samples"
+
+    def take_planner_samples(self, samples) -> None:
+        """The planner's world samples (M, HORIZON + 1, 2, P) (``model.sample_world``; None: none drawn): the
+        pedestrian's next measured position is drawn uniformly from their step-1 positions (the authors'
+        coupling, ``reference_code_facts`` §4.7); without finite samples it is drawn independently."""
+        self._planner_next = None
+        if samples is not None:
+            samples = np.asarray(samples, np.float64)
+            if samples.ndim != 4 or samples.shape[1] < 2 or samples.shape[2] != 2:
+                raise ValueError(f"planner samples must have shape (M, HORIZON + 1, 2, P), got {samples.shape}")
+            step1 = samples[:, 1, :, 0]                                                  # (M, 2), pedestrian 0
+            if np.all(np.isfinite(step1)):
+                self._planner_next = step1
+
     def _measure(self) -> None:
         """Take the measurement of the current 0.4-s step: the present pedestrians' held positions
         (``_others``), their previous ones and histories."""
         row = cn.HISTORY - 1 + self._step // self._per_measurement
+        if self._planner_next is not None and self._step > 0:  # the coupled truth: shift the rest of the path
+            drawn = self._planner_next[self._truth_rng.integers(len(self._planner_next))]
+            self._positions = self._positions.copy()
+            self._positions[row:, 0] += drawn - self._positions[row, 0]
+            self._from_planner += 1.0
+            self._planner_next = None
         current = self._positions[row]
         present = np.isfinite(current[:, 0])
         self._others = current[present]
@@ -226,6 +252,7 @@ class CrowdNavigationEnv(CagefreeEnv):
                 "discomfort": float(distance < p.collision_distance + p.discomfort_distance)}
         if p.scene == "intersection":
             info["yielded"] = float(self._crossed["pedestrian"] < self._crossed["robot"])
+            info["truth_from_planner"] = self._from_planner  # measurements drawn from the planner's samples
         return info
 
     # -- rendering -------------------------------------------------------------------------------
@@ -258,5 +285,6 @@ class CrowdNavigationEnv(CagefreeEnv):
 class CrowdIntersectionEnv(CrowdNavigationEnv):
     """One pedestrian crossing the robot's path (thesis Fig 4.5); ``yielded`` is an episode metric."""
 
-    episode_metrics = {**CrowdNavigationEnv.episode_metrics, "yielded": ("yielded", "final")}
+    episode_metrics = {**CrowdNavigationEnv.episode_metrics, "yielded": ("yielded", "final"),
+                       "truth_from_planner": ("truth_from_planner", "final")}
     scenes = ("intersection",)

@@ -60,7 +60,7 @@ class MotionCommunicationEnv(CagefreeEnv):
                                             dtype=np.float32)
         self._waypoints = mc.codebook_waypoints(p)
         self._true_step = shared_jit(mc.true_step, p)
-        self._process_std = np.sqrt(p.process_noise_diag)
+        self._process_std = np.sqrt(p.true_process_noise_diag)
         self._pixel_std = np.sqrt(np.asarray(p.measurement_noise_var, np.float64))
         self._image_size = np.array([p.image_width, p.image_height], np.float64)
 

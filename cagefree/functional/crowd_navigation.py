@@ -77,6 +77,9 @@ class CrowdNavigation(FunctionalEnv):
         p = merge_config(cn.CrowdNavigationParams(scene=self.scenes[0]), config)
         if p.scene not in self.scenes:
             raise ValueError(f"scene={p.scene!r} is invalid for {self.pomdp_id}: expected one of {list(self.scenes)}")
+        if p.pedestrian_truth != "independent":
+            raise ValueError(f"pedestrian_truth={p.pedestrian_truth!r} needs a planner in the loop: only the Gymnasium "
+                             f"env (cagefree.evaluation) supports it; the functional env draws independently")
         p = cn.resolve_data_dir(p)
         crowds, ids = self._crowds(p)
         return CrowdParams(max_steps_in_episode=p.episode_steps, scenario=p, crowds=crowds, ids=ids)

@@ -46,7 +46,7 @@ class MotionCommunication(FunctionalEnv):
         units = jax.random.uniform(k_pose, (2,), f32, -1.0, 1.0)
         receiver = mc.pose_from_unit_draws(units[0], units[1], p).astype(f32)
         senders = (jnp.asarray(mc.codebook_waypoints(p), f32)[m]
-                   + jnp.sqrt(jnp.asarray(p.process_noise_diag[6:], f32)) * jax.random.normal(k_motion, (n, 3), f32))
+                   + jnp.sqrt(jnp.asarray(p.true_process_noise_diag[6:], f32)) * jax.random.normal(k_motion, (n, 3), f32))
         pixel_noise = self._pixel_std(p) * jax.random.normal(k_pixel, (n, 2), f32)
 
         def row(sender, noise):  # the first lap, receiver stationary
@@ -71,7 +71,7 @@ class MotionCommunication(FunctionalEnv):
     def apply(self, state, action, noise, params):
         p = params.scenario
         out = mc.true_step(p, state.s, action, state.k, state.true_class,
-                           jnp.sqrt(jnp.asarray(p.process_noise_diag, jnp.float32)) * noise["process"],
+                           jnp.sqrt(jnp.asarray(p.true_process_noise_diag, jnp.float32)) * noise["process"],
                            self._pixel_std(p) * noise["pixel"])
         row = mc.measurement_row(out[9:11], out[11] > 0.5, p)
         nxt = MotionCommunicationState(time=state.time + 1, s=out[:9], k=(state.k + 1) % p.waypoints_per_lap,

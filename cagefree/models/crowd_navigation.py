@@ -93,6 +93,10 @@ class CrowdNavigationParams(Validated):
     crossing_velocity: tuple[float, float] = param((0.0, 1.0), ge=-100, le=100, length=2)  # intersection: mean, m/s
     crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, le=1e4, length=2)  # (m/s)² per step
     crossing_start: tuple[float, float] = param((0.0, -5.0), ge=-1e4, le=1e4, length=2)          # m
+    # intersection: "independent" (default) draws the pedestrian's steps by ``crossing_step``; "planner_samples" is
+    # the authors' coupling: each new measured position is drawn uniformly from the planner's own samples of it
+    # (handed over by the evaluation loop, ``protocols.PlannerSampleSink``), independently where there are none
+    pedestrian_truth: str = param("independent", choices=("independent", "planner_samples"))
     # the reward (``REWARDS``): "thesis" = minus the cost above; "crowdnav" = ``crowdnav_reward`` (CrowdNav's
     # env.config values below), and an episode then terminates on a collision or on reaching the goal
     reward: str = param("thesis", choices=("thesis", "crowdnav"))
@@ -114,6 +118,9 @@ class CrowdNavigationParams(Validated):
         if self.max_steps is not None and self.max_steps * self.dt > horizon + 1e-9:
             raise ValueError(f"max_steps={self.max_steps} ({self.max_steps * self.dt:g} s) exceeds scene "
                              f"{self.scene!r}'s {horizon:g} s of pedestrian motion")
+        if self.pedestrian_truth != "independent" and self.scene != "intersection":
+            raise ValueError(f"pedestrian_truth={self.pedestrian_truth!r} needs scene 'intersection' (got "
+                             f"{self.scene!r}): only its pedestrian is simulated from the model")
         if self.scene in DATA_SCENES and abs(self.dto - DATA_DT) > 1e-9:
             raise ValueError(f"scene {self.scene!r} replays data recorded every {DATA_DT} s: dto must be {DATA_DT}")
 

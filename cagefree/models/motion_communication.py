@@ -71,6 +71,10 @@ class MotionCommunicationParams(Validated):
     dt: float = param(7.0, gt=0, le=1e4)                  # s per sender transition = env step (thesis)
     entropy_floor: float = param(1e-6, ge=1e-30, le=1)    # nats; H is floored here in the reward log H(b) - log H(b')
     class_sampling: str = param("random", choices=("random", "seed"))  # "seed": true class = reset seed mod M
+    # The truth's process noise is true_process_noise_scale × Q (every block: receiver attitude and position, sender);
+    # the MHEKF always models Q. 1.0 (default): Table 2.1's Q is also the truth; the thesis' truth was a Gazebo
+    # simulation whose disturbances are not given, so 0.1 or 0 test how much Fig 2.8 depends on that choice.
+    true_process_noise_scale: float = param(1.0, ge=0, le=1e4)
 
     def check(self) -> None:
         if len(self.codebook_semi_axes) < 2:
@@ -116,6 +120,11 @@ class MotionCommunicationParams(Validated):
         """Diagonal of Q = diag(Q_r, Q_t, Q_x) over s = (ω, t, x), shape (9,)."""
         return np.asarray(self.process_noise_attitude + self.process_noise_position + self.process_noise_sender,
                           dtype=np.float64)
+
+    @property
+    def true_process_noise_diag(self) -> np.ndarray:
+        """Diagonal of the truth's process noise, ``true_process_noise_scale`` × Q, shape (9,)."""
+        return self.true_process_noise_scale * self.process_noise_diag
 
     @property
     def prior_cov_diag(self) -> np.ndarray:
