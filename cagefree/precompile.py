@@ -1,6 +1,6 @@
 """Fill JAX's persistent compilation cache ahead: build an env and its planners, one ``act`` each.
 
-    python -m cagefree.precompile --env cagefree/HighwayIntersection-v0 [--agents ilqg,rat_ilqr] [--config K=V ...]
+    python -m cagefree.precompile --env ENV_ID [--agents ilqg,rat_ilqr] [--config K=V ...]
 
 A planner's first ``act`` in a process compiles its JAX program (seconds to a minute on two cores); with the
 persistent cache (``cagefree.jax_setup.configure_jax``: ``$CAGEFREE_JAX_CACHE`` or ``~/.cache/cagefree/jax``)
@@ -88,7 +88,7 @@ def _parse_config(items: Sequence[str]) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m cagefree.precompile", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", required=True, help="env id, e.g. cagefree/PedestrianCrossing-v0")
+    parser.add_argument("--env", required=True, help="env id, as gym.make takes it")
     parser.add_argument("--agents", default=None, help="comma-separated agent names (default: the scenario's)")
     parser.add_argument("--config", nargs="*", default=[], metavar="KEY=VALUE", help="env config entries")
     parser.add_argument("--cache-dir", default=None, help="persistent cache folder (default: $CAGEFREE_JAX_CACHE "

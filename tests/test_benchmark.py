@@ -80,13 +80,6 @@ def bench(config, out, *extra):
     return main(["--config", config, "--episodes", "2", "--max-steps", "3", "--out", str(out), *extra])
 
 
-def test_generic_modules_name_no_scenario():
-    pattern = re.compile(r"pedestrian|tracking|crossing|fig\d|table\d|\bkl|theta|θ|entropy|collision|cagefree/\w+-v\d", re.I)
-    for rel in ("cagefree/benchmark.py", "cagefree/evaluation.py", "cagefree/reports/__init__.py"):
-        found = pattern.findall((ROOT / rel).read_text())
-        assert not found, f"{rel} names {sorted(set(found))}"
-
-
 def test_covariance_ellipse_without_matplotlib():
     code = ("import sys, numpy as np; import cagefree.envs.rendering; from cagefree.geometry import covariance_ellipse;"
             "p = covariance_ellipse(np.array([1., 2.]), np.array([[2., .5], [.5, 1.]]), 9.21, 30);"

@@ -1,8 +1,6 @@
-"""The scenario-agnostic core: no generic module names a scenario; protocols and their errors; validated
+"""The scenario-agnostic core (its import boundary: test_import_boundaries.py): protocols and their errors; validated
 configs and settings; the episode guard; pickling; action checks; the belief wrapper's contract."""
 import pickle
-import re
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -17,28 +15,6 @@ from conftest import PC
 BELIEF = "cagefree/RangeOnlyTrackingBelief-v0"
 RAW = "cagefree/RangeOnlyTracking-v0"
 IDS = sorted(i for i in gym.registry if i.startswith("cagefree/"))
-PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
-GENERIC = ["evaluation.py", "benchmark.py", "reports/__init__.py", "protocols.py", "actions.py", "config.py",
-           "geometry.py", "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters",
-           "wrappers", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
-SCENARIO_WORDS = re.compile(r"pedestrian|crowd|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|manipulat|\bplate\b|pymunk|highway|\bsender|\breceiver|codebook|"
-                            r"\btargets\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
-
-
-def _generic_files():
-    for entry in GENERIC:
-        path = PACKAGE / entry
-        yield from (sorted(path.rglob("*.py")) if path.is_dir() else [path] if path.exists() else [])
-
-
-def test_generic_modules_never_name_a_scenario():
-    hits = []
-    for path in _generic_files():
-        for n, line in enumerate(path.read_text().splitlines(), 1):
-            if SCENARIO_WORDS.search(line):
-                hits.append(f"{path.relative_to(PACKAGE)}:{n}: {line.strip()}")
-    assert not hits, "generic modules name a scenario:\n" + "\n".join(hits)
-    assert len(list(_generic_files())) >= 15
 
 
 # -- protocols ----------------------------------------------------------------------------------------

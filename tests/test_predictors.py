@@ -1,5 +1,4 @@
 """Predictors: the ETH/UCY loader and windows, the constant-velocity predictor, best-of-M ADE/FDE."""
-import re
 from pathlib import Path
 
 import jax
@@ -8,10 +7,8 @@ import numpy as np
 import pytest
 
 from cagefree.predictors import ConstantVelocityPredictor, Track, ade_fde, load_file, load_scene, windows
-from test_core import SCENARIO_WORDS
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
-GENERIC = ["constant_velocity.py", "metrics.py", "__init__.py"]
 
 
 def _write(tmp_path, text, name="f.txt"):
@@ -172,8 +169,3 @@ def test_ade_fde_bad_shapes():
         ade_fde(np.zeros((0, 3, 12, 2)), np.zeros((0, 12, 2)))
 
 
-def test_generic_predictor_modules_never_name_a_scenario():
-    root = Path(__file__).resolve().parents[1] / "cagefree" / "predictors"
-    hits = [f"{name}:{n}: {line}" for name in GENERIC
-            for n, line in enumerate((root / name).read_text().splitlines(), 1) if SCENARIO_WORDS.search(line)]
-    assert not hits, hits

@@ -114,12 +114,3 @@ def entropy(belief: MultiHypothesisBelief) -> jnp.ndarray:
     """Shannon entropy (nats) of the class probabilities."""
     logp = jax.nn.log_softmax(belief.log_weights)
     return -jnp.sum(jnp.where(logp > -jnp.inf, jnp.exp(logp) * logp, 0.0))
-
-
-def mixture_moments(belief: MultiHypothesisBelief) -> GaussianBelief:
-    """Mean and covariance of the Gaussian mixture over hypotheses (moment matching)."""
-    p = class_probabilities(belief)
-    mean = p @ belief.mean
-    d = belief.mean - mean
-    cov = jnp.einsum("h,hij->ij", p, belief.cov) + jnp.einsum("h,hi,hj->ij", p, d, d)
-    return GaussianBelief(mean, symmetrize(cov))

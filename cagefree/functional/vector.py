@@ -6,7 +6,7 @@ non-finite, Discrete out of range -> ``ValueError``; Box actions are clipped). E
 step (``AutoresetMode.SAME_STEP``, as gymnax does): where an env's episode ended, ``obs`` is already the next
 episode's first observation and ``info["final_obs"]`` / ``info["final_info"]`` hold the last one (masks
 ``info["_final_obs"]``, ``info["_final_info"]``). ``info`` carries the scenario's per-step metrics as arrays of
-length N (pytrees, such as a crowd's measurements, with NumPy leaves), each with its ``_name`` mask (all True).
+length N (pytrees, such as measured histories, with NumPy leaves), each with its ``_name`` mask (all True).
 ``max_resets``: resets computed per step round (``cagefree.functional.batch.step_batch``); ``"auto"`` resets
 every env every step (gymnax's way) unless the env's reset is costly, then ⌈N / 16⌉ per round.
 """

@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="cagefree train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", required=True, help="a registered id, e.g. cagefree/PedestrianCrossing-v0")
+    parser.add_argument("--env", required=True, help="a registered env id (cagefree/<name>-v0 or your own)")
     parser.add_argument("--algo", choices=ALGOS, default="ppo")
     parser.add_argument("--trainer", choices=("auto", "jax", "sb3"), default="auto",
                         help="auto: jax where the id has a JAX recipe, else sb3")

@@ -87,7 +87,7 @@ def _done_env(env: Any) -> DoneEnv:
 
 
 class BatchedResets:
-    """rejax mixin: where the env's reset is costly (``env.costly_reset``: a pose fit, a crowd simulation),
+    """rejax mixin: where the env's reset is costly (``env.costly_reset``: a pose fit, a simulated population),
     the vectorised step resets only the envs whose episode ended (``cagefree.functional.step_batch``) instead
     of gymnax's reset of every env on every step."""
 
