@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import gymnasium as gym
 import jax
@@ -30,9 +30,34 @@ from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import BeliefTransitionModel
 
+Array = Any
+
 
 @dataclass(frozen=True)
 class DPWSettings(Validated):
+    """MCTS-DPW's settings; names and meanings are MCTS.jl's ``DPWSolver``'s where it has them.
+
+    - ``depth`` (levels, default 10): the search tree's depth; a new state node is valued by a rollout over the
+      levels left below it. Thesis: 3 (motion communication), 10 (tracking, manipulation).
+    - ``n_iterations`` (simulations per action, default 25): each expands at most one new state node, so a
+      decision costs at most ``n_iterations`` · ``depth`` belief transitions. Thesis: 400, 25, 240.
+    - ``exploration_constant`` (c, reward units, default 10): UCB1's Q + c·sqrt(log n(s) / n(s, a)).
+    - ``k_action``, ``alpha_action`` (default 10, 0.3): a state node visited n times gets a new action (drawn
+      uniformly from its untried ones) while its actions number <= k·n^α.
+    - ``k_state``, ``alpha_state`` (default 3, 0.1): an action node visited n times gets a new next state (a
+      generative call) while its transitions number <= k·n^α; otherwise one of them is followed, uniformly.
+    - ``discount`` (γ per step, default 1).
+    - ``grid_points`` (per axis, default 5): a bounded Box action space becomes this grid.
+    - ``rollout`` (default "random"): the new node's value estimator, uniformly random actions or ("model") the
+      model's ``nominal_policy`` clipped to its ``action_low``/``action_high``.
+    - ``batch_size`` (B, simulations per pass, default 1): B selections run one after another, each seeing the
+      previous ones' visits (virtual loss), then their B expansions and rollouts run as one vmapped call, then
+      the B backups. B = 1 is the sequential algorithm; B > 1 trades a little search quality for B-fold fewer
+      passes of the model (the budget, ``n_iterations`` simulations, is the same). At most ``n_iterations``.
+    - ``virtual_loss`` (reward units, default 0): during a pass an in-flight visit counts in n(s, a) (which
+      lowers the exploration bonus) with return Q − ``virtual_loss``; irrelevant at B = 1.
+    """
+
     depth: int = param(10, ge=1, le=100)    # the search recurses once per level
     n_iterations: int = param(25, ge=1, le=100_000)
     exploration_constant: float = param(10.0, ge=0, le=1e6)
@@ -43,6 +68,13 @@ class DPWSettings(Validated):
     discount: float = param(1.0, gt=0, le=1)
     grid_points: int = param(5, ge=2, le=1000)  # actions per axis when the action space is a continuous box
     rollout: str = param("random", choices=("random", "model"))  # "model": the model's nominal_policy
+    batch_size: int = param(1, ge=1, le=10_000)
+    virtual_loss: float = param(0.0, ge=0, le=1e6)
+
+    def check(self) -> None:
+        if self.batch_size > self.n_iterations:
+            raise ValueError(f"DPWSettings.batch_size={self.batch_size} must be at most n_iterations="
+                             f"{self.n_iterations} (simulations per pass of the search)")
 
 
 MAX_ACTIONS = 10_000              # size of the action set (grid_points ** action dims for a Box)
@@ -214,12 +246,187 @@ class BeliefMDP:
         return (robot, belief), float(reward), float(value)
 
 
+# -- the compiled search: the tree as fixed-size arrays in one jitted lax.while_loop --------------------------
+
+class Tree(NamedTuple):
+    """The search tree as fixed-size arrays (mctx's ``Tree`` layout, with DPW's state nodes). N = n_iterations + 1
+    state nodes (each simulation creates at most one: the node it expands), A actions; action node (s, a) exists
+    once ``order[s, a]`` < A (its insertion rank at s). Counts include the simulations in flight in this pass
+    (virtual visits); ``done``/``total`` only the backed-up ones, so Q = total / done."""
+    robot: Any            # (N, *r) the known part of each node's state
+    belief: Any           # pytree, leading axis N
+    ready: Array          # (N,) bool: the node's state is computed (False while its expansion is in flight)
+    parent: Array         # (N,) int32 s·A + a of the action node it is a transition of; -1 for the root / unused
+    reward: Array         # (N,) float32 reward of that transition
+    depth: Array          # (N,) int32 levels left below the node
+    visits: Array         # (N,) int32 n(s), in-flight simulations included
+    children: Array       # (N,) int32 actions added by action widening
+    order: Array          # (N, A) int32 insertion rank of (s, a); A if not added
+    count: Array          # (N, A) int32 n(s, a), in-flight included
+    done: Array           # (N, A) int32 n(s, a), backed up only
+    total: Array          # (N, A) float32 sum of the backed-up returns of (s, a)
+    transitions: Array    # (N, A) int32 state nodes of (s, a) (in flight included)
+    size: Array           # () int32 state nodes allocated
+    generative_calls: Array  # () int32 belief transitions whose results entered the tree (expansions + rollouts)
+
+
+class _Leaf(NamedTuple):
+    """One simulation's path (levels 0..length-1 of at most ``depth``) and what it expands."""
+    s: Array              # (depth,) int32 state node per level
+    a: Array              # (depth,) int32 action per level
+    r: Array              # (depth,) float32 reward per level (the expansion's filled in after it ran)
+    length: Array         # () int32 levels on the path
+    expand: Array         # () bool: the path ends in a new state node (else it ran out of depth: value 0)
+    node: Array           # () int32 the new node's index (N where none)
+
+
+def widening_limits(k: float, alpha: float, n_max: int) -> np.ndarray:
+    """floor(k · n^α) for n = 0..n_max in float64, so the compiled widening tests ``children <= k · n^α``
+    are MCTS.jl's (and ``dpw_search``'s) exactly; int32, clipped to 2^30."""
+    n = np.arange(n_max + 1, dtype=np.float64)
+    return np.minimum(np.floor(k * n ** alpha), 2**30).astype(np.int32)
+
+
+def _uniform_choice(key, mask, size):
+    """A uniformly drawn index among the ``size`` True entries of ``mask`` (0 where there are none)."""
+    j = jax.random.randint(key, (), 0, jnp.maximum(size, 1))
+    return jnp.argmax(jnp.cumsum(mask) > j)
+
+
+def _descend(s: DPWSettings, num_actions: int, limits, tree: Tree, key) -> tuple[Tree, _Leaf]:
+    """One simulation's selection from the root: action widening, UCB (virtual loss on in-flight visits),
+    state widening; counts the visit along the path at once (the virtual visit) and allocates the new node."""
+    A, N, D = num_actions, tree.ready.shape[0], s.depth
+    action_limit, state_limit = limits
+    leaf = _Leaf(jnp.zeros(D, jnp.int32), jnp.zeros(D, jnp.int32), jnp.zeros(D, jnp.float32),
+                 jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.full((), N, jnp.int32))
+
+    def body(carry):
+        tree, leaf, node, level, _ = carry
+        k_action, k_state = jax.random.split(jax.random.fold_in(key, level))
+        n = tree.visits[node]
+        order = tree.order[node]
+        children = tree.children[node]
+        widen = (children < A) & (children <= action_limit[n])            # action widening
+        untried = order >= A
+        new = _uniform_choice(k_action, untried, A - children)
+        order = jnp.where(widen, order.at[new].set(children), order)
+        added = order < A
+        count, done = tree.count[node], tree.done[node]
+        q = tree.total[node] / jnp.maximum(done, 1)
+        q = q - s.virtual_loss * (count - done) / jnp.maximum(count, 1)
+        log_n = jnp.where(n > 0, jnp.log(jnp.maximum(n, 1).astype(jnp.float32)), 0.0)
+        ucb = jnp.where(count == 0, jnp.inf,
+                        q + s.exploration_constant * jnp.sqrt(log_n / jnp.maximum(count, 1)))
+        ucb = jnp.where(added, ucb, -jnp.inf)
+        a = jnp.argmin(jnp.where(added & (ucb == ucb.max()), order, A))  # first added among the best
+        sa = node * A + a
+        siblings = (tree.parent == sa) & tree.ready
+        grow = (tree.transitions[node, a] <= state_limit[count[a]]) | ~siblings.any()  # state widening
+        child = _uniform_choice(k_state, siblings, siblings.sum())
+        new_node = tree.size
+        tree = tree._replace(
+            order=tree.order.at[node].set(order), children=tree.children.at[node].add(widen.astype(jnp.int32)),
+            visits=tree.visits.at[node].add(1), count=tree.count.at[node, a].add(1),
+            transitions=tree.transitions.at[node, a].add(grow.astype(jnp.int32)),
+            parent=tree.parent.at[jnp.where(grow, new_node, N)].set(sa, mode="drop"),
+            size=tree.size + grow.astype(jnp.int32))
+        leaf = leaf._replace(s=leaf.s.at[level].set(node), a=leaf.a.at[level].set(a),
+                             r=leaf.r.at[level].set(jnp.where(grow, 0.0, tree.reward[child])),
+                             length=level + 1, expand=grow, node=jnp.where(grow, new_node, N))
+        stop = grow | (tree.depth[child] == 0)
+        return tree, leaf, jnp.where(grow, node, child), level + 1, stop
+
+    tree, leaf, *_ = jax.lax.while_loop(lambda c: ~c[4], body, (tree, leaf, jnp.zeros((), jnp.int32),
+                                                                  jnp.zeros((), jnp.int32), jnp.zeros((), bool)))
+    return tree, leaf
+
+
+def _returns(leaf: _Leaf, value, discount: float):
+    """The discounted return from each level of the path: G_l = r_l + γ G_{l+1}, G after the last level the
+    leaf's value (its rollout, or 0 where the path ran out of depth)."""
+    def step(g, lrl):
+        l, r = lrl
+        g = jnp.where(l < leaf.length, r + discount * g, g)  # below the path: the leaf's value carried up
+        return g, g
+
+    D = leaf.r.shape[0]
+    g0 = jnp.where(leaf.expand, value, 0.0)
+    return jax.lax.scan(step, g0, (jnp.arange(D), leaf.r), reverse=True)[1]
+
+
+def compiled_search(model, settings: DPWSettings, actions, limits, robot, belief, key):
+    """MCTS-DPW from (robot, belief) as one compiled computation: ``ceil(n_iterations / batch_size)`` passes, each
+    ``batch_size`` selections in sequence (virtual loss), the expansions and their rollouts of the pass as one
+    vmapped ``step_and_rollout``, then the backups. Returns (best action index, root Q (A,), root n (A,), tree
+    size, generative calls); with batch_size = 1 the simulations are ``dpw_search``'s, one after another."""
+    s, A = settings, actions.shape[0]
+    N, B, D = s.n_iterations + 1, s.batch_size, s.depth
+    nominal = s.rollout == "model"
+    stack = lambda x: jnp.zeros((N, *jnp.shape(x)), jnp.asarray(x).dtype).at[0].set(x)
+    tree = Tree(robot=stack(robot), belief=jax.tree.map(stack, belief),
+                ready=jnp.zeros(N, bool).at[0].set(True), parent=jnp.full(N, -1, jnp.int32),
+                reward=jnp.zeros(N, jnp.float32), depth=jnp.zeros(N, jnp.int32).at[0].set(D),
+                visits=jnp.zeros(N, jnp.int32), children=jnp.zeros(N, jnp.int32),
+                order=jnp.full((N, A), A, jnp.int32), count=jnp.zeros((N, A), jnp.int32),
+                done=jnp.zeros((N, A), jnp.int32), total=jnp.zeros((N, A), jnp.float32),
+                transitions=jnp.zeros((N, A), jnp.int32), size=jnp.ones((), jnp.int32),
+                generative_calls=jnp.zeros((), jnp.int32))
+
+    def expand(tree, leaf, key):
+        parent, a = leaf.s[leaf.length - 1], leaf.a[leaf.length - 1]
+        depth = jnp.where(leaf.expand, tree.depth[parent] - 1, 0)
+        k_noise, k_actions = jax.random.split(key)
+        z = jax.random.normal(k_noise, (1 + D, *model.observation_noise_shape), jnp.float32)
+        rollout_actions = None if nominal else actions[jax.random.randint(k_actions, (D,), 0, A)]
+        r_b = jax.tree.map(lambda x: x[parent], (tree.robot, tree.belief))
+        robot, belief, reward, value = step_and_rollout(model, s.discount, *r_b, actions[a], z, depth, rollout_actions)
+        return robot, belief, reward.astype(jnp.float32), value.astype(jnp.float32), depth
+
+    def one_pass(p, tree):
+        key_pass = jax.random.fold_in(key, p)
+        sims = jnp.minimum(B, s.n_iterations - p * B)  # the last pass may be partial
+        empty = _Leaf(jnp.zeros((B, D), jnp.int32), jnp.zeros((B, D), jnp.int32), jnp.zeros((B, D), jnp.float32),
+                      jnp.zeros(B, jnp.int32), jnp.zeros(B, bool), jnp.full(B, N, jnp.int32))
+
+        def select(b, carry):
+            tree, leaves = carry
+            tree, leaf = _descend(s, A, limits, tree, jax.random.fold_in(key_pass, b))
+            return tree, jax.tree.map(lambda all_, one: all_.at[b].set(one), leaves, leaf)
+
+        tree, leaves = jax.lax.fori_loop(0, sims, select, (tree, empty))
+        keys = jax.random.split(jax.random.fold_in(key_pass, B), B)
+        robot, belief, reward, value, depth = jax.vmap(expand, (None, 0, 0))(tree, leaves, keys)
+        at = leaves.node  # N (dropped) where a simulation expands nothing
+        tree = tree._replace(
+            robot=tree.robot.at[at].set(robot, mode="drop"),
+            belief=jax.tree.map(lambda t, x: t.at[at].set(x, mode="drop"), tree.belief, belief),
+            ready=tree.ready.at[at].set(True, mode="drop"), reward=tree.reward.at[at].set(reward, mode="drop"),
+            depth=tree.depth.at[at].set(depth, mode="drop"),
+            generative_calls=tree.generative_calls + jnp.sum(jnp.where(leaves.expand, 1 + depth, 0)))
+        last = jnp.clip(leaves.length - 1, 0, D - 1)
+        r = leaves.r.at[jnp.arange(B), last].set(jnp.where(leaves.expand, reward, leaves.r[jnp.arange(B), last]))
+        g = jax.vmap(_returns, (0, 0, None))(leaves._replace(r=r), value, s.discount)    # (B, D)
+        on_path = jnp.arange(D)[None, :] < leaves.length[:, None]
+        flat = jnp.where(on_path, leaves.s * A + leaves.a, N * A).ravel()
+        return tree._replace(done=tree.done.ravel().at[flat].add(1, mode="drop").reshape(N, A),
+                             total=tree.total.ravel().at[flat].add(g.ravel(), mode="drop").reshape(N, A))
+
+    tree = jax.lax.fori_loop(0, -(-s.n_iterations // B), one_pass, tree)
+    added = tree.order[0] < A
+    q = tree.total[0] / jnp.maximum(tree.done[0], 1)
+    masked = jnp.where(added, q, -jnp.inf)
+    best = jnp.argmin(jnp.where(added & (masked == masked.max()), tree.order[0], A))
+    return best, jnp.where(added, q, jnp.nan), tree.done[0], tree.size, tree.generative_calls
+
+
 class MCTSDPW(BeliefAgent):
-    """MCTS-DPW in the belief space of a belief env; Box actions become a ``grid_points``-per-axis grid."""
+    """MCTS-DPW in the belief space of a belief env; Box actions become a ``grid_points``-per-axis grid. Each
+    decision is one call of the compiled search (``compiled_search``), seeded from the agent's generator."""
 
     Settings = DPWSettings
     Model = BeliefTransitionModel
-    _compiled_attributes = ("mdp",)
+    _compiled_attributes = ("_search",)
 
     def __init__(self, model, action_space, observation_space, settings: DPWSettings | None = None):
         self.settings = settings or DPWSettings()
@@ -232,15 +439,47 @@ class MCTSDPW(BeliefAgent):
                              + (f" (grid_points {s.grid_points} ** {action_space.low.size} action dims)"
                                 if isinstance(action_space, gym.spaces.Box) else ""))
         if count * s.n_iterations > MAX_NODE_ENTRIES:
-            raise ValueError(f"MCTS-DPW needs n_iterations · actions <= {MAX_NODE_ENTRIES:.0e} (each new node lists "
-                             f"its untried actions), got {s.n_iterations} · {count}")
+            raise ValueError(f"MCTS-DPW needs n_iterations · actions <= {MAX_NODE_ENTRIES:.0e} (the tree holds "
+                             f"n(s, a) for every state node and action), got {s.n_iterations} · {count}")
         super().__init__(model, action_space, observation_space)
 
     def _build(self) -> None:
-        self.mdp = BeliefMDP(self.model, action_set(self.action_space, self.settings.grid_points), self.settings)
+        self._actions = action_array(action_set(self.action_space, self.settings.grid_points))
+        self._limits = search_limits(self.settings)
+        self._search = shared_jit(_seeded_search, self.model, self.settings)
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
-        nominal = self.settings.rollout == "model"
-        expand = lambda state, action, depth, rng: self.mdp.expand(state, action, depth, rng, nominal)
-        index, stats = dpw_search(self.mdp, jax.device_put((robot, belief)), self.settings, self._rng, expand=expand)
-        return self.mdp.actions[index], {"tree_size": stats["tree_size"], "best_q": stats["best_q"]}
+        seed = np.uint32(self._rng.integers(2**32))
+        best, q, _, size, calls = jax.device_get(self._search(self._actions, self._limits, robot, belief, seed))
+        return self._actions[int(best)], {"tree_size": int(size), "best_q": float(q[int(best)]),
+                                          "generative_calls": int(calls)}
+
+
+def action_array(actions: Sequence[Any]) -> np.ndarray:
+    """The actions stacked (A, ...) in JAX's own dtypes (int32/float32 unless x64 is on: an int64 argument costs
+    a conversion per call)."""
+    array = np.stack([np.asarray(a) for a in actions])
+    return array.astype(jax.dtypes.canonicalize_dtype(array.dtype))
+
+
+def search_limits(settings: DPWSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The action and state widening limits of ``compiled_search``, for visit counts 0..n_iterations."""
+    s = settings
+    return (widening_limits(s.k_action, s.alpha_action, s.n_iterations),
+            widening_limits(s.k_state, s.alpha_state, s.n_iterations))
+
+
+def _seeded_search(model, settings: DPWSettings, actions, limits, robot, belief, seed):
+    return compiled_search(model, settings, actions, limits, robot, belief, jax.random.PRNGKey(seed))
+
+
+def belief_search(model, settings: DPWSettings, actions, robot, belief, seed: int) -> dict[str, Any]:
+    """``compiled_search`` from (robot, belief) on a ``BeliefTransitionModel`` with the ``actions`` (A, ...),
+    seeded by ``seed``; NumPy results: ``best`` (action index), root ``q`` (A,) (NaN for actions never added)
+    and ``n`` (A,), ``tree_size`` (state nodes), ``generative_calls`` (belief transitions whose results entered
+    the tree), ``root_visits``. The compiled function is shared by equal (model, settings)."""
+    search = shared_jit(_seeded_search, model, settings)
+    best, q, n, size, calls = jax.device_get(search(action_array(actions), search_limits(settings),
+                                                    robot, belief, np.uint32(seed)))
+    return {"best": int(best), "q": np.asarray(q), "n": np.asarray(n), "tree_size": int(size),
+            "generative_calls": int(calls), "root_visits": int(np.sum(n))}
