@@ -13,7 +13,9 @@ skipped with a note where those files are missing.
 
 Each planner acts along an episode of the env (replanning every step, as in the benchmark) so the timings
 include warm starts of realistic difficulty. XLA runs single-threaded unless XLA_FLAGS is set already:
-on two cores that is faster for these small problems (see README). Compile time = first ``act`` call in
+on two cores that is faster for these small problems (see README). The planner tables also give the median
+CPU time of the process per call (``time.process_time``): on a machine shared with other jobs wall time
+includes the waits for a core, CPU time does not. Compile time = first ``act`` call in
 this process (the persistent compilation cache makes a second process faster: run the script twice;
 ``CAGEFREE_JAX_CACHE=off`` measures cold compiles). ``--compile-only``: one timed call per planner and no
 env-throughput tables, for a quick look at compile times (the median/p95 columns are then one call). The
@@ -37,8 +39,8 @@ from cagefree.jax_setup import use_single_threaded_xla
 PLANNERS = {
     "cagefree/PedestrianCrossing-v0": [("ilqg", {}, 0.005), ("rat_ilqr", {}, 0.05),
                                        ("rat_ilqr", {"use_theta_max": True}, 0.05), ("pets", {}, 0.05)],
-    "cagefree/RangeOnlyTrackingBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.05), ("greedy", {}, 0.005)],
-    "cagefree/ObjectManipulationBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.15),
+    "cagefree/RangeOnlyTrackingBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.01), ("greedy", {}, 0.005)],
+    "cagefree/ObjectManipulationBelief-v0": [("sacbp", {}, 0.05), ("mcts_dpw", {}, 0.03),
                                              ("position_controller", {}, 0.005)],
 }
 ENV_TARGETS = {"cagefree/PedestrianCrossing-v0": 20_000, "cagefree/RangeOnlyTracking-v0": 10_000,
@@ -60,7 +62,7 @@ CROWD_ENV_TARGETS = [(CROWD_ID, "eth", 5_000), (CROWD_ID, "hotel", 5_000), (CROW
 SCALING_PEDESTRIANS = (8, 16, 32, 64)
 SCALING_SAMPLES = (10, 30, 100)
 COMM_ID, COMM_BELIEF_ID = "cagefree/MotionCommunication-v0", "cagefree/MotionCommunicationBelief-v0"
-COMM_PLANNERS = [("mcts_dpw", {}, 0.25), ("greedy", {}, 0.1)]  # the config's Table 2.1 settings; target s per action
+COMM_PLANNERS = [("mcts_dpw", {}, 0.05), ("greedy", {}, 0.1)]  # the config's Table 2.1 settings; target s per action
 COMM_ENV_TARGETS = [(COMM_ID, 10_000), (COMM_BELIEF_ID, None)]
 HIGHWAY_IDS = ("cagefree/HighwayIntersection-v0", "cagefree/HighwayFast-v0")
 HIGHWAY_PLANNERS = ("ilqg", "rat_ilqr", "pets")  # configs/highway.yaml settings; no targets (issue 10: reported)
@@ -94,20 +96,21 @@ def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: i
     compile_time = time.perf_counter() - start
     if replans_only:  # start the replanning cycle again, on the env's first step
         agent.reset(seed=seed)
-    times, episode = [], 0
+    times, cpu_times, episode = [], [], 0
     while len(times) < steps:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         action = agent.act(obs, info)
-        elapsed = time.perf_counter() - start
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
         if not replans_only or agent.last_info.get("replanned"):
             times.append(elapsed)
+            cpu_times.append(cpu)
         obs, _, term, trunc, info = env.step(action)
         if term or trunc:
             episode += 1
             obs, info = env.reset(seed=seed + episode)
             agent.reset(seed=seed + episode)
     return {"compile": compile_time, "median": float(np.median(times)), "p95": float(np.percentile(times, 95)),
-            "dt": getattr(env.unwrapped, "dt", None)}
+            "cpu_median": float(np.median(cpu_times)), "dt": getattr(env.unwrapped, "dt", None)}
 
 
 def env_throughput(env_id: str, steps: int = 20_000, config: dict | None = None, zero_actions: bool = False) -> float:
@@ -362,10 +365,11 @@ def communication_rows(steps: int, env_steps: int, resets: int = 50) -> list[str
     """Motion communication: MCTS-DPW and greedy per action, the first-lap initialisation (a belief-env
     reset: the lap, one DLT + LM fit per class, the MHEKF prior) and env throughput."""
     rows = ["", "Motion communication (`MotionCommunicationBelief-v0`, Table 2.1 settings):", "",
-            "| planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|"]
+            "| planner | compile (s) | median (s) | p95 (s) | CPU median (s) | target (s) |", "|---|---|---|---|---|---|"]
     for name, overrides, target in COMM_PLANNERS:
         r = planner_latency(COMM_BELIEF_ID, name, overrides, steps)
-        rows.append(f"| {name} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | ≤ {target} |")
+        rows.append(f"| {name} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | {r['cpu_median']:.4f} | "
+                    f"≤ {target} |")
         print(rows[-1], flush=True)
     env = gym.make(COMM_BELIEF_ID)
     env.reset(seed=0)
@@ -442,12 +446,14 @@ def main(argv: list[str] | None = None) -> int:
              f"jax {jax.__version__}, XLA_FLAGS=`{os.environ.get('XLA_FLAGS', '')}`, "
              f"CAGEFREE_JAX_CACHE=`{os.environ.get('CAGEFREE_JAX_CACHE', '')}`, load average {load:.2f} at the start\n"]
     if "planners" in sections:
-        lines += ["| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
+        lines += ["| env | planner | compile (s) | median (s) | p95 (s) | CPU median (s) | target (s) |",
+                  "|---|---|---|---|---|---|---|"]
     for env_id, planners in (PLANNERS.items() if "planners" in sections else ()):
         for name, overrides, target in planners:
             r = planner_latency(env_id, name, overrides, args.steps)
             label = name + ("".join(f" {k}={v}" for k, v in overrides.items()))
-            lines.append(f"| {env_id} | {label} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | ≤ {target} |")
+            lines.append(f"| {env_id} | {label} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} | "
+                         f"{r['cpu_median']:.4f} | ≤ {target} |")
             print(lines[-1], flush=True)
     if "sacbp" in sections:
         lines += ["", "SACBP time per update against the number of targets (N = 10 samples):", "",

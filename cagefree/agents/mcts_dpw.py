@@ -1,17 +1,44 @@
 """MCTS with double progressive widening (Couëtoux et al. 2011), following MCTS.jl's ``DPWSolver``.
 
-``dpw_search(mdp, state, settings, rng, rollout_policy, rollout_value)`` works on any generative model:
-``mdp.actions`` (a finite list, see ``action_set``) and ``mdp.step(state, action, rng) -> (next_state,
-reward)``. Parameter names are MCTS.jl's: ``depth``, ``n_iterations``, ``exploration_constant``, ``k_action``,
-``alpha_action``, ``k_state``, ``alpha_state``, ``discount``. New state nodes are valued by a rollout of
-``rollout_policy`` (default: uniformly random actions, MCTS.jl's default estimator), or by
-``rollout_value(state, depth, rng)`` where a model computes the same return faster. The chosen action
-maximises the root's Q.
+Two implementations of one algorithm:
 
-``MCTSDPW`` plans on a ``cagefree.protocols.BeliefTransitionModel`` through ``BeliefMDP``: the scenario's own
-``belief_transition`` with observation noise drawn from the agent's seeded generator; a new node and its
-rollout (uniformly random actions, or with ``rollout="model"`` the model's ``nominal_policy`` clipped to its
-``action_low``/``action_high``) are one compiled call.
+``dpw_search(mdp, state, settings, rng, rollout_policy, rollout_value)``, the sequential reference, works on
+any Python generative model: ``mdp.actions`` (a finite list, see ``action_set``) and ``mdp.step(state, action,
+rng) -> (next_state, reward)``. Parameter names are MCTS.jl's: ``depth``, ``n_iterations``,
+``exploration_constant``, ``k_action``, ``alpha_action``, ``k_state``, ``alpha_state``, ``discount``. New state
+nodes are valued by a rollout of ``rollout_policy`` (default: uniformly random actions, MCTS.jl's default
+estimator), or by ``rollout_value(state, depth, rng)`` where a model computes the same return faster. The
+chosen action maximises the root's Q. MCTS.jl's ``check_repeat_action`` holds by construction (new actions are
+drawn from a node's untried ones); ``check_repeat_state`` never fires on continuous beliefs, so it is not done.
+
+``compiled_search`` (what ``MCTSDPW`` runs) plans on a ``cagefree.protocols.BeliefTransitionModel``: the
+scenario's ``belief_transition`` with observation noise z ~ N(0, I), the whole search one jitted call. Design:
+the tree is fixed-size arrays in one ``lax.fori_loop`` over passes (mctx's layout, ``mctx/_src/tree.py``), and
+each pass is leaf-parallel: ``batch_size`` (B) selections one after another, each counting its visit along its
+path at once (a virtual visit, plus an optional ``virtual_loss``) so the next one sees it, then the B
+expansions and their rollouts as one ``vmap`` of ``step_and_rollout``, then the B backups (scatter-adds).
+Why both: the arrays remove the per-node host round trip (each expansion was its own compiled call, 100–300 µs
+of dispatch and per-op overhead for a belief transition that costs ~25–60 µs of compute inside a loop), and
+B > 1 lets the model's work run batched, B-fold fewer sequential model steps for the same budget, where one
+transition is still per-op bound (motion communication: 64 µs alone, ~39 µs each ×10, ~25 µs each ×400 in
+one vmap, CPU time on this machine). Leaf parallelism alone (host tree, batched model calls) would keep a
+host round trip per pass; the arrays alone (B = 1) keep every transition sequential. B = 1 is
+``dpw_search``'s algorithm exactly (same widening tests, UCB, tie-breaks and backups; its own random draws),
+which ``tests/test_mcts_dpw.py`` checks; B > 1 changes what the later selections of a pass see (the pending
+visits, not their returns), not the budget.
+
+Capacities. DPW's state widening makes the node count data-dependent, but each simulation creates at most one
+state node (the one it expands, valued by its rollout) and adds at most one action per level, so N =
+n_iterations + 1 state nodes and an (N, A) table of action nodes bound any tree; the widening limits ⌊k·n^α⌋
+are tabulated in float64 for n = 0..n_iterations so the compiled tests are MCTS.jl's exactly. Budget: one
+expansion (1 + the levels left below it belief transitions: the step, then the rollout) per simulation, at
+most ``n_iterations`` · ``depth`` transitions per decision, as before; a simulation that runs out of depth
+through existing nodes expands nothing (value 0). In a pass, selections follow only transitions whose states
+are computed; where an action node has none yet (its first is in flight) the selection widens it instead.
+
+Rollouts: uniformly random actions, or with ``rollout="model"`` the model's ``nominal_policy`` clipped to its
+``action_low``/``action_high``, over the levels left below the new node (``rollout_return``), batched with
+the expansions. The agent never reads the true state: only (robot, belief) of its belief observation.
 """
 from __future__ import annotations
 
@@ -287,15 +314,17 @@ def widening_limits(k: float, alpha: float, n_max: int) -> np.ndarray:
     return np.minimum(np.floor(k * n ** alpha), 2**30).astype(np.int32)
 
 
-def _uniform_choice(key, mask, size):
-    """A uniformly drawn index among the ``size`` True entries of ``mask`` (0 where there are none)."""
-    j = jax.random.randint(key, (), 0, jnp.maximum(size, 1))
+def _uniform_choice(u, mask, size):
+    """The index of the ⌊u·size⌋-th of the ``size`` True entries of ``mask`` (u ~ U[0, 1): a uniform draw
+    among them; 0 where there are none)."""
+    j = jnp.minimum(jnp.floor(u * size).astype(jnp.int32), jnp.maximum(size - 1, 0))
     return jnp.argmax(jnp.cumsum(mask) > j)
 
 
-def _descend(s: DPWSettings, num_actions: int, limits, tree: Tree, key) -> tuple[Tree, _Leaf]:
+def _descend(s: DPWSettings, num_actions: int, limits, tree: Tree, uniforms) -> tuple[Tree, _Leaf]:
     """One simulation's selection from the root: action widening, UCB (virtual loss on in-flight visits),
-    state widening; counts the visit along the path at once (the virtual visit) and allocates the new node."""
+    state widening; counts the visit along the path at once (the virtual visit) and allocates the new node.
+    ``uniforms`` (depth, 2): U[0, 1) draws per level for the new action and the transition followed."""
     A, N, D = num_actions, tree.ready.shape[0], s.depth
     action_limit, state_limit = limits
     leaf = _Leaf(jnp.zeros(D, jnp.int32), jnp.zeros(D, jnp.int32), jnp.zeros(D, jnp.float32),
@@ -303,13 +332,12 @@ def _descend(s: DPWSettings, num_actions: int, limits, tree: Tree, key) -> tuple
 
     def body(carry):
         tree, leaf, node, level, _ = carry
-        k_action, k_state = jax.random.split(jax.random.fold_in(key, level))
         n = tree.visits[node]
         order = tree.order[node]
         children = tree.children[node]
         widen = (children < A) & (children <= action_limit[n])            # action widening
         untried = order >= A
-        new = _uniform_choice(k_action, untried, A - children)
+        new = _uniform_choice(uniforms[level, 0], untried, A - children)
         order = jnp.where(widen, order.at[new].set(children), order)
         added = order < A
         count, done = tree.count[node], tree.done[node]
@@ -323,7 +351,7 @@ def _descend(s: DPWSettings, num_actions: int, limits, tree: Tree, key) -> tuple
         sa = node * A + a
         siblings = (tree.parent == sa) & tree.ready
         grow = (tree.transitions[node, a] <= state_limit[count[a]]) | ~siblings.any()  # state widening
-        child = _uniform_choice(k_state, siblings, siblings.sum())
+        child = _uniform_choice(uniforms[level, 1], siblings, siblings.sum())
         new_node = tree.size
         tree = tree._replace(
             order=tree.order.at[node].set(order), children=tree.children.at[node].add(widen.astype(jnp.int32)),
@@ -373,30 +401,31 @@ def compiled_search(model, settings: DPWSettings, actions, limits, robot, belief
                 transitions=jnp.zeros((N, A), jnp.int32), size=jnp.ones((), jnp.int32),
                 generative_calls=jnp.zeros((), jnp.int32))
 
-    def expand(tree, leaf, key):
+    def expand(tree, leaf, z, rollout_indices):
         parent, a = leaf.s[leaf.length - 1], leaf.a[leaf.length - 1]
         depth = jnp.where(leaf.expand, tree.depth[parent] - 1, 0)
-        k_noise, k_actions = jax.random.split(key)
-        z = jax.random.normal(k_noise, (1 + D, *model.observation_noise_shape), jnp.float32)
-        rollout_actions = None if nominal else actions[jax.random.randint(k_actions, (D,), 0, A)]
+        rollout_actions = None if nominal else actions[rollout_indices]
         r_b = jax.tree.map(lambda x: x[parent], (tree.robot, tree.belief))
         robot, belief, reward, value = step_and_rollout(model, s.discount, *r_b, actions[a], z, depth, rollout_actions)
         return robot, belief, reward.astype(jnp.float32), value.astype(jnp.float32), depth
 
     def one_pass(p, tree):
-        key_pass = jax.random.fold_in(key, p)
+        # the pass's draws in three calls (a threefry per draw inside the loops costs compile and run time)
+        k_select, k_noise, k_actions = jax.random.split(jax.random.fold_in(key, p), 3)
+        uniforms = jax.random.uniform(k_select, (B, D, 2))
+        z = jax.random.normal(k_noise, (B, 1 + D, *model.observation_noise_shape), jnp.float32)
+        rollout_indices = jax.random.randint(k_actions, (B, D), 0, A)
         sims = jnp.minimum(B, s.n_iterations - p * B)  # the last pass may be partial
         empty = _Leaf(jnp.zeros((B, D), jnp.int32), jnp.zeros((B, D), jnp.int32), jnp.zeros((B, D), jnp.float32),
                       jnp.zeros(B, jnp.int32), jnp.zeros(B, bool), jnp.full(B, N, jnp.int32))
 
         def select(b, carry):
             tree, leaves = carry
-            tree, leaf = _descend(s, A, limits, tree, jax.random.fold_in(key_pass, b))
+            tree, leaf = _descend(s, A, limits, tree, uniforms[b])
             return tree, jax.tree.map(lambda all_, one: all_.at[b].set(one), leaves, leaf)
 
         tree, leaves = jax.lax.fori_loop(0, sims, select, (tree, empty))
-        keys = jax.random.split(jax.random.fold_in(key_pass, B), B)
-        robot, belief, reward, value, depth = jax.vmap(expand, (None, 0, 0))(tree, leaves, keys)
+        robot, belief, reward, value, depth = jax.vmap(expand, (None, 0, 0, 0))(tree, leaves, z, rollout_indices)
         at = leaves.node  # N (dropped) where a simulation expands nothing
         tree = tree._replace(
             robot=tree.robot.at[at].set(robot, mode="drop"),

@@ -6,7 +6,7 @@ env: {}
 agents:
   sacbp: {horizon: 2.0, num_samples: 10, epsilon: 0.04, tcalc: 0.15}
   mcts_dpw: {depth: 10, n_iterations: 240, exploration_constant: 100.0, k_action: 8.0, alpha_action: 0.2,
-             k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model}
+             k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model, batch_size: 24}
   position_controller: {}
 reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}

@@ -6,7 +6,7 @@ reports: cagefree.reports.motion_communication   # FIGURES: the experiments' `fi
 env: {class_sampling: seed}
 agents:   # Table 2.1 and §2.6.1
   mcts_dpw: {depth: 3, n_iterations: 400, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
-             k_state: 3.0, alpha_state: 0.1, discount: 1.0, rollout: random}
+             k_state: 3.0, alpha_state: 0.1, discount: 1.0, rollout: random, batch_size: 10}
   greedy: {samples_per_action: 10}
 summary_columns:  # {key: episode row key, title, format: mean_std | count | median}
   - {key: classification_error_final, title: "classification error (final)", format: mean_std}
