@@ -27,7 +27,7 @@ BOX1 = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 # -- 1. every count and ratio is bounded ----------------------------------------------------------------
 @pytest.mark.parametrize("settings_cls, key, value", [
     (DPWSettings, "n_iterations", 10**9), (DPWSettings, "grid_points", 10**9), (DPWSettings, "depth", 10**6),
-    (DPWSettings, "exploration_constant", 1e300), (DPWSettings, "k_action", 1e300),
+    (DPWSettings, "exploration_constant", 1e300), (DPWSettings, "k_action", 1e300), (DPWSettings, "batch_size", 10**9),
     (ILEQGSettings, "horizon", 10**6), (ILEQGSettings, "max_iterations", 10**9), (ILEQGSettings, "theta", 1e300),
     (ILEQGSettings, "eps_min", 1e-300), (ILEQGSettings, "delta0", 1e300),
     (RATiLQRSettings, "num_samples", 10**6), (RATiLQRSettings, "cem_iterations", 10**6),

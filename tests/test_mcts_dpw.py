@@ -143,7 +143,7 @@ def test_batch_size_1_is_the_sequential_algorithm():
             assert stats["q"][a] == pytest.approx(q, rel=1e-4, abs=1e-5)
 
 
-@pytest.mark.parametrize("batch_size", [3, 20])
+@pytest.mark.parametrize("batch_size", [3, 20, 50])  # 50 > n_iterations: one pass of 20
 def test_the_budget_is_the_sequential_one(batch_size):
     """n_iterations simulations (a partial last pass where batch_size does not divide them), at most one new
     state node each, at most n_iterations · depth belief transitions."""
@@ -161,8 +161,8 @@ def test_widening_limits_are_floor_k_n_alpha():
     assert widening_limits(3.0, 0.0, 2).tolist() == [3, 3, 3]
 
 
-@pytest.mark.parametrize("field,value", [("batch_size", 0), ("batch_size", 1.5), ("virtual_loss", -1.0),
-                                         ("batch_size", 26)])
+@pytest.mark.parametrize("field,value", [("batch_size", 0), ("batch_size", -3), ("batch_size", 1.5),
+                                         ("batch_size", 10**6), ("virtual_loss", -1.0), ("virtual_loss", 1e9)])
 def test_bad_batch_settings_raise_with_the_value(field, value):
     with pytest.raises(ValueError, match=str(value)):
         DPWSettings(n_iterations=25, **{field: value})

@@ -80,7 +80,8 @@ class DPWSettings(Validated):
     - ``batch_size`` (B, simulations per pass, default 1): B selections run one after another, each seeing the
       previous ones' visits (virtual loss), then their B expansions and rollouts run as one vmapped call, then
       the B backups. B = 1 is the sequential algorithm; B > 1 trades a little search quality for B-fold fewer
-      passes of the model (the budget, ``n_iterations`` simulations, is the same). At most ``n_iterations``.
+      passes of the model (the budget, ``n_iterations`` simulations, is the same). A batch_size above
+      ``n_iterations`` runs as ``n_iterations`` (one pass).
     - ``virtual_loss`` (reward units, default 0): during a pass an in-flight visit counts in n(s, a) (which
       lowers the exploration bonus) with return Q − ``virtual_loss``; irrelevant at B = 1.
     """
@@ -97,11 +98,6 @@ class DPWSettings(Validated):
     rollout: str = param("random", choices=("random", "model"))  # "model": the model's nominal_policy
     batch_size: int = param(1, ge=1, le=10_000)
     virtual_loss: float = param(0.0, ge=0, le=1e6)
-
-    def check(self) -> None:
-        if self.batch_size > self.n_iterations:
-            raise ValueError(f"DPWSettings.batch_size={self.batch_size} must be at most n_iterations="
-                             f"{self.n_iterations} (simulations per pass of the search)")
 
 
 MAX_ACTIONS = 10_000              # size of the action set (grid_points ** action dims for a Box)
@@ -389,7 +385,7 @@ def compiled_search(model, settings: DPWSettings, actions, limits, robot, belief
     vmapped ``step_and_rollout``, then the backups. Returns (best action index, root Q (A,), root n (A,), tree
     size, generative calls); with batch_size = 1 the simulations are ``dpw_search``'s, one after another."""
     s, A = settings, actions.shape[0]
-    N, B, D = s.n_iterations + 1, s.batch_size, s.depth
+    N, B, D = s.n_iterations + 1, min(s.batch_size, s.n_iterations), s.depth
     nominal = s.rollout == "model"
     stack = lambda x: jnp.zeros((N, *jnp.shape(x)), jnp.asarray(x).dtype).at[0].set(x)
     tree = Tree(robot=stack(robot), belief=jax.tree.map(stack, belief),
