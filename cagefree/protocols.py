@@ -119,6 +119,38 @@ class BeliefModel(BeliefTransitionModel, Protocol):
 
 
 @runtime_checkable
+class ErgodicModel(Protocol):
+    """What ergodic exploration plans on: a robot whose position moves in a rectangular workspace
+    [domain_low, domain_high] ⊂ Rᵈ, and a map of how much the robot would learn by measuring at a point, given
+    the current belief (the target distribution the trajectory's time average should match).
+
+    ``robot_step`` and ``information_density`` are pure, jit-able JAX functions; ``robot_step`` must be
+    differentiable in u (the planner follows its gradient). Control u (m,) is held for one ``dt``; the planner's
+    control cost is ``½uᵀ diag(control_cost_diag) u`` per second.
+    """
+
+    dt: float                       # s, one env step = one planning step
+    action_low: np.ndarray          # (m,)
+    action_high: np.ndarray         # (m,)
+    control_cost_diag: Array        # (m,)
+    domain_low: np.ndarray          # (d,) lower corner of the workspace
+    domain_high: np.ndarray         # (d,) upper corner (> domain_low)
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (robot state r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def robot_step(self, r: Array, u: Array) -> Array:
+        """The robot state after holding u for ``dt``."""
+
+    def robot_position(self, r: Array) -> Array:
+        """The robot's position in the workspace, (d,)."""
+
+    def information_density(self, r: Array, belief: Belief, points: Array) -> Array:
+        """Non-negative information value of measuring at each of ``points`` (P, d) under ``belief`` -> (P,)
+        (any scale: the planner normalises it over the workspace)."""
+
+
+@runtime_checkable
 class SampledCostModel(Protocol):
     """What RSSAC, nominal search and exhaustive search plan on: a deterministic, control-affine system
     whose cost depends on an uncertain world known only through samples (e.g. predicted futures of
@@ -221,17 +253,21 @@ def belief_observation_error(model: Any, observation_space: Any) -> str | None:
     return None
 
 
+def _article(name: str) -> str:
+    return f"{'an' if name[:1] in 'AEIOU' else 'a'} {name}"
+
+
 def check_model(model: Any, protocol: type, who: str) -> None:
     """Raise ValueError unless ``model`` has every member of ``protocol``; the message says what ``who``
     needs and what the model provides instead."""
     if model is None:
-        raise ValueError(f"{who} needs a {protocol.__name__} model, but the env provides no `model` attribute "
+        raise ValueError(f"{who} needs {_article(protocol.__name__)} model, but the env provides no `model` attribute "
                          f"(env.unwrapped.model)")
     missing = missing_members(model, protocol)
     if missing:
         provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
-                                         BeliefTransitionModel, SampledCostModel, BufferedCellModel)
+                                         BeliefTransitionModel, ErgodicModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
-        raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
+        raise ValueError(f"{who} needs {_article(protocol.__name__)} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "
                          f"{' and '.join(provides) if provides else 'none of the planner protocols'}")

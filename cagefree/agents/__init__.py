@@ -16,6 +16,7 @@ import gymnasium as gym
 
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
 from cagefree.agents.bic import BIC
+from cagefree.agents.ergodic import Ergodic
 from cagefree.agents.exhaustive_search import ExhaustiveSearch
 from cagefree.agents.greedy import Greedy
 from cagefree.agents.mcts_dpw import MCTSDPW
@@ -114,6 +115,7 @@ for _name, _factory in {
     "sacbp": SACBP,              # belief envs (…Belief-v0)
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
+    "ergodic": Ergodic,          # ErgodicModel belief envs: receding-horizon ergodic exploration of the information density
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
@@ -140,5 +142,5 @@ for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env
     register(_algo, _learned(_algo))
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "Ergodic", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

@@ -8,6 +8,9 @@ agents:
   mcts_dpw: {depth: 10, n_iterations: 25, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
              k_state: 3.0, alpha_state: 0.1, discount: 1.0, grid_points: 5}
   greedy: {}
+  # ergodic exploration (not in the thesis' code: our settings, reasons in docs/agents.md "Ergodic exploration")
+  ergodic: {horizon: 20.0, basis_size: 10, grid_cells: 40, ergodic_weight: 100.0, control_weight: 1.0,
+            barrier_weight: 100.0, iterations: 30, backtracks: 20, replan_every: 1, warm_start: true, memory: 0.0}
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: worst_entropy_t50, title: "worst entropy t=50 s", format: mean_std}
   - {key: worst_entropy_t100, title: "t=100 s", format: mean_std}

@@ -7,6 +7,8 @@ Measurement per target ``d_i = ‖p − q_i − v_i‖``, ``v_i ~ N(0, R(p, q_i)
 Belief: one UKF per target on the augmented state [q; v] (λ = 2, weights 1/3 and 1/12), prediction
 ``Σ ← Σ + Q·dt`` with the mean unchanged, R evaluated at the predicted mean (``TrackingFilter``).
 Belief-space reward per step: −(½uᵀCu u·dt + h(b⁺) − h(b)), h(b) = Σ_i sqrt(det(2πe Σ_i)) (``belief_reward``).
+For ergodic exploration the model also gives the expected-information map of the range sensor under the
+belief (``information_density``, derived there) over a rectangular workspace (``exploration_domain``).
 """
 from __future__ import annotations
 
@@ -127,6 +129,82 @@ def belief_reward(belief, next_belief, u, params: TargetTrackingParams):
     return -(control_cost(u, params) * params.dt + information_cost(next_belief) - information_cost(belief))
 
 
+def exploration_domain(params: TargetTrackingParams) -> tuple[np.ndarray, np.ndarray]:
+    """The rectangle (low (2,), high (2,)) m an ergodic planner covers: the bounding box of the target groups'
+    spawn squares and the robot's start, widened on every side by the targets' 1-σ Brownian displacement over
+    an episode, sqrt(target_diffusion · max_steps · dt) (4.47 m by default: [−4.47, 34.47]²)."""
+    corners = np.asarray(params.group_corners, np.float64)
+    points = np.concatenate([corners, corners + params.group_width, np.asarray(params.robot_start)[None]])
+    margin = math.sqrt(params.target_diffusion * params.max_steps * params.dt)
+    return points.min(axis=0) - margin, points.max(axis=0) + margin
+
+
+def information_density(belief: GaussianBelief, points, params: TargetTrackingParams):
+    """Expected information (nats): the entropy reduction of the belief by the range measurements taken with
+    the robot at each of ``points`` (P, 2), summed over the targets -> (P,). The target map of ergodic
+    exploration.
+
+    Derivation. A target at q, the robot at x: d = ‖x − q − v‖, v ~ N(0, r·I₂), r = r(x, q) the sensor's noise
+    variance (``noise_variance``). To first order in v, d ≈ ‖x − q‖ − êᵀv with ê = (x − q)/‖x − q‖, so
+    d | q ≈ N(‖x − q‖, r), whose Fisher information about q is
+
+        I_F = ∇_q‖x − q‖ ∇_q‖x − q‖ᵀ / r + ½ ∇_q r ∇_q rᵀ / r² = êêᵀ (1/r + ½ r'²/r²)   (r' = dr/d‖x − q‖),
+
+    rank one along the line of sight. For a Gaussian belief N(μ, S) and a linear-Gaussian sensor with Fisher
+    information I_F = HᵀH/R the posterior covariance is (S⁻¹ + I_F)⁻¹ and the entropy drops by (matrix
+    determinant lemma) ΔH = ½ log det(I + S I_F) = ½ log(1 + H S Hᵀ / R), the mutual information of the
+    measurement and the target (D-optimal design: the log-volume of the error ellipse removed).
+
+    Which H and R: the filter's. The belief is updated by the UKF (``belief_update``), which linearises the
+    range statistically over its sigma points and evaluates R at the predicted mean, and whose covariance
+    update does not depend on the measured value, so its entropy drop for a range at x is known before
+    measuring: with S = Σ + Q·dt (the covariance the next update sees), C the sigma-point cross-covariance
+    of q and d, σ² the range's sigma-point variance, H = CᵀS⁻¹ and R = σ² − H S Hᵀ (the part of the range's
+    spread that the target's position does not explain),
+
+        ΔH(x) = ½ log det S − ½ log det(S − C Cᵀ/σ²) = ½ log(1 + H S Hᵀ / R).
+
+    Where the range is nearly linear over the belief (x far from μ compared with the belief's spread) this
+    is the Fisher information above at q = μ, without the variance term (the filter's R does not depend on q),
+    ΔH ≈ ½ log(1 + êᵀSê / r(x, μ)): largest near the target and where the line of sight is along the belief's
+    major axis. Near the mean of a wide belief it goes to 0, as the filter gains nothing there (its sigma
+    points' ranges are symmetric about the mean), whereas the Fisher information at a single q would promise
+    the most; measured: with that pointwise map the planner parked the robot on the prior mean of the widest
+    target and its entropy stayed at 8.41.
+
+    In closed form on the UKF's augmented sigma points (n = 4, c² = n + λ, weights w₀ and w = 1/(2c²); the
+    target points μ ± c·l_j, l_j the columns of chol(S), and the noise points v = ±c·√r·e_j), with
+    a_j = d(μ + c l_j) − d(μ − c l_j): H S Hᵀ = (w/2)·Σ_j a_j², and R is σ² without those terms (the mean-
+    range offsets of the target pairs, the noise points and the centre), so no difference of nearly equal
+    numbers is formed. The targets are independent and so are their ranges' noises, so the information of
+    all ranges at x is the sum over the targets. ``tests/test_ergodic.py`` checks it against the filter's
+    own covariance update.
+    """
+    S = belief.cov + params.target_diffusion * params.dt * jnp.eye(2)             # (K, 2, 2)
+    n = 4                                                                          # augmented [q; v]
+    lam = UKF.alpha**2 * (n + UKF.kappa) - n
+    c = math.sqrt(n + lam)
+    w = 0.5 / (n + lam)
+    wc0 = lam / (n + lam) + 1 - UKF.alpha**2 + UKF.beta
+    points = jnp.asarray(points, S.dtype)
+    cols = c * jnp.swapaxes(jnp.linalg.cholesky(S), -1, -2)                        # (K, 2, 2): row j = c·l_j
+    rel = points[None, :, :] - belief.mean[:, None, :]                             # (K, P, 2) x − μ
+    d0 = jnp.sqrt(jnp.sum(rel**2, axis=-1))                                        # (K, P)
+    plus = jnp.sqrt(jnp.sum((rel[:, :, None] - cols[:, None]) ** 2, axis=-1))      # (K, P, 2) d(μ + c l_j)
+    minus = jnp.sqrt(jnp.sum((rel[:, :, None] + cols[:, None]) ** 2, axis=-1))
+    r = noise_variance(points[None], belief.mean[:, None], params)                 # (K, P) R at the mean
+    noise = c * jnp.sqrt(r)[..., None, None] * jnp.eye(2)                          # (K, P, 2, 2): v = ±c√r e_j
+    v_plus = jnp.sqrt(jnp.sum((rel[:, :, None] - noise) ** 2, axis=-1))            # (K, P, 2)
+    v_minus = jnp.sqrt(jnp.sum((rel[:, :, None] + noise) ** 2, axis=-1))
+    mean = (1 - 2 * n * w) * d0 + w * jnp.sum(plus + minus + v_plus + v_minus, axis=-1)
+    a = plus - minus
+    offsets = 0.5 * (plus + minus) - mean[..., None]
+    explained = 0.5 * w * jnp.sum(a**2, axis=-1)                                   # H S Hᵀ
+    residual = (wc0 * (d0 - mean) ** 2 + 2 * w * jnp.sum(offsets**2, axis=-1)
+                + w * jnp.sum((v_plus - mean[..., None]) ** 2 + (v_minus - mean[..., None]) ** 2, axis=-1))
+    return jnp.sum(0.5 * jnp.log1p(explained / jnp.maximum(residual, 1e-30)), axis=0)
+
+
 def belief_observation(p, belief: GaussianBelief, t, params: TargetTrackingParams):
     """The belief env's observation (2 + 5K + 1,) float32: p, per target ``flatten`` (mean, Σ11, Σ12, Σ22), t."""
     return jnp.concatenate([jnp.asarray(p, jnp.float32), flatten(belief).ravel().astype(jnp.float32),
@@ -202,6 +280,29 @@ class TargetTrackingModel:
     def terminal_cost(self, belief: GaussianBelief):
         """The information cost h(b)."""
         return information_cost(belief)
+
+    # -- ergodic exploration (cagefree.protocols.ErgodicModel) ------------------------------------------
+    @property
+    def domain_low(self) -> np.ndarray:
+        """Lower corner (2,) m of the workspace an ergodic planner covers (``exploration_domain``)."""
+        return exploration_domain(self.params)[0].astype(np.float32)
+
+    @property
+    def domain_high(self) -> np.ndarray:
+        return exploration_domain(self.params)[1].astype(np.float32)
+
+    def robot_step(self, p, u):
+        """The robot after holding velocity u for one env step dt."""
+        return robot_motion(p, u, self.dt)
+
+    def robot_position(self, p):
+        """The robot's position in the workspace: p itself."""
+        return p
+
+    def information_density(self, p, belief: GaussianBelief, points):
+        """Expected information of a range measurement at each point (P, 2) under the belief, summed over the
+        targets (``information_density``; it does not depend on the robot's current position p)."""
+        return information_density(belief, points, self.params)
 
     def belief_transition(self, p, belief: GaussianBelief, u, z):
         """Generative belief-MDP step: hold u for dt, one UKF update with the range sampled from z (K, 2)."""
