@@ -8,7 +8,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
 GENERIC = ["evaluation.py", "benchmark.py", "leaderboard.py", "protocols.py", "actions.py",
-           "config.py", "geometry.py", "jax_setup.py", "seeding.py", "precompile.py", "reports/__init__.py",
+           "config.py", "geometry.py", "ergodic.py", "jax_setup.py", "seeding.py", "precompile.py", "reports/__init__.py",
            "envs/_base.py", "envs/rendering.py", "functional/_base.py", "functional/batch.py",
            "functional/vector.py", "functional/sb3.py", "agents", "filters", "wrappers", "training",
            "predictors/__init__.py", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
