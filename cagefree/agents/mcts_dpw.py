@@ -65,7 +65,7 @@ class DPWSettings(Validated):
     """MCTS-DPW's settings; names and meanings are MCTS.jl's ``DPWSolver``'s where it has them.
 
     - ``depth`` (levels, default 10): the search tree's depth; a new state node is valued by a rollout over the
-      levels left below it. Thesis: 3 (motion communication), 10 (tracking, manipulation).
+      levels left below it. Thesis: 3 or 10 by scenario (configs/<scenario>.yaml).
     - ``n_iterations`` (simulations per action, default 25): each expands at most one new state node, so a
       decision costs at most ``n_iterations`` · ``depth`` belief transitions. Thesis: 400, 25, 240.
     - ``exploration_constant`` (c, reward units, default 10): UCB1's Q + c·sqrt(log n(s) / n(s, a)).
