@@ -163,6 +163,38 @@ class TLQGModel(Protocol):
 
 
 @runtime_checkable
+class ErgodicModel(Protocol):
+    """What ergodic exploration plans on: a robot whose position moves in a rectangular workspace
+    [domain_low, domain_high] ⊂ Rᵈ, and a map of how much the robot would learn by measuring at a point, given
+    the current belief (the target distribution the trajectory's time average should match).
+
+    ``robot_step`` and ``information_density`` are pure, jit-able JAX functions; ``robot_step`` must be
+    differentiable in u (the planner follows its gradient). Control u (m,) is held for one ``dt``; the planner's
+    control cost is ``½uᵀ diag(control_cost_diag) u`` per second.
+    """
+
+    dt: float                       # s, one env step = one planning step
+    action_low: np.ndarray          # (m,)
+    action_high: np.ndarray         # (m,)
+    control_cost_diag: Array        # (m,)
+    domain_low: np.ndarray          # (d,) lower corner of the workspace
+    domain_high: np.ndarray         # (d,) upper corner (> domain_low)
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (robot state r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def robot_step(self, r: Array, u: Array) -> Array:
+        """The robot state after holding u for ``dt``."""
+
+    def robot_position(self, r: Array) -> Array:
+        """The robot's position in the workspace, (d,)."""
+
+    def information_density(self, r: Array, belief: Belief, points: Array) -> Array:
+        """Non-negative information value of measuring at each of ``points`` (P, d) under ``belief`` -> (P,)
+        (any scale: the planner normalises it over the workspace)."""
+
+
+@runtime_checkable
 class SampledCostModel(Protocol):
     """What RSSAC, nominal search and exhaustive search plan on: a deterministic, control-affine system
     whose cost depends on an uncertain world known only through samples (e.g. predicted futures of
@@ -191,6 +223,19 @@ class SampledCostModel(Protocol):
 
     def sample_costs(self, x: Array, t: Array, U: Array, context: Any, samples: Any) -> Array:
         """Cost of schedule U (T, m) from x at time t under each sample -> (M,)."""
+
+
+@runtime_checkable
+class PlannerSampleSink(Protocol):
+    """An env whose truth may be drawn from the planner's own samples of the uncertain world (an experiment
+    option, e.g. the authors' coupling of a simulated agent's motion to the planner's predictions). When
+    ``wants_planner_samples`` is true, the evaluation loop hands it, after every ``act``, the agent's
+    ``world_samples`` (the last ``SampledCostModel.sample_world`` draw, NumPy, as the env's model made it; None
+    when the agent draws none); the env uses them for its next draw and falls back to its own otherwise."""
+
+    wants_planner_samples: bool
+
+    def take_planner_samples(self, samples: Any) -> None: ...
 
 
 @runtime_checkable
@@ -265,17 +310,25 @@ def belief_observation_error(model: Any, observation_space: Any) -> str | None:
     return None
 
 
+def _article(name: str) -> str:
+    return f"{'an' if name[:1] in 'AEIOU' else 'a'} {name}"
+
+
 def check_model(model: Any, protocol: type, who: str) -> None:
     """Raise ValueError unless ``model`` has every member of ``protocol``; the message says what ``who``
     needs and what the model provides instead."""
     if model is None:
-        raise ValueError(f"{who} needs a {protocol.__name__} model, but the env provides no `model` attribute "
+        raise ValueError(f"{who} needs {_article(protocol.__name__)} model, but the env provides no `model` attribute "
                          f"(env.unwrapped.model)")
     missing = missing_members(model, protocol)
     if missing:
         provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
                                          BeliefTransitionModel, TLQGModel, SampledCostModel, BufferedCellModel)
+
+
+@runtime_checkable
+                                         BeliefTransitionModel, ErgodicModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
-        raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
+        raise ValueError(f"{who} needs {_article(protocol.__name__)} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "
                          f"{' and '.join(provides) if provides else 'none of the planner protocols'}")

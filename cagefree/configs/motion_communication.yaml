@@ -6,7 +6,7 @@ reports: cagefree.reports.motion_communication   # FIGURES: the experiments' `fi
 env: {class_sampling: seed}
 agents:   # Table 2.1 and §2.6.1
   mcts_dpw: {depth: 3, n_iterations: 400, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
-             k_state: 3.0, alpha_state: 0.1, discount: 1.0, rollout: random}
+             k_state: 3.0, alpha_state: 0.1, discount: 1.0, rollout: random, batch_size: 10}
   greedy: {samples_per_action: 10}
 summary_columns:  # {key: episode row key, title, format: mean_std | count | median}
   - {key: classification_error_final, title: "classification error (final)", format: mean_std}
@@ -29,6 +29,34 @@ experiments:
   fig2_8:     # one 100-step MCTS-DPW episode: both pose errors over time
     figure: fig2_8
     env: {max_steps: 100}
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
+  # Figs 2.6-2.8 with the truth's process noise at 0.1 × and 0 × Q (the MHEKF still models Q): does the pose
+  # error converge, and does MCTS-DPW's lead in classification error depend on the truth's disturbance?
+  fig2_6_tenth_q:
+    figure: fig2_6
+    env: {true_process_noise_scale: 0.1}
+    runs: *comparison
+  fig2_6_zero_q:
+    figure: fig2_6
+    env: {true_process_noise_scale: 0.0}
+    runs: *comparison
+  fig2_7_tenth_q:
+    figure: fig2_7
+    env: {true_process_noise_scale: 0.1}
+    runs: *comparison
+  fig2_7_zero_q:
+    figure: fig2_7
+    env: {true_process_noise_scale: 0.0}
+    runs: *comparison
+  fig2_8_tenth_q:
+    figure: fig2_8
+    env: {max_steps: 100, true_process_noise_scale: 0.1}
+    runs:
+      - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
+  fig2_8_zero_q:
+    figure: fig2_8
+    env: {max_steps: 100, true_process_noise_scale: 0.0}
     runs:
       - {label: "MCTS-DPW", agent: mcts_dpw, max_episodes: 1}
   fig2_5:     # the first lap's measurements per true class and the prior they give (the envs are reset afresh)

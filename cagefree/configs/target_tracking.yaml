@@ -13,6 +13,9 @@ agents:
   tlqg: {horizon_steps: 10, kl_threshold: 1000000.0, initial_guess: gradient, gradient_speed: 1.0, warm_start: false,
          offline_solves: none, online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000,
          offline_max_cpu_time: 250.0, scale_process_noise: false}
+  # ergodic exploration (not in the thesis' code: our settings, reasons in docs/agents.md "Ergodic exploration")
+  ergodic: {horizon: 20.0, basis_size: 10, grid_cells: 40, ergodic_weight: 100.0, control_weight: 1.0,
+            barrier_weight: 100.0, iterations: 30, backtracks: 20, replan_every: 1, warm_start: true, memory: 0.0}
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: worst_entropy_t50, title: "worst entropy t=50 s", format: mean_std}
   - {key: worst_entropy_t100, title: "t=100 s", format: mean_std}
