@@ -323,11 +323,8 @@ def check_model(model: Any, protocol: type, who: str) -> None:
     missing = missing_members(model, protocol)
     if missing:
         provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
-                                         BeliefTransitionModel, TLQGModel, SampledCostModel, BufferedCellModel)
-
-
-@runtime_checkable
-                                         BeliefTransitionModel, ErgodicModel, SampledCostModel, BufferedCellModel)
+                                         BeliefTransitionModel, ErgodicModel, TLQGModel, SampledCostModel,
+                                         BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs {_article(protocol.__name__)} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "
