@@ -29,6 +29,7 @@ experiments:
     runs:
       - {label: "SACBP", agent: sacbp}
       - {label: "MCTS-DPW", agent: mcts_dpw}
+      - {label: "T-LQG", agent: tlqg}
       - {label: "Position controller", agent: position_controller}
   single_runs:  # one run per planner: the plate's path and the parameter estimates with ±2σ bands
     figure: single_runs
@@ -43,6 +44,7 @@ leaderboard:
   runs:
     - {label: "SACBP", agent: sacbp}
     - {label: "MCTS-DPW", agent: mcts_dpw}
+    - {label: "T-LQG", agent: tlqg}
     - {label: "Position controller", agent: position_controller}
     - {label: "Random", agent: random}
   quick: {episodes: 2, max_steps: 25}

@@ -31,6 +31,8 @@ experiments:
       - {label: "SACBP", agent: sacbp}
       - {label: "Greedy", agent: greedy}
       - {label: "MCTS-DPW", agent: mcts_dpw}
+      - {label: "T-LQG", agent: tlqg}
+      - {label: "Ergodic", agent: ergodic}
       - {label: "Random walk", agent: random}
   fig3_2:     # one run per method: robot path, target paths, 99% error ellipses at the end
     figure: fig3_2
@@ -47,6 +49,8 @@ leaderboard:
     - {label: "SACBP", agent: sacbp}
     - {label: "Greedy", agent: greedy}
     - {label: "MCTS-DPW", agent: mcts_dpw}
+    - {label: "T-LQG", agent: tlqg}
+    - {label: "Ergodic", agent: ergodic}
     - {label: "Random walk", agent: random}
   quick: {episodes: 2, max_steps: 50}
   full: {episodes: 20, max_steps: null}
