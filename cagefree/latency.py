@@ -4,7 +4,8 @@
     python scripts/bench_latency.py ...        # the same (a thin wrapper)
 
 ``--sections`` picks the tables (default: all): ``planners``, ``sacbp``, ``envs`` (the earlier scenarios),
-``crowd-planners``, ``crowd-scaling``, ``crowd-envs`` (crowd navigation; ``crowd`` = all three),
+``crowd-planners``, ``crowd-scaling``, ``crowd-envs``, ``crowd-predictors`` (crowd navigation; ``crowd`` = all
+four; the last times the pedestrian predictors' ``sample`` alone),
 ``communication`` (motion communication: planners, the first-lap initialisation, envs), ``highway`` (the
 highway-env adapter: iLQG, RAT iLQR, PETS, envs), ``throughput`` (the functional envs against the class envs:
 ``cagefree.functional``, the Gymnasium vector adapters, raw ``jit(scan(vmap(step)))``). The crowd
@@ -49,8 +50,9 @@ SACBP_TARGET_COUNTS = (5, 10, 20, 40, 80)
 ROOT = Path(__file__).resolve().parents[1]  # the repo root (cagefree/..)
 CROWD_ID, INTERSECTION_ID = "cagefree/CrowdNavigation-v0", "cagefree/CrowdIntersection-v0"
 DEFAULT_DATA_DIR = "../shared/data/eth_ucy"  # relative to the repo root (as in configs/crowd_navigation.yaml)
-# (scene, planner, overrides, target s per replan or None, time only the replanning calls)
+# (scene, planner, overrides, target s per replan or None, time only the replanning calls[, env config])
 CROWD_PLANNERS = [("univ", "rssac", {"num_samples": 30}, 0.05, False),   # UNIV: the busiest scene (36-54 present)
+                  ("univ", "rssac", {"num_samples": 30}, 0.05, False, {"predictor": "learned"}),
                   ("univ", "nominal_search", {}, None, False),
                   ("univ", "bic", {}, None, False),
                   ("eth", "exhaustive_search", {}, None, True)]         # replans every dto = 0.4 s
@@ -76,9 +78,12 @@ PLAIN_SCAN_LIMIT = {"cagefree/MotionCommunicationBelief-v0": 256}
 """Largest N of the plain ``vmap(env.step)`` scan per id: the motion-communication belief's scan of gymnax steps
 (a first-lap fit per env per step) stopped making progress at N = 1,024 on this machine (XLA CPU, jax 0.10.2:
 every thread waiting, reproduced 3 times; N = 256 runs), so its larger N run sparse resets only."""
-SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "communication", "highway",
-            "throughput")
-CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs")
+SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "crowd-predictors",
+            "communication", "highway", "throughput")
+CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs", "crowd-predictors")
+# (predictor name, make() arguments, pedestrians, samples, target s per call or None): RSSAC's draw per replan
+PREDICTOR_TARGETS = [("constant_velocity", {}, 64, 30, None), ("learned", {"held_out": "univ"}, 64, 30, 0.010),
+                     ("learned", {"held_out": "univ"}, 64, 100, None)]
 
 
 def planner_latency(env_id: str, name: str, overrides: dict, steps: int, seed: int = 0,
@@ -307,15 +312,17 @@ def crowd_planner_rows(data_dir: Path, steps: int, replans: int) -> list[str]:
     lines = ["", "Crowd navigation, time per replan (exhaustive search: its replanning calls only, every 0.4 s):",
              "", "| env | planner | compile (s) | median (s) | p95 (s) | target (s) |", "|---|---|---|---|---|---|"]
     notes = []
-    for scene, name, overrides, target, replans_only in CROWD_PLANNERS:
+    for scene, name, overrides, target, replans_only, *extra in CROWD_PLANNERS:
+        env_extra = extra[0] if extra else {}
         note = missing_scene(data_dir, scene)
         if note:
             notes.append(f"{name}: {note}")
             print(notes[-1], flush=True)
             continue
         r = planner_latency(CROWD_ID, name, overrides, replans if replans_only else steps,
-                            env_config={"scene": scene, "data_dir": str(data_dir)}, replans_only=replans_only)
-        label = name + ("".join(f" {k}={v}" for k, v in overrides.items()))
+                            env_config={"scene": scene, "data_dir": str(data_dir), **env_extra},
+                            replans_only=replans_only)
+        label = name + ("".join(f" {k}={v}" for k, v in {**overrides, **env_extra}.items()))
         if target is not None:
             goal = f"≤ {target}"
         elif r["dt"] is not None and r["median"] > r["dt"]:
@@ -338,6 +345,41 @@ def crowd_scaling_rows(calls: int) -> list[str]:
             r = rssac_scaling(count, m, calls)
             lines.append(f"| {count} | {r['padded']} | {m} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
             print(lines[-1], flush=True)
+    return lines
+
+
+def predictor_latency(name: str, arguments: dict, pedestrians: int, samples: int, calls: int, seed: int = 0) -> dict:
+    """Time of one jit-compiled ``predictor.sample(key, histories (pedestrians, 8, 2), samples)`` (a fresh key
+    per call, blocked until ready): compile time, median and p95 over ``calls`` after one warm-up call.
+    Histories: pedestrians walking past a point on a 3-m ring (``ring_measurements``)."""
+    import jax
+
+    from cagefree.predictors import make
+
+    predictor = make(name, **arguments)
+    histories = np.asarray(ring_measurements(np.zeros(2), pedestrians, 0.0).history, np.float32)
+    run = jax.jit(lambda key, h: predictor.sample(key, h, samples))
+    start = time.perf_counter()
+    run(jax.random.key(seed), histories).block_until_ready()
+    compile_time = time.perf_counter() - start
+    times = []
+    for i in range(calls):
+        start = time.perf_counter()
+        run(jax.random.key(seed + 1 + i), histories).block_until_ready()
+        times.append(time.perf_counter() - start)
+    return {"compile": compile_time, "median": float(np.median(times)), "p95": float(np.percentile(times, 95))}
+
+
+def crowd_predictor_rows(calls: int) -> list[str]:
+    lines = ["", f"Pedestrian predictors, one `sample` call ({calls} timed calls after one warm-up; the learned "
+             "one with the weights that held out UNIV):", "",
+             "| predictor | pedestrians | samples | compile (s) | median (s) | p95 (s) | target (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, arguments, pedestrians, samples, target in PREDICTOR_TARGETS:
+        r = predictor_latency(name, arguments, pedestrians, samples, calls)
+        lines.append(f"| {name} | {pedestrians} | {samples} | {r['compile']:.2f} | {r['median']:.4f} | {r['p95']:.4f} "
+                     f"| {'—' if target is None else f'≤ {target}'} |")
+        print(lines[-1], flush=True)
     return lines
 
 
@@ -425,12 +467,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--highway-steps", type=int, default=30, help="timed act calls per highway-env planner")
     parser.add_argument("--highway-env-steps", type=int, default=300, help="env steps per highway-env throughput row")
     parser.add_argument("--scaling-calls", type=int, default=20, help="timed RSSAC calls per (P, M) of the scaling table")
+    parser.add_argument("--predictor-calls", type=int, default=500, help="timed sample calls per predictor row")
     parser.add_argument("--compile-only", action="store_true",
                         help="one timed call per planner, env-throughput tables and rows left out")
     args = parser.parse_args(argv)
     if args.compile_only:
         args.steps = args.crowd_steps = args.comm_steps = args.highway_steps = args.crowd_replans = 1
-        args.scaling_calls, args.env_steps, args.highway_env_steps = 1, 0, 0
+        args.scaling_calls, args.env_steps, args.highway_env_steps, args.predictor_calls = 1, 0, 0, 1
     sections = set()
     for name in args.sections:
         sections |= set(SECTIONS if name == "all" else CROWD_SECTIONS if name == "crowd" else (name,))
@@ -471,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         lines += crowd_scaling_rows(args.scaling_calls)
     if "crowd-envs" in sections:
         lines += crowd_env_rows(data_dir, args.env_steps)
+    if "crowd-predictors" in sections:
+        lines += crowd_predictor_rows(args.predictor_calls)
     if "communication" in sections:
         lines += communication_rows(args.comm_steps, args.env_steps)
     if "highway" in sections:

@@ -150,6 +150,19 @@ class SampledCostModel(Protocol):
 
 
 @runtime_checkable
+class TrajectoryPredictor(Protocol):
+    """What a ``SampledCostModel`` may sample other agents' futures from (``cagefree.predictors``): measured
+    position histories in, sampled future positions out, as a pure JAX function of the key."""
+
+    dt: float                       # s between the histories' samples and between predicted steps
+    horizon: int                    # predicted steps T
+
+    def sample(self, key: Array, histories: Array, num_samples: int) -> Array:
+        """(P, H, 2) positions, oldest first, the last one now -> (P, num_samples, T, 2) sampled positions at
+        dt, 2·dt, …, T·dt from now; the same key and inputs give the same samples."""
+
+
+@runtime_checkable
 class BufferedCellModel(Protocol):
     """What BIC (buffered input cell) plans on: a planar double-integrator robot p̈ = u among other agents
     whose current positions are measured every ``dto`` seconds; ``½eᵀ(position_weight·I)e +

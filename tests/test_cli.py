@@ -85,6 +85,7 @@ def test_python_m_cagefree_and_lazy_imports():
 
 @pytest.mark.parametrize("script, prog", [("bench_latency.py", "cagefree latency"),
                                           ("eval_predictors.py", "cagefree predictors"),
+                                          ("train_predictor.py", "cagefree predictors train"),
                                           ("benchmark.py", "benchmark")])
 def test_scripts_stay_thin_wrappers(script, prog):
     proc = run(str(ROOT / "scripts" / script), "--help")

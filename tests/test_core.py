@@ -20,7 +20,8 @@ IDS = sorted(i for i in gym.registry if i.startswith("cagefree/"))
 PACKAGE = Path(__file__).resolve().parents[1] / "cagefree"
 GENERIC = ["evaluation.py", "benchmark.py", "reports/__init__.py", "protocols.py", "actions.py", "config.py",
            "geometry.py", "jax_setup.py", "training.py", "envs/_base.py", "envs/rendering.py", "agents", "filters",
-           "wrappers", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
+           "wrappers", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py",
+           "predictors/learned.py"]
 SCENARIO_WORDS = re.compile(r"pedestrian|crowd|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|manipulat|\bplate\b|pymunk|highway|\bsender|\breceiver|codebook|"
                             r"\btargets\b|\bfig(ure)?\s?\d|\btable\s?\d|models\.(?!__)|\bpc\.|\btt\.", re.I)
 

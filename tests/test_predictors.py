@@ -11,7 +11,7 @@ from cagefree.predictors import ConstantVelocityPredictor, Track, ade_fde, load_
 from test_core import SCENARIO_WORDS
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
-GENERIC = ["constant_velocity.py", "metrics.py", "__init__.py"]
+GENERIC = ["constant_velocity.py", "metrics.py", "__init__.py", "learned.py"]
 
 
 def _write(tmp_path, text, name="f.txt"):

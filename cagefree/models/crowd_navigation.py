@@ -31,6 +31,7 @@ import numpy as np
 
 from cagefree.config import Validated, param, whole_ratio
 from cagefree.predictors import ConstantVelocityPredictor, GaussianVelocityPredictor
+from cagefree.predictors import make as make_predictor
 from cagefree.predictors.data import DT as DATA_DT
 from cagefree.predictors.data import load_file, scene_dir
 
@@ -60,6 +61,8 @@ DATA_SCENES = ("eth", "hotel", "univ")
 DATA_ENV = "CAGEFREE_DATA"  # environment variable naming the ETH/UCY folder when data_dir is None
 HISTORY = 8  # measurements per pedestrian in info["pedestrians"] and in the predictors' input
 HORIZON = 12  # measurement steps the predictors look ahead and BIC's reference covers (4.8 s at dto = 0.4 s)
+PREDICTORS = ("constant_velocity", "learned")  # values of CrowdNavigationParams.predictor
+LEARNED_HELD_OUT = {"synthetic": "eth"}  # the learned predictor's split per scene where it is not the scene itself
 PADDING = 1e3  # m, where padded pedestrian slots sit (masked anyway); paths within PADDING / 10 are real
 
 
@@ -89,6 +92,11 @@ class CrowdNavigationParams(Validated):
     collision_distance: float = param(0.4, gt=0, le=1e3)   # m, centre to centre
     intrusion_distance: float = param(0.8, gt=0, le=1e3)   # m, CrowdNav's discomfort distance
     success_radius: float = param(0.5, gt=0, le=1e4)       # m from the goal at the end
+    # the planners' pedestrian predictor (``PREDICTORS``): "constant_velocity" (``prediction_noise``) or "learned"
+    # (the mixture density network whose leave-one-out split held out this scene, so it never saw the scene's
+    # files; the synthetic crowd uses the split that held out ETH (``LEARNED_HELD_OUT``), trained on every
+    # other ETH/UCY sequence). The intersection always uses its exact Gaussian model.
+    predictor: str = param("constant_velocity", choices=PREDICTORS)
     prediction_noise: float = param(0.1, ge=0, le=100)     # constant-velocity predictor's velocity random walk, m/s
     crossing_velocity: tuple[float, float] = param((0.0, 1.0), ge=-100, le=100, length=2)  # intersection: mean, m/s
     crossing_velocity_var: tuple[float, float] = param((0.01, 0.15), ge=0, le=1e4, length=2)  # (m/s)² per step
@@ -114,6 +122,12 @@ class CrowdNavigationParams(Validated):
         if self.max_steps is not None and self.max_steps * self.dt > horizon + 1e-9:
             raise ValueError(f"max_steps={self.max_steps} ({self.max_steps * self.dt:g} s) exceeds scene "
                              f"{self.scene!r}'s {horizon:g} s of pedestrian motion")
+        if self.predictor == "learned" and self.scene == "intersection":
+            raise ValueError("predictor='learned' is invalid for scene 'intersection': its pedestrian follows a known "
+                             "Gaussian velocity model, which its planners use exactly; use predictor='constant_velocity'")
+        if self.predictor == "learned" and abs(self.dto - DATA_DT) > 1e-9:
+            raise ValueError(f"predictor='learned' was trained on steps of {DATA_DT} s: dto must be {DATA_DT}, "
+                             f"got {self.dto}")
         if self.scene in DATA_SCENES and abs(self.dto - DATA_DT) > 1e-9:
             raise ValueError(f"scene {self.scene!r} replays data recorded every {DATA_DT} s: dto must be {DATA_DT}")
 
@@ -339,8 +353,8 @@ class Context(NamedTuple):
 @dataclass(frozen=True)
 class CrowdNavigationModel:
     """The robot's model for RSSAC, nominal/exhaustive search (``SampledCostModel``) and BIC
-    (``BufferedCellModel``). Pedestrian futures come from ``predictor`` (constant velocity; the exact
-    Gaussian model in the intersection). Hashable: planners with equal models share compiled code."""
+    (``BufferedCellModel``). Pedestrian futures come from ``predictor`` (``params.predictor``: constant
+    velocity or the learned one; the exact Gaussian model in the intersection). Hashable: planners with equal models share compiled code."""
 
     params: CrowdNavigationParams
 
@@ -379,6 +393,12 @@ class CrowdNavigationModel:
         p = self.params
         if p.scene == "intersection":
             return GaussianVelocityPredictor(p.dto, HORIZON, p.crossing_velocity, p.crossing_velocity_var)
+        if p.predictor == "learned":
+            predictor = make_predictor("learned", held_out=LEARNED_HELD_OUT.get(p.scene, p.scene))
+            if (predictor.layout.obs, predictor.horizon) != (HISTORY, HORIZON):
+                raise ValueError(f"{predictor} maps {predictor.layout.obs} measurements to {predictor.horizon} steps; "
+                                 f"the planners need {HISTORY} -> {HORIZON}")
+            return predictor
         return ConstantVelocityPredictor(p.dto, HORIZON, p.prediction_noise)
 
     # -- inputs from the env -------------------------------------------------------------------

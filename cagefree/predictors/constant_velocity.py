@@ -63,6 +63,14 @@ def _sample(key, histories, dt, noise, horizon: int, fit_steps: int, num_samples
     return histories[:, None, -1:, :] + jnp.cumsum(d, axis=2)
 
 
+@functools.partial(jax.jit, static_argnames=("horizon", "fit_steps"))
+def _log_prob(histories, futures, dt, noise, horizon: int, fit_steps: int):
+    e = futures - _mean(histories, horizon, fit_steps)                                # (P, horizon, 2)
+    first = jnp.diff(e, axis=1, prepend=jnp.zeros_like(e[:, :1]))
+    z = jnp.diff(first, axis=1, prepend=jnp.zeros_like(e[:, :1])) / (dt * noise)     # the ε_k, i.i.d. N(0, 1)
+    return -0.5 * jnp.sum(z * z + jnp.log(2 * jnp.pi), axis=(1, 2)) - 2 * horizon * jnp.log(dt * noise)
+
+
 @dataclass(frozen=True)
 class ConstantVelocityPredictor(Validated):
     """Samples of future positions under constant velocity plus a velocity random walk (module docstring).
@@ -100,3 +108,16 @@ class ConstantVelocityPredictor(Validated):
         """
         return _sample(key, self._check(histories), self.dt, self.noise, self.horizon, self.fit_steps,
                        check_num_samples(num_samples))
+
+    def log_prob(self, histories, futures) -> jnp.ndarray:
+        """log-density (nats) of true futures (P, horizon, 2) given histories (P, H, 2) -> (P,): the model is
+        Gaussian, and the second differences of the deviation from the mean are its i.i.d. N(0, (dt·noise)²)
+        draws. ValueError for ``noise = 0`` (no density)."""
+        if self.noise == 0:
+            raise ValueError("ConstantVelocityPredictor(noise=0) is deterministic: it has no density")
+        h = self._check(histories)
+        futures = jnp.asarray(futures, h.dtype)
+        if futures.shape != (h.shape[0], self.horizon, 2):
+            raise ValueError(f"futures must have shape (P, horizon, 2) = {(h.shape[0], self.horizon, 2)}, "
+                             f"got {futures.shape}")
+        return _log_prob(h, futures, self.dt, self.noise, self.horizon, self.fit_steps)
