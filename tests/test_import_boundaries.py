@@ -11,7 +11,7 @@ GENERIC = ["evaluation.py", "benchmark.py", "leaderboard.py", "protocols.py", "a
            "config.py", "geometry.py", "ergodic.py", "jax_setup.py", "seeding.py", "precompile.py", "reports/__init__.py",
            "envs/_base.py", "envs/rendering.py", "functional/_base.py", "functional/batch.py",
            "functional/vector.py", "functional/sb3.py", "agents", "filters", "wrappers", "training",
-           "predictors/__init__.py", "predictors/constant_velocity.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
+           "predictors/__init__.py", "predictors/constant_velocity.py", "predictors/learned.py", "predictors/gaussian_velocity.py", "predictors/metrics.py"]
 # scenario words, state names, env ids, figure and table numbers, short aliases of scenario modules
 SCENARIO_WORDS = re.compile(
     r"pedestrian|crowd|crossing|tracking|unicycle|collision|worst_entropy|RangeOnly|num_targets|manipulat|"
