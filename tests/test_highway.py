@@ -1,4 +1,6 @@
 """highway-env adapter: our ego model against highway-env's own ego motion, the route, the cost and the ids."""
+import dataclasses
+
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -94,7 +96,9 @@ def test_observation_state_cost_and_route_follow_highway_env(env_id):
     obs, reward, *_, info = env.step(np.array([0.2, 0.0]))
     x1, t1 = model.split_observation(obs)
     assert t1 == pytest.approx(env.unwrapped.dt)
-    assert info["stage_cost"] == pytest.approx(float(hw.stage_cost(x1.astype(float), np.array([0.2, 0.0]), p, np)), rel=1e-5)
+    knot = dataclasses.replace(p, collision_sweep=False)  # info's stage cost: the collision term at the knot
+    assert info["stage_cost"] == pytest.approx(float(hw.stage_cost(x1.astype(float), np.array([0.2, 0.0]),
+                                                                   env.unwrapped.ego_params, knot, np)), rel=1e-5)
     predicted = np.asarray(model.dynamics(jnp.asarray(x), jnp.array([0.2, 0.0]), 0.0))
     np.testing.assert_allclose(predicted[:4], x1[:4], atol=2e-3)  # the ego part is exact (float32)
     assert reward == info["rewards"] if isinstance(info.get("rewards"), float) else np.isfinite(reward)

@@ -122,8 +122,12 @@ class HighwayAdapterEnv(CagefreeEnv):
         ours = {k: config.pop(k) for k in list(config)
                 if k in fields and not (k in hw.ADAPTER_SET_KEYS and isinstance(config[k], dict))}
         self._setup(hw.HighwayParams(**self.defaults), ours, render_mode)
-        p = self.params
         config = self._check_highway_config(config)
+        if "road_edges" not in ours:  # the road's edges where the id's road is straight (highway-fast)
+            edges = self._road_edges({**self._highway_class().default_config(), **config})
+            if edges is not None:
+                self.params = dataclasses.replace(self.params, road_edges=edges)
+        p = self.params
         self._fixed_destination = "destination" in config
         absolute = {"type": "Kinematics", "vehicles_count": p.vehicles, "features": list(hw.FEATURES),
                     "absolute": True, "normalize": False, "clip": False, "see_behind": True, "order": "sorted"}
@@ -140,6 +144,7 @@ class HighwayAdapterEnv(CagefreeEnv):
             default=repr))
         self.ego_params = hw.EgoParams.from_highway_config(self.highway.unwrapped.config)
         self._model = hw.HighwayModel(self.ego_params, p)
+        self._info_params = dataclasses.replace(p, collision_sweep=False)  # info's stage_cost: at the knot
         if p.action == "continuous":
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         else:
@@ -211,6 +216,11 @@ class HighwayAdapterEnv(CagefreeEnv):
                              f"and {' + '.join(self.normalized_range[1])} = {ends[1]} to 0 and 1: they must differ")
         self._driver_class(c["other_vehicles_type"])
         return checked
+
+    def _road_edges(self, config: dict[str, Any]) -> tuple[float, float] | None:
+        """(low, high) y of the road's edges for ``HighwayParams.road_edges`` where the id's road is straight
+        along x (None here: no road term)."""
+        return None
 
     def _driver_class(self, path: str | None = None) -> type:
         """The class ``other_vehicles_type`` names (default: this env's); ValueError unless it is a highway-env
@@ -318,7 +328,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         """highway-env's info plus ours, from the absolute observation ``absolute`` whatever the ``observation``."""
         x, _ = self._model.split_observation(absolute)
         return {**info, "state": x, "cost": float(bool(info["crashed"])),
-                "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
+                "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.ego_params, self._info_params, np))}
 
     def _plan_route(self) -> None:
         """Fix the episode's route at reset: the ego's lane, then (where the env has a destination) the lanes
@@ -372,8 +382,15 @@ class HighwayFastEnv(HighwayAdapterEnv):
     """``highway-fast-v0``: a 4-lane motorway, 30 s at 1 Hz; the route is the ego's lane."""
 
     highway_id = "highway-fast-v0"
-    defaults = {"target_speed": 25.0, "reference_spacing": 10.0}
+    defaults = {"target_speed": 25.0, "reference_spacing": 10.0, "others_target_speed": 21.0}
     normalized_range = (("collision_reward",), ("high_speed_reward", "right_lane_reward"))
+
+    def _road_edges(self, config: dict[str, Any]) -> tuple[float, float]:
+        """highway-env's straight road: lanes_count lanes of StraightLane.DEFAULT_WIDTH (4 m) from y = 0."""
+        from highway_env.road.lane import StraightLane
+
+        width = StraightLane.DEFAULT_WIDTH
+        return (-width / 2, width * (int(config["lanes_count"]) - 0.5))
 
 
 class HighwayIntersectionEnv(HighwayAdapterEnv):
@@ -381,6 +398,8 @@ class HighwayIntersectionEnv(HighwayAdapterEnv):
     reset seed (or fixed with highway-env's ``destination`` key)."""
 
     highway_id = "intersection-v2"
-    defaults = {"target_speed": 9.0}
+    defaults = {"target_speed": 9.0, "others_target_speed": 8.0,  # intersection-v2 spawns its drivers at ~8 m/s
+                "idm_distance_wanted": 7.0, "idm_comfort_acc_max": 6.0, "idm_comfort_acc_min": -3.0}  # its reset's
+    # IDMVehicle constants
     destinations = ("o1", "o2", "o3")
     normalized_range = (("collision_reward",), ("arrived_reward",))
