@@ -161,3 +161,103 @@ def test_highway_env_config_joins_the_benchmark_cache_key():
     short, long = (gym.make(FAST, config={"duration": d}).unwrapped.external_params for d in (5, 6))
     assert short["highway_env"]["duration"] == 5 and short != long
     assert "destination" not in gym.make(CROSSING).unwrapped.external_params["highway_env"]
+
+
+SCENE = hw.HighwayParams(vehicles=3, reference_points=3, reference_spacing=10.0, target_speed=25.0,
+                         road_edges=(-2.0, 10.0))
+
+
+def scene(rng, ego_y=0.5):
+    """A small state (ego, two others nearby, a straight route) for the model checks."""
+    me = [0.0, ego_y, rng.uniform(-0.1, 0.1), rng.uniform(18, 26)]
+    others = [[rng.uniform(5, 15), rng.choice([0.0, 4.0]) + rng.normal(0, 0.3), rng.uniform(15, 25), rng.normal(0, 0.5)],
+              [rng.uniform(-15, -5), rng.normal(0, 0.5), rng.uniform(15, 25), 0.0]]
+    route = [[-10.0, 0.0], [0.0, 0.0], [10.0, 0.0]]
+    return np.concatenate([me, np.ravel(others), np.ravel(route)])
+
+
+@pytest.mark.parametrize("frequency", [5, 15])
+def test_swept_collision_distance_is_the_minimum_along_the_ego_substeps(frequency):
+    """collision_q (closed form per sub-step segment) = brute-force minimum of q sampled along the segments between
+    the ego's highway-env sub-step positions (and the others' predicted ones), ≤ q at every sub-step."""
+    ego = hw.EgoParams(simulation_frequency=frequency)
+    rng = np.random.default_rng(frequency)
+    for _ in range(5):
+        x, u = scene(rng), rng.uniform(-1, 1, 2)
+        q = hw.collision_q(x, u, ego, SCENE, np)
+        assert q.shape == (frequency, 2)
+        me, others = x[:4], x[4:12].reshape(2, 4)
+        Q = hw.collision_metric(others, SCENE, np)
+        a, s = hw.action_to_controls(u, ego, np)
+        brute = np.zeros_like(q)
+        tau = np.linspace(0.0, 1.0, 2001)[:, None, None]
+        for k in range(frequency):
+            nxt_me, nxt_others = hw.ego_substep(me, a, s, ego, np), hw.others_substep(me, others, 1 / frequency, SCENE, np)
+            d = (me[:2] + tau * (nxt_me[:2] - me[:2])) - (others[:, :2] + tau * (nxt_others[:, :2] - others[:, :2]))
+            brute[k] = np.einsum("tpi,pij,tpj->tp", d, Q, d).min(axis=0)
+            me, others = nxt_me, nxt_others
+        np.testing.assert_allclose(q, brute, rtol=1e-5, atol=1e-6)
+        jq = np.asarray(jax.jit(lambda x, u: hw.collision_q(x, u, ego, SCENE))(jnp.asarray(x, jnp.float32),
+                                                                             jnp.asarray(u, jnp.float32)))
+        np.testing.assert_allclose(jq, q, rtol=1e-3, atol=1e-3)  # float32 JAX = NumPy
+
+
+def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms():
+    """cost_hessian = exact Hessian − [the soft minimum's mixing −(w/2τ)Cov_π(∇d²), the route offsets' curvature
+    w Σπ_i Σ_c r_ic ∇²r_ic, the collision's φ'(q)∇²q], each computed here from its own definition; PSD."""
+    ego = hw.EgoParams(simulation_frequency=5)
+    model = hw.HighwayModel(ego, SCENE)
+    p, n = SCENE, SCENE.state_dim
+    rng = np.random.default_rng(4)
+    for ego_y in (0.5, -1.6, 9.3):  # on the road, past the edges' margins
+        x = jnp.asarray(scene(rng, ego_y), jnp.float32)
+        u = jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32)
+        z = jnp.concatenate([x, u])
+        exact = np.asarray(jax.hessian(lambda z: model.cost(z[:n], z[n:], 0.0))(z), np.float64)
+        residuals = lambda z: hw.route_residuals(z[:2], z[4 + 4 * p.others:n].reshape(-1, 2))  # noqa: E731
+        r, Hr = np.asarray(residuals(z), np.float64), np.asarray(jax.hessian(residuals)(z), np.float64)
+        d2 = lambda z: jnp.sum(residuals(z) ** 2, axis=1)  # noqa: E731
+        g = np.asarray(jax.jacfwd(d2)(z), np.float64)
+        pi = np.asarray(jax.nn.softmax(-d2(z) / p.softmin_temperature), np.float64)
+        mean = pi @ g
+        mixing = -(p.tracking_weight / (2 * p.softmin_temperature)) * (np.einsum("k,ki,kj->ij", pi, g, g)
+                                                                      - np.outer(mean, mean))
+        offsets = p.tracking_weight * np.einsum("k,kc,kcij->ij", pi, r, Hr)
+        qf = lambda z: hw.collision_q(z[:n], z[n:], ego, p)  # noqa: E731
+        q, Hq = np.asarray(qf(z), np.float64), np.asarray(jax.hessian(qf)(z), np.float64)
+        dphi = -0.5 * p.collision_weight * np.exp(-0.5 * q) / q.shape[0]
+        collision = np.einsum("sp,spij->ij", dphi, Hq)
+        gn = np.asarray(model.cost_hessian(x, u, 0.0), np.float64)
+        scale = np.abs(exact).max()
+        np.testing.assert_allclose(gn, exact - mixing - offsets - collision, rtol=0, atol=2e-4 * scale)
+        assert np.linalg.eigvalsh(gn).min() > -1e-5 * np.abs(gn).max()
+        if ego_y != 0.5:
+            assert gn[1, 1] > 2 * p.edge_weight - 1e-3  # the edge term is in, exactly
+        terminal = np.asarray(model.terminal_cost_hessian(x, 0.0), np.float64)
+        assert terminal.shape == (n, n) and np.linalg.eigvalsh(terminal).min() > -1e-5 * np.abs(terminal).max()
+
+
+@pytest.mark.parametrize("frequency", [5, 15])
+def test_idm_prediction_matches_highway_env_for_a_following_car(frequency):
+    """A car following a slower one in its lane: the model's IDM mean over one 1-s step (sub-steps as
+    highway-env's) against highway-env's own IDMVehicle (MOBIL off, its target speed the model's)."""
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    ego = hw.EgoParams(simulation_frequency=frequency)
+    params = hw.HighwayParams(vehicles=3, others_target_speed=25.0)
+    for gap, follower_speed, leader_speed in [(20.0, 25.0, 18.0), (35.0, 22.0, 22.0), (12.0, 20.0, 24.0)]:
+        road = Road(RoadNetwork.straight_road_network(3, speed_limit=30))
+        leader = IDMVehicle(road, [100.0 + gap, 4.0], speed=leader_speed, target_speed=25.0,
+                            enable_lane_change=False)
+        follower = IDMVehicle(road, [100.0, 4.0], speed=follower_speed, target_speed=25.0, enable_lane_change=False)
+        road.vehicles = [follower, leader]
+        x = np.concatenate([[0.0, 8.0, 0.0, 20.0], [100.0, 4.0, follower_speed, 0.0],
+                            [100.0 + gap, 4.0, leader_speed, 0.0], np.zeros(2 * params.reference_points)])
+        for _ in range(frequency):  # the ego (2 lanes over) stands still in the model: it plays no part
+            road.act()
+            road.step(1 / frequency)
+        predicted = hw.dynamics(x, np.array([0.0, 0.5]), ego, params, np)[4:12].reshape(2, 4)
+        np.testing.assert_allclose(predicted[0, [0, 2]], [follower.position[0], follower.speed], rtol=0, atol=2e-3)
+        np.testing.assert_allclose(predicted[1, [0, 2]], [leader.position[0], leader.speed], rtol=0, atol=2e-3)
+        assert follower.speed < follower_speed or leader_speed > follower_speed  # the IDM term acted
