@@ -136,6 +136,16 @@ def _learned(algo: str) -> Callable[..., Agent]:
     return factory
 
 
+def highway_idm(env: gym.Env) -> Agent:
+    """highway-env's own IDM/MOBIL driver driving a highway adapter env's ego (a reference that reads the
+    simulator: ``cagefree.envs.highway.HighwayEnvDriver``)."""
+    from cagefree.envs.highway import HighwayEnvDriver
+
+    return HighwayEnvDriver(env)
+
+
+register("highway_idm", highway_idm)
+
 for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env's id, or path=<model.zip>
     register(_algo, _learned(_algo))
 

@@ -1,7 +1,9 @@
 # cagefree's trajectory planners on highway-env (README: "Use a cagefree planner on your own env").
 # env: highway-env's keys pass through, the adapter's are the fields of cagefree.models.highway.HighwayParams.
 # One env step = 1 s (policy_frequency 1), so horizon 8 = 8 s. The SB3 PPO baseline of highway_fast is
-# trained with highway-env's own recipe (configs/sb3/ppo.yml) and added with --sb3.
+# trained with highway-env's own recipe (configs/sb3/ppo.yml) and added with --sb3. The highway_idm row is
+# highway-env's own IDM/MOBIL driver on the ego (cagefree.envs.highway.HighwayEnvDriver): it reads the simulator
+# and acts every simulation frame (policy_frequency = simulation_frequency), a reference, not a planner.
 env_id: cagefree/HighwayIntersection-v0
 reports: cagefree.reports.highway
 env: {}
@@ -28,13 +30,15 @@ experiments:
       - {label: "RAT iLQR", agent: rat_ilqr}
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
+      - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 15}}
   highway_fast:
     env_id: cagefree/HighwayFast-v0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}   # ~1 s per step here: 20 × 30 steps
+      - {label: "RAT iLQR", agent: rat_ilqr}
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
+      - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 5}}
 # `cagefree leaderboard` (schema in cagefree/leaderboard.py): crashes on highway_fast, the experiment of the
 # SB3 PPO baseline (trained on HighwayFast-v0); the crash rate = crashes / episodes.
 leaderboard:

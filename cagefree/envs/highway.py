@@ -53,6 +53,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
+from cagefree.agents.base import BaseAgent
 from cagefree.config import Bounds, coerce
 from cagefree.envs._base import CagefreeEnv
 from cagefree.models import highway as hw
@@ -403,3 +404,57 @@ class HighwayIntersectionEnv(HighwayAdapterEnv):
     # IDMVehicle constants
     destinations = ("o1", "o2", "o3")
     normalized_range = (("collision_reward",), ("arrived_reward",))
+
+
+class HighwayEnvDriver(BaseAgent):
+    """highway-env's own driver as a reference agent (registry name ``highway_idm``): an ``IDMVehicle`` (IDM
+    longitudinally, MOBIL lane changes, highway-env's steering controller; its target speed the adapter's
+    ``target_speed``, its route the episode's destination) computes the ego's (acceleration, steering) from the
+    simulator's own state, which the adapter passes on as a ``ContinuousAction``. It reads the simulator (the
+    true scene, the road network), unlike the planners: it is the simulator's driver, not a planner. Its
+    controller is designed to act every simulation frame, so run it with ``policy_frequency`` equal to
+    ``simulation_frequency`` (a held 1-s steering command overshoots the lane); ValueError otherwise."""
+
+    def __init__(self, env: gym.Env):
+        adapter = env.unwrapped
+        if not isinstance(adapter, HighwayAdapterEnv) or adapter.params.action != "continuous":
+            raise ValueError(f"highway_idm drives a cagefree highway adapter env with continuous actions, got "
+                             f"{type(adapter).__name__}")
+        config = adapter.highway.unwrapped.config
+        if config["policy_frequency"] != config["simulation_frequency"]:
+            raise ValueError(f"highway_idm acts every simulation frame: make the env with config "
+                             f"policy_frequency={config['simulation_frequency']} (= simulation_frequency), got "
+                             f"policy_frequency={config['policy_frequency']}")
+        super().__init__(env.action_space, env.observation_space)
+        self.adapter, self._driver = adapter, None
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._driver = None
+
+    def act(self, observation, info=None) -> np.ndarray:
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        sim = self.adapter.highway.unwrapped
+        ego, road = sim.vehicle, sim.road
+        if self._driver is None or self._driver.road is not road:
+            self._driver = IDMVehicle(road, ego.position.copy(), ego.heading, ego.speed,
+                                      target_lane_index=ego.lane_index, target_speed=self.adapter.params.target_speed)
+            destination = sim.config.get("destination")
+            if destination:
+                self._driver.plan_route_to(destination)
+        driver = self._driver
+        driver.position, driver.heading, driver.speed = ego.position.copy(), ego.heading, ego.speed
+        driver.lane_index, driver.lane = ego.lane_index, ego.lane
+        vehicles = road.vehicles
+        road.vehicles = [driver if v is ego else v for v in vehicles]  # it sees the others, not the ego's twin
+        try:
+            driver.act()
+        finally:
+            road.vehicles = vehicles
+        p = self.adapter.ego_params
+        (a_lo, a_hi), (s_lo, s_hi) = p.acceleration_range, p.steering_range
+        a, s = driver.action["acceleration"], driver.action["steering"]
+        self.last_info = {"acceleration": float(a), "steering": float(s)}
+        return np.clip([2 * (a - a_lo) / (a_hi - a_lo) - 1, 2 * (s - s_lo) / (s_hi - s_lo) - 1],
+                       -1.0, 1.0).astype(np.float32)
