@@ -225,7 +225,7 @@ def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms
         offsets = p.tracking_weight * np.einsum("k,kc,kcij->ij", pi, r, Hr)
         qf = lambda z: hw.collision_q(z[:n], z[n:], ego, p)  # noqa: E731
         q, Hq = np.asarray(qf(z), np.float64), np.asarray(jax.hessian(qf)(z), np.float64)
-        dphi = -0.5 * p.collision_weight * np.exp(-0.5 * q) / q.shape[0]
+        dphi = -0.5 * p.collision_weight * np.where(q < hw.Q_CUTOFF, np.exp(-0.5 * q), 0.0) / q.shape[0]
         collision = np.einsum("sp,spij->ij", dphi, Hq)
         gn = np.asarray(model.cost_hessian(x, u, 0.0), np.float64)
         scale = np.abs(exact).max()

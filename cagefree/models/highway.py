@@ -323,8 +323,17 @@ def collision_q(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
     return swept_q(mes[:, :2], os[:, :, :2], collision_metric(others, params, xp), xp)
 
 
+Q_CUTOFF = 60.0  # q beyond which the collision term is 0 (exp(−30) ≈ 1e-13 there): float32 denormals far below
+# it made the Riccati sweep ~30× slower
+
+
+def _bump(q, xp):
+    """exp(−q/2) for q < Q_CUTOFF, else 0."""
+    return xp.where(q < Q_CUTOFF, xp.exp(-0.5 * xp.minimum(q, Q_CUTOFF)), 0.0)
+
+
 def _collision(q, params: HighwayParams, xp):
-    return params.collision_weight * xp.sum(xp.exp(-0.5 * q)) / q.shape[0]
+    return params.collision_weight * xp.sum(_bump(q, xp)) / q.shape[0]
 
 
 def _track(x, params: HighwayParams, xp):
@@ -386,7 +395,7 @@ def _gauss_newton(x, u, ego: EgoParams, params: HighwayParams):
     d2 = jnp.sum(r ** 2, axis=1)
     pi = jax.nn.softmax(-d2 / params.softmin_temperature)
     H = params.tracking_weight * jnp.einsum("k,kci,kcj->ij", pi, Jr, Jr)
-    phi2 = params.collision_weight * 0.25 * jnp.exp(-0.5 * q) / q.shape[0]
+    phi2 = params.collision_weight * 0.25 * _bump(q, jnp) / q.shape[0]
     H = H + jnp.einsum("sp,spi,spj->ij", phi2, Jq, Jq)
     exact = lambda y: (0.5 * params.speed_weight * (y[3] - params.target_speed) ** 2   # noqa: E731
                        + params.edge_weight * jnp.sum(_edge_excess(y, params, jnp) ** 2))
