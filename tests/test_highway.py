@@ -213,7 +213,7 @@ def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms
         x = jnp.asarray(scene(rng, ego_y), jnp.float32)
         u = jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32)
         z = jnp.concatenate([x, u])
-        exact = np.asarray(jax.hessian(lambda z: model.cost(z[:n], z[n:], 0.0))(z), np.float64)
+        exact = np.asarray(jax.jit(jax.hessian(lambda z: model.cost(z[:n], z[n:], 0.0)))(z), np.float64)
         residuals = lambda z: hw.route_residuals(z[:2], z[4 + 4 * p.others:n].reshape(-1, 2))  # noqa: E731
         r, Hr = np.asarray(residuals(z), np.float64), np.asarray(jax.hessian(residuals)(z), np.float64)
         d2 = lambda z: jnp.sum(residuals(z) ** 2, axis=1)  # noqa: E731
@@ -224,16 +224,16 @@ def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms
                                                                       - np.outer(mean, mean))
         offsets = p.tracking_weight * np.einsum("k,kc,kcij->ij", pi, r, Hr)
         qf = lambda z: hw.collision_q(z[:n], z[n:], ego, p)  # noqa: E731
-        q, Hq = np.asarray(qf(z), np.float64), np.asarray(jax.hessian(qf)(z), np.float64)
+        q, Hq = np.asarray(qf(z), np.float64), np.asarray(jax.jit(jax.hessian(qf))(z), np.float64)
         dphi = -0.5 * p.collision_weight * np.where(q < hw.Q_CUTOFF, np.exp(-0.5 * q), 0.0) / q.shape[0]
         collision = np.einsum("sp,spij->ij", dphi, Hq)
-        gn = np.asarray(model.cost_hessian(x, u, 0.0), np.float64)
+        gn = np.asarray(jax.jit(model.cost_hessian)(x, u, 0.0), np.float64)
         scale = np.abs(exact).max()
         np.testing.assert_allclose(gn, exact - mixing - offsets - collision, rtol=0, atol=2e-4 * scale)
         assert np.linalg.eigvalsh(gn).min() > -1e-5 * np.abs(gn).max()
         if ego_y != 0.5:
             assert gn[1, 1] > 2 * p.edge_weight - 1e-3  # the edge term is in, exactly
-        terminal = np.asarray(model.terminal_cost_hessian(x, 0.0), np.float64)
+        terminal = np.asarray(jax.jit(model.terminal_cost_hessian)(x, 0.0), np.float64)
         assert terminal.shape == (n, n) and np.linalg.eigvalsh(terminal).min() > -1e-5 * np.abs(terminal).max()
 
 

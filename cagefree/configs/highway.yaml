@@ -27,7 +27,7 @@ experiments:
     trajectory_seed: 0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr}
+      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 10}   # ~1-2 s per step on a loaded 2-core machine
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
       - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 15}}
@@ -35,7 +35,7 @@ experiments:
     env_id: cagefree/HighwayFast-v0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr}
+      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 10}   # ~1-2 s per step on a loaded 2-core machine
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
       - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 5}}
