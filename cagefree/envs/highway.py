@@ -127,7 +127,8 @@ class HighwayAdapterEnv(CagefreeEnv):
         if "road_edges" not in ours:  # the road's edges where the id's road is straight (highway-fast)
             edges = self._road_edges({**self._highway_class().default_config(), **config})
             if edges is not None:
-                self.params = dataclasses.replace(self.params, road_edges=edges)
+                self.params = dataclasses.replace(self.params, road_edges=edges,
+                                                  road_heading=0.0 if "road_heading" not in ours else self.params.road_heading)
         p = self.params
         self._fixed_destination = "destination" in config
         absolute = {"type": "Kinematics", "vehicles_count": p.vehicles, "features": list(hw.FEATURES),

@@ -135,13 +135,17 @@ class HighwayParams(Validated):
     # collision: w · mean over the step's sub-step segments of Σ_j exp(−q_j / 2), q_j the closest approach on the
     # segment in the other vehicle's frame, q = (along / collision_length)² + (across / collision_width)²
     collision_weight: float = param(100.0, ge=0, le=1e6)
-    collision_length: float = param(4.0, ge=0.01, le=1e3)   # m, along the other vehicle's heading
-    collision_width: float = param(1.5, ge=0.01, le=1e3)    # m, across it
+    collision_length: float = param(6.0, ge=0.01, le=1e3)   # m, along the other vehicle's heading
+    collision_width: float = param(2.2, ge=0.01, le=1e3)    # m, across it (2-m wide cars touch at 2 m)
     collision_sweep: bool = True   # closest approach along the ego's sub-steps; False: at the knots only
     road_edges: tuple[float, float] | None = param(None, ge=-1e5, le=1e5)  # m, (low, high) y of a straight road's
     # edges (x along it); None: no road term. The ego's centre pays edge_weight · (excess)² beyond
     # edges ∓ edge_margin
-    edge_weight: float = param(20.0, ge=0, le=1e6)       # 1/m²
+    road_heading: float | None = param(None, ge=-10, le=10)  # rad, a straight road's direction (None: not known).
+    # Where known, the others' velocity across it decays with lane_change_time: a car changing lanes settles in
+    # the next lane instead of going on diagonally
+    lane_change_time: float = param(1.0, gt=0, le=100)   # s
+    edge_weight: float = param(100.0, ge=0, le=1e6)      # 1/m²
     edge_margin: float = param(1.0, ge=0, le=100)        # m
     softmin_temperature: float = param(0.25, ge=1e-3, le=1e6)  # m², of the squared distances to the route's segments
     speed_noise: float = param(1.0, ge=1e-3, le=100)     # m/s per step: the others' velocity noise (std)
@@ -223,12 +227,18 @@ def idm_acceleration(me, others, params: HighwayParams, xp: Any = jnp):
 def others_substep(me, others, dt: float, params: HighwayParams, xp: Any = jnp):
     """The other vehicles over one sub-step of dt s, (P, 4): along their heading, the speed changed by the IDM
     acceleration (``prediction="idm"``; Euler from the sub-step's start as highway-env integrates) or kept
-    (``"constant_velocity"``). Lane changes (MOBIL) are not predicted: the velocity noise covers them."""
+    (``"constant_velocity"``). A lane change under way (velocity across a known ``road_heading``) settles in the
+    next lane; new lane changes (MOBIL) are not predicted: the velocity noise covers them."""
     moved = others[:, :2] + others[:, 2:] * dt
     if params.prediction == "constant_velocity":
         return xp.concatenate([moved, others[:, 2:]], axis=1)
     e, _ = _direction(others[:, 2:], xp)
     velocity = others[:, 2:] + e * (idm_acceleration(me, others, params, xp) * dt)[:, None]
+    if params.road_heading is not None:  # a lane change ends in the next lane (an exponential, highway-env's
+        # steering controller settles in about a second)
+        across = np.array([-math.sin(params.road_heading), math.cos(params.road_heading)])
+        lateral = velocity @ across
+        velocity = velocity - (lateral * min(dt / params.lane_change_time, 1.0))[:, None] * across
     return xp.concatenate([moved, velocity], axis=1)
 
 
