@@ -238,7 +238,7 @@ def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms
 
 
 @pytest.mark.parametrize("frequency", [5, 15])
-def test_idm_prediction_matches_highway_env_for_a_following_car(frequency):
+def test_idm_prediction_matches_highway_env_for_a_following_car(frequency, monkeypatch):
     """A car following a slower one in its lane: the model's IDM mean over one 1-s step (sub-steps as
     highway-env's) against highway-env's own IDMVehicle (MOBIL off, its target speed the model's)."""
     from highway_env.road.road import Road, RoadNetwork
@@ -246,6 +246,8 @@ def test_idm_prediction_matches_highway_env_for_a_following_car(frequency):
 
     ego = hw.EgoParams(simulation_frequency=frequency)
     params = hw.HighwayParams(vehicles=3, others_target_speed=25.0)
+    for key, value in [("COMFORT_ACC_MAX", 3.0), ("COMFORT_ACC_MIN", -5.0), ("DISTANCE_WANTED", 10.0)]:
+        monkeypatch.setattr(IDMVehicle, key, value)  # highway-env's own; intersection-v2's reset overwrites them
     for gap, follower_speed, leader_speed in [(20.0, 25.0, 18.0), (35.0, 22.0, 22.0), (12.0, 20.0, 24.0)]:
         road = Road(RoadNetwork.straight_road_network(3, speed_limit=30))
         leader = IDMVehicle(road, [100.0 + gap, 4.0], speed=leader_speed, target_speed=25.0,
