@@ -53,6 +53,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
+from cagefree.agents.base import BaseAgent
 from cagefree.config import Bounds, coerce
 from cagefree.envs._base import CagefreeEnv
 from cagefree.models import highway as hw
@@ -122,8 +123,13 @@ class HighwayAdapterEnv(CagefreeEnv):
         ours = {k: config.pop(k) for k in list(config)
                 if k in fields and not (k in hw.ADAPTER_SET_KEYS and isinstance(config[k], dict))}
         self._setup(hw.HighwayParams(**self.defaults), ours, render_mode)
-        p = self.params
         config = self._check_highway_config(config)
+        if "road_edges" not in ours:  # the road's edges where the id's road is straight (highway-fast)
+            edges = self._road_edges({**self._highway_class().default_config(), **config})
+            if edges is not None:
+                self.params = dataclasses.replace(self.params, road_edges=edges,
+                                                  road_heading=0.0 if "road_heading" not in ours else self.params.road_heading)
+        p = self.params
         self._fixed_destination = "destination" in config
         absolute = {"type": "Kinematics", "vehicles_count": p.vehicles, "features": list(hw.FEATURES),
                     "absolute": True, "normalize": False, "clip": False, "see_behind": True, "order": "sorted"}
@@ -140,6 +146,7 @@ class HighwayAdapterEnv(CagefreeEnv):
             default=repr))
         self.ego_params = hw.EgoParams.from_highway_config(self.highway.unwrapped.config)
         self._model = hw.HighwayModel(self.ego_params, p)
+        self._info_params = dataclasses.replace(p, collision_sweep=False)  # info's stage_cost: at the knot
         if p.action == "continuous":
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         else:
@@ -211,6 +218,11 @@ class HighwayAdapterEnv(CagefreeEnv):
                              f"and {' + '.join(self.normalized_range[1])} = {ends[1]} to 0 and 1: they must differ")
         self._driver_class(c["other_vehicles_type"])
         return checked
+
+    def _road_edges(self, config: dict[str, Any]) -> tuple[float, float] | None:
+        """(low, high) y of the road's edges for ``HighwayParams.road_edges`` where the id's road is straight
+        along x (None here: no road term)."""
+        return None
 
     def _driver_class(self, path: str | None = None) -> type:
         """The class ``other_vehicles_type`` names (default: this env's); ValueError unless it is a highway-env
@@ -318,7 +330,7 @@ class HighwayAdapterEnv(CagefreeEnv):
         """highway-env's info plus ours, from the absolute observation ``absolute`` whatever the ``observation``."""
         x, _ = self._model.split_observation(absolute)
         return {**info, "state": x, "cost": float(bool(info["crashed"])),
-                "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.params, np))}
+                "stage_cost": float(hw.stage_cost(x.astype(np.float64), u, self.ego_params, self._info_params, np))}
 
     def _plan_route(self) -> None:
         """Fix the episode's route at reset: the ego's lane, then (where the env has a destination) the lanes
@@ -372,8 +384,15 @@ class HighwayFastEnv(HighwayAdapterEnv):
     """``highway-fast-v0``: a 4-lane motorway, 30 s at 1 Hz; the route is the ego's lane."""
 
     highway_id = "highway-fast-v0"
-    defaults = {"target_speed": 25.0, "reference_spacing": 10.0}
+    defaults = {"target_speed": 25.0, "reference_spacing": 10.0, "others_target_speed": 21.0}
     normalized_range = (("collision_reward",), ("high_speed_reward", "right_lane_reward"))
+
+    def _road_edges(self, config: dict[str, Any]) -> tuple[float, float]:
+        """highway-env's straight road: lanes_count lanes of StraightLane.DEFAULT_WIDTH (4 m) from y = 0."""
+        from highway_env.road.lane import StraightLane
+
+        width = StraightLane.DEFAULT_WIDTH
+        return (-width / 2, width * (int(config["lanes_count"]) - 0.5))
 
 
 class HighwayIntersectionEnv(HighwayAdapterEnv):
@@ -381,6 +400,62 @@ class HighwayIntersectionEnv(HighwayAdapterEnv):
     reset seed (or fixed with highway-env's ``destination`` key)."""
 
     highway_id = "intersection-v2"
-    defaults = {"target_speed": 9.0}
+    defaults = {"target_speed": 9.0, "others_target_speed": 8.0,  # intersection-v2 spawns its drivers at ~8 m/s
+                "idm_distance_wanted": 7.0, "idm_comfort_acc_max": 6.0, "idm_comfort_acc_min": -3.0}  # its reset's
+    # IDMVehicle constants
     destinations = ("o1", "o2", "o3")
     normalized_range = (("collision_reward",), ("arrived_reward",))
+
+
+class HighwayEnvDriver(BaseAgent):
+    """highway-env's own driver as a reference agent (registry name ``highway_idm``): an ``IDMVehicle`` (IDM
+    longitudinally, MOBIL lane changes, highway-env's steering controller; its target speed the adapter's
+    ``target_speed``, its route the episode's destination) computes the ego's (acceleration, steering) from the
+    simulator's own state, which the adapter passes on as a ``ContinuousAction``. It reads the simulator (the
+    true scene, the road network), unlike the planners: it is the simulator's driver, not a planner. Its
+    controller is designed to act every simulation frame, so run it with ``policy_frequency`` equal to
+    ``simulation_frequency`` (a held 1-s steering command overshoots the lane); ValueError otherwise."""
+
+    def __init__(self, env: gym.Env):
+        adapter = env.unwrapped
+        if not isinstance(adapter, HighwayAdapterEnv) or adapter.params.action != "continuous":
+            raise ValueError(f"highway_idm drives a cagefree highway adapter env with continuous actions, got "
+                             f"{type(adapter).__name__}")
+        config = adapter.highway.unwrapped.config
+        if config["policy_frequency"] != config["simulation_frequency"]:
+            raise ValueError(f"highway_idm acts every simulation frame: make the env with config "
+                             f"policy_frequency={config['simulation_frequency']} (= simulation_frequency), got "
+                             f"policy_frequency={config['policy_frequency']}")
+        super().__init__(env.action_space, env.observation_space)
+        self.adapter, self._driver = adapter, None
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self._driver = None
+
+    def act(self, observation, info=None) -> np.ndarray:
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        sim = self.adapter.highway.unwrapped
+        ego, road = sim.vehicle, sim.road
+        if self._driver is None or self._driver.road is not road:
+            self._driver = IDMVehicle(road, ego.position.copy(), ego.heading, ego.speed,
+                                      target_lane_index=ego.lane_index, target_speed=self.adapter.params.target_speed)
+            destination = sim.config.get("destination")
+            if destination:
+                self._driver.plan_route_to(destination)
+        driver = self._driver
+        driver.position, driver.heading, driver.speed = ego.position.copy(), ego.heading, ego.speed
+        driver.lane_index, driver.lane = ego.lane_index, ego.lane
+        vehicles = road.vehicles
+        road.vehicles = [driver if v is ego else v for v in vehicles]  # it sees the others, not the ego's twin
+        try:
+            driver.act()
+        finally:
+            road.vehicles = vehicles
+        p = self.adapter.ego_params
+        (a_lo, a_hi), (s_lo, s_hi) = p.acceleration_range, p.steering_range
+        a, s = driver.action["acceleration"], driver.action["steering"]
+        self.last_info = {"acceleration": float(a), "steering": float(s)}
+        return np.clip([2 * (a - a_lo) / (a_hi - a_lo) - 1, 2 * (s - s_lo) / (s_hi - s_lo) - 1],
+                       -1.0, 1.0).astype(np.float32)
