@@ -13,7 +13,12 @@ from __future__ import annotations
 import gymnasium as gym
 
 __version__ = "0.8.0"
-__all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "__version__"]
+__all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "SCENARIO_AGENTS", "__version__"]
+
+# agents that belong to one scenario (``cagefree.agents`` registers these entry points, importing nothing yet)
+SCENARIO_AGENTS: dict[str, str] = {
+    "highway_idm": "cagefree.envs.highway:idm_driver",  # highway-env's own IDM/MOBIL driver (reads the simulator)
+}
 
 ENV_IDS: dict[str, str] = {
     "cagefree/PedestrianCrossing-v0": "cagefree.envs.pedestrian_crossing:PedestrianCrossingEnv",

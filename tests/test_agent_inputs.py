@@ -283,3 +283,22 @@ def test_mpc_reports_a_non_finite_cost_to_go_as_failed():
     info = agent.last_info
     assert np.all(np.isfinite(action)) and info["failed"] is True and "cost_to_go" in info["failure"]
     np.testing.assert_array_equal(action, np.zeros(1))  # the (zero) warm start, not the solver's plan
+
+
+def test_the_registry_imports_planners_lazily_and_names_bad_entry_points():
+    import subprocess
+    import sys
+
+    code = ("import sys, cagefree.agents as a; print(sorted(m for m in sys.modules if m.startswith('cagefree.agents.')));"
+            "a.factory_of('rssac'); print('cagefree.agents.rssac' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "['cagefree.agents.base']" and out[1] == "True"
+    agents.register("_test_lazy", "cagefree.agents.nowhere:Planner")
+    try:
+        with pytest.raises(ValueError, match="does not import"):
+            agents.factory_of("_test_lazy")
+        with pytest.raises(ValueError, match="module:attribute"):
+            agents.register("_test_bad", "no_colon")
+    finally:
+        del agents.REGISTRY["_test_lazy"]
+    assert agents.factory_of("nominal_policy") is agents.factory_of("position_controller")

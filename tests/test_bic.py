@@ -162,7 +162,7 @@ def test_a_short_reference_is_held_and_a_long_one_cut_to_the_horizon():
 
 
 def test_settings_models_and_registry():
-    assert agents.REGISTRY["bic"] is BIC and "BIC" in agents.__all__
+    assert agents.factory_of("bic") is BIC and "BIC" in agents.__all__
     with pytest.raises(ValueError):
         BICSettings(min_distance=0.0)
     with pytest.raises(ValueError):

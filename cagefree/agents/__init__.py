@@ -8,43 +8,56 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
 
+from cagefree import SCENARIO_AGENTS
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
-from cagefree.agents.bic import BIC
-from cagefree.agents.ergodic import Ergodic
-from cagefree.agents.exhaustive_search import ExhaustiveSearch
-from cagefree.agents.greedy import Greedy
-from cagefree.agents.mcts_dpw import MCTSDPW
-from cagefree.agents.nominal import NominalPolicyAgent
-from cagefree.agents.pets import PETS
-from cagefree.agents.rat_ilqr import ILEQGAgent, RATiLQR
-from cagefree.agents.rssac import RSSAC, NominalSearch
-from cagefree.agents.sacbp import SACBP
-from cagefree.agents.tlqg import TLQG
-from cagefree.agents.mlp_policy import MLPPolicy
-from cagefree.agents.sb3 import SB3Agent
 from cagefree.config import load_yaml, merge_config
 
-# name -> an Agent class (``from_env`` and ``Settings``) or a factory(env, **settings) -> Agent
-REGISTRY: dict[str, Callable[..., Agent]] = {}
+# name -> an Agent class (``from_env`` and ``Settings``), a factory(env, **settings) -> Agent, or the
+# ``"module:attribute"`` string of either (imported on first use, so ``import cagefree.agents`` imports no planner)
+REGISTRY: dict[str, Callable[..., Agent] | str] = {}
 
 
-def register(name: str, factory: Callable[..., Agent], overwrite: bool = False) -> None:
-    """Register an Agent class (built with ``from_env``) or ``factory(env, **settings) -> Agent`` under
-    ``name`` (e.g. a user's own planner). A name registered already raises unless ``overwrite``."""
+def register(name: str, factory: Callable[..., Agent] | str, overwrite: bool = False) -> None:
+    """Register an Agent class (built with ``from_env``), ``factory(env, **settings) -> Agent``, or the
+    ``"module:attribute"`` entry point of either (imported when first used), under ``name`` (e.g. a user's own
+    planner). A name registered already raises unless ``overwrite``."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"an agent name must be a non-empty string, got {name!r}")
     if name in REGISTRY and not overwrite:
         raise ValueError(f"agent {name!r} is registered already (pass overwrite=True to replace it)")
+    if isinstance(factory, str):
+        module, _, attribute = factory.partition(":")
+        if not module or not attribute:
+            raise ValueError(f"agent {name!r}: an entry point is 'module:attribute', got {factory!r}")
+        REGISTRY[name] = factory
+        return
     if not (hasattr(factory, "from_env") if isinstance(factory, type) else callable(factory)):
         raise ValueError(f"agent {name!r}: expected an Agent class with from_env or a factory(env, **settings), "
                          f"got {factory!r}")
     REGISTRY[name] = factory
+
+
+def factory_of(name: str) -> Callable[..., Agent]:
+    """The Agent class or factory registered as ``name``, importing its module if it was registered by entry
+    point (ValueError for an unknown name or an entry point that does not import)."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
+    entry = REGISTRY[name]
+    if isinstance(entry, str):
+        module, _, attribute = entry.partition(":")
+        try:
+            entry = getattr(importlib.import_module(module), attribute)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"agent {name!r}: entry point {REGISTRY[name]!r} does not import: {err}") from err
+        REGISTRY[name] = entry
+    return entry
 
 
 def _settings_class(factory: Callable) -> type | None:
@@ -90,12 +103,11 @@ def resolve_settings(name: str, env: gym.Env, overrides: Mapping[str, Any] | Non
     (``agent_defaults``), then ``overrides``; validated. An agent without a settings class returns the merge
     after checking its keys: an Agent class takes none (ValueError on any), a factory function the keyword
     parameters of its signature."""
-    if name not in REGISTRY:
-        raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
+    factory = factory_of(name)
     merged = {**agent_defaults(name, env, agent_configs), **(overrides or {})}
-    settings_cls = _settings_class(REGISTRY[name])
+    settings_cls = _settings_class(factory)
     if settings_cls is None:
-        _check_factory_settings(name, REGISTRY[name], merged)
+        _check_factory_settings(name, factory, merged)
         return merged
     return dataclasses.asdict(merge_config(settings_cls(), merged, what=f"{name} setting"))
 
@@ -103,28 +115,29 @@ def resolve_settings(name: str, env: gym.Env, overrides: Mapping[str, Any] | Non
 def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
     """Build the registered agent ``name`` for ``env``: scenario defaults, then ``overrides``."""
     settings = resolve_settings(name, env, overrides)
-    factory = REGISTRY[name]
+    factory = factory_of(name)
     build = factory.from_env if isinstance(factory, type) else factory
     return build(env, **settings)
 
 
 for _name, _factory in {
-    "ilqg": ILEQGAgent,          # iLEQG at θ = 0 (configs set theta: 0)
-    "ileqg": ILEQGAgent,         # iLEQG at a fixed θ
-    "rat_ilqr": RATiLQR,         # use_theta_max=True: iLEQG with θ_max
-    "pets": PETS,
-    "sacbp": SACBP,              # belief envs (…Belief-v0)
-    "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
-    "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
-    "tlqg": TLQG,                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR on the plan, KL replanning)
-    "ergodic": Ergodic,          # ErgodicModel belief envs: receding-horizon ergodic exploration of the information density
-    "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
-    "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
-    "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
-    "nominal_search": NominalSearch,  # RSSAC without the perturbation
-    "exhaustive_search": ExhaustiveSearch,  # SampledCostModel envs: every motion-primitive sequence
-    "random": RandomAgent,
-    "sb3": SB3Agent,             # path=<model.zip>, algo=ppo|sac|..., deterministic, sha256 (SB3Settings)
+    "ilqg": "cagefree.agents.rat_ilqr:ILEQGAgent",          # iLEQG at θ = 0 (configs set theta: 0)
+    "ileqg": "cagefree.agents.rat_ilqr:ILEQGAgent",         # iLEQG at a fixed θ
+    "rat_ilqr": "cagefree.agents.rat_ilqr:RATiLQR",         # use_theta_max=True: iLEQG with θ_max
+    "pets": "cagefree.agents.pets:PETS",
+    "sacbp": "cagefree.agents.sacbp:SACBP",              # belief envs (…Belief-v0)
+    "greedy": "cagefree.agents.greedy:Greedy",            # belief envs: gradient step on the information cost after one filter update
+    "mcts_dpw": "cagefree.agents.mcts_dpw:MCTSDPW",         # belief envs: MCTS with double progressive widening
+    "tlqg": "cagefree.agents.tlqg:TLQG",                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR on the plan, KL replanning)
+    "ergodic": "cagefree.agents.ergodic:Ergodic",          # ErgodicModel belief envs: receding-horizon ergodic exploration of the information density
+    "nominal_policy": "cagefree.agents.nominal:NominalPolicyAgent",  # belief envs whose model has a nominal_policy
+    "position_controller": "cagefree.agents.nominal:NominalPolicyAgent",  # the same agent under its older name
+    "bic": "cagefree.agents.bic:BIC",                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
+    "rssac": "cagefree.agents.rssac:RSSAC",              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
+    "nominal_search": "cagefree.agents.rssac:NominalSearch",  # RSSAC without the perturbation
+    "exhaustive_search": "cagefree.agents.exhaustive_search:ExhaustiveSearch",  # SampledCostModel envs: every motion-primitive sequence
+    "random": "cagefree.agents.base:RandomAgent",
+    "sb3": "cagefree.agents.sb3:SB3Agent",             # path=<model.zip>, algo=ppo|sac|..., deterministic, sha256 (SB3Settings)
 }.items():
     register(_name, _factory)
 
@@ -140,19 +153,25 @@ def _learned(algo: str) -> Callable[..., Agent]:
     return factory
 
 
-def highway_idm(env: gym.Env) -> Agent:
-    """highway-env's own IDM/MOBIL driver driving a highway adapter env's ego (a reference that reads the
-    simulator: ``cagefree.envs.highway.HighwayEnvDriver``)."""
-    from cagefree.envs.highway import HighwayEnvDriver
-
-    return HighwayEnvDriver(env)
-
-
-register("highway_idm", highway_idm)
+for _name, _entry in SCENARIO_AGENTS.items():  # a scenario's own agents (cagefree/__init__.py)
+    register(_name, _entry)
 
 for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env's id, or path=<model.zip>
     register(_algo, _learned(_algo))
 
-__all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "MLPPolicy", "SB3Agent", "SACBP", "TLQG", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "Ergodic", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
-           "agent_defaults", "resolve_settings"]
+# planner classes, imported on first access (PEP 562) like the registry's entries
+_LAZY = {**{cls: f"cagefree.agents.{module}" for cls, module in {
+    "ILEQGAgent": "rat_ilqr", "RATiLQR": "rat_ilqr", "PETS": "pets", "SACBP": "sacbp", "Greedy": "greedy",
+    "MCTSDPW": "mcts_dpw", "TLQG": "tlqg", "Ergodic": "ergodic", "NominalPolicyAgent": "nominal", "BIC": "bic",
+    "RSSAC": "rssac", "NominalSearch": "rssac", "ExhaustiveSearch": "exhaustive_search", "SB3Agent": "sb3",
+    "MLPPolicy": "mlp_policy"}.items()}}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", *_LAZY, "REGISTRY", "make", "register",
+           "factory_of", "agent_defaults", "resolve_settings"]

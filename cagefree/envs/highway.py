@@ -459,3 +459,8 @@ class HighwayEnvDriver(BaseAgent):
         self.last_info = {"acceleration": float(a), "steering": float(s)}
         return np.clip([2 * (a - a_lo) / (a_hi - a_lo) - 1, 2 * (s - s_lo) / (s_hi - s_lo) - 1],
                        -1.0, 1.0).astype(np.float32)
+
+
+def idm_driver(env: gym.Env) -> HighwayEnvDriver:
+    """``agents.make("highway_idm", env)``: highway-env's own IDM/MOBIL driver on a highway adapter env."""
+    return HighwayEnvDriver(env)
