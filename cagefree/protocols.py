@@ -117,6 +117,46 @@ class BeliefModel(BeliefTransitionModel, Protocol):
         """Cost of the belief at the end of the horizon -> ()."""
 
 
+@runtime_checkable
+class FlatBeliefModel(Protocol):
+    """What belief iLQG (van den Berg, Patil & Alterovitz 2012) plans on: the belief (and the exactly known
+    robot state r, if any) as one flat vector b (d,), and its stochastic one-step dynamics
+    ``b⁺ = flat_belief_step(b, u, z)``: u held over ``dt`` seconds, then the filter's update with the
+    observation that z ~ N(0, I) of ``observation_noise_shape`` draws (z = 0: the most likely observation).
+    Only the entries ``flat_stochastic_dims`` (a Gaussian belief's mean) may depend on z; the planner expands
+    the step to first order in z. Functions are pure and jit-able; the model must be hashable."""
+
+    dt: float                                 # s, one step (the env step)
+    action_low: np.ndarray                    # (m,)
+    action_high: np.ndarray                   # (m,)
+    observation_noise_shape: tuple[int, ...]  # shape of z
+    flat_stochastic_dims: tuple[int, ...]     # the entries of b that an observation moves
+
+    def split_belief_observation(self, observation: np.ndarray) -> tuple[Array, Belief, float]:
+        """Belief-env observation -> (r, belief, time t in s); raises ValueError on a bad shape."""
+
+    def flat_belief(self, r: Array, belief: Belief) -> Array:
+        """(r, belief) -> b (d,)."""
+
+    def flat_belief_step(self, b: Array, u: Array, z: Array) -> Array:
+        """One step: b (d,), u (m,), z ~ N(0, I) -> b⁺ (d,)."""
+
+    def flat_belief_cost(self, b: Array, u: Array) -> Array:
+        """Cost of one step from b under u (not per second) -> ()."""
+
+    def flat_terminal_cost(self, b: Array) -> Array:
+        """Cost of the final belief -> ()."""
+
+    def flat_belief_error(self, b: Array, b_ref: Array) -> Array:
+        """The deviation b ⊖ b_ref (d,) a feedback gain acts on (b − b_ref, with angles wrapped)."""
+
+    def flat_belief_is_valid(self, b: Array) -> Array:
+        """Whether b is a belief (finite, covariance positive definite) -> bool ()."""
+
+    def flat_nominal_policy(self, b: Array) -> Array:
+        """The nominal control at b (m,), the solver's initialisation and the fallback policy."""
+
+
 
 @runtime_checkable
 class SampledCostModel(Protocol):
@@ -230,7 +270,7 @@ def check_model(model: Any, protocol: type, who: str) -> None:
     missing = missing_members(model, protocol)
     if missing:
         provides = [p.__name__ for p in (TrajectoryModel, SampledNoiseModel, CurvatureModel, BeliefModel,
-                                         BeliefTransitionModel, SampledCostModel, BufferedCellModel)
+                                         BeliefTransitionModel, FlatBeliefModel, SampledCostModel, BufferedCellModel)
                     if not missing_members(model, p)]
         raise ValueError(f"{who} needs a {protocol.__name__} model (cagefree.protocols), but "
                          f"{type(model).__name__} lacks {missing}; it provides "

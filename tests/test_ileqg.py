@@ -134,3 +134,63 @@ def test_model_hessians_replace_the_projection():
     np.testing.assert_allclose(np.asarray(sol.L), np.array(leqg_riccati(MODEL, T, 0.0)[0]), atol=1e-5)
     with pytest.raises(ValueError, match=r"cost_hessian\(x, u, t\) must return shape \(5, 5\)"):
         linearize(m.dynamics, m.cost, m.terminal_cost, X, U, 0.0, m.dt, True, lambda x, u, t: jnp.eye(n), terminal)
+
+
+def _affine_noise_lq_oracle(A, B, Q, R, Qf, G, x0, T):
+    """Exact dynamic programming for x⁺ = Ax + Bu + N(x, u) w, w ~ N(0, I_p), N = Σ_l G[l] z_l affine in
+    z = (x, u, 1) (G (n+m+1, n, p)), cost ½xᵀQx + ½uᵀRu, terminal ½xᵀQf x: the value is quadratic in x and the
+    policy affine. Returns (gains (T, m, n), offsets (T, m), value at x0)."""
+    n, m = B.shape
+    k = n + m + 1
+    V = np.zeros((n + 1, n + 1))   # V(x) = ½ [x 1] V [x 1]ᵀ
+    V[:n, :n] = Qf
+    AB1 = np.zeros((n + 1, k))     # [x⁺ mean; 1] = AB1 z
+    AB1[:n, :n], AB1[:n, n:n + m], AB1[n, k - 1] = A, B, 1.0
+    gains, offsets = [None] * T, [None] * T
+    for t in reversed(range(T)):
+        H = AB1.T @ V @ AB1 + np.einsum("lip,ij,mjp->lm", G, V[:n, :n], G)  # E[2V(x⁺)] as a form in z
+        H[:n, :n] += Q
+        H[n:n + m, n:n + m] += R
+        Huu, Hux, Hu1 = H[n:n + m, n:n + m], H[n:n + m, :n], H[n:n + m, k - 1]
+        K, c = -np.linalg.solve(Huu, Hux), -np.linalg.solve(Huu, Hu1)
+        gains[t], offsets[t] = K, c
+        P = np.zeros((k, n + 1))   # z = P [x 1] under the policy
+        P[:n, :n] = np.eye(n)
+        P[n:n + m, :n], P[n:n + m, n] = K, c
+        P[k - 1, n] = 1.0
+        V = P.T @ H @ P
+    x1 = np.append(x0, 1.0)
+    return np.array(gains), np.array(offsets), 0.5 * x1 @ V @ x1
+
+
+def test_state_and_control_dependent_noise_is_exact_on_an_affine_noise_lq_problem():
+    """iLQG with a noise factor N(x, u) affine in (x, u) (the van den Berg/Todorov-Li terms F_i, G_i) equals exact
+    dynamic programming: control-dependent noise makes the optimal controller cautious (smaller gains) and
+    the x- and constant-noise interaction gives a feed-forward offset."""
+    rng = np.random.default_rng(1)
+    n, m, p, T_ = 2, 1, 2, 10
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    B = np.array([[0.0], [0.1]])
+    Q, R, Qf = np.diag([1.0, 0.2]), np.array([[0.05]]), np.diag([4.0, 1.0])
+    G = 0.2 * rng.standard_normal((n + m + 1, n, p))
+    x0 = np.array([1.0, -0.5])
+    gains, offsets, value = _affine_noise_lq_oracle(A, B, Q, R, Qf, G, x0, T_)
+    with jax.enable_x64(True):
+        Aj, Bj, Gj = jnp.asarray(A), jnp.asarray(B), jnp.asarray(G)
+        dyn = lambda x, u, t: Aj @ x + Bj @ u
+        noise = lambda x, u, t: jnp.einsum("l,lip->ip", jnp.concatenate([x, u, jnp.ones(1)]), Gj)
+        cost = lambda x, u, t: 0.5 * (x @ Q @ x + u @ R @ u)
+        term = lambda x, t: 0.5 * x @ Qf @ x
+        solve = jax.jit(lambda x: ileqg_solve(dyn, cost, term, None, x, jnp.zeros((T_, m)), 0.0, 0.0, 0.1,
+                                              noise_factor=noise, noise_rows=None))
+        sol = jax.tree_util.tree_map(np.asarray, solve(jnp.asarray(x0)))
+        with pytest.raises(ValueError, match="theta must be 0"):
+            ileqg_solve(dyn, cost, term, None, jnp.asarray(x0), jnp.zeros((T_, m)), 0.5, 0.0, 0.1, noise_factor=noise)
+    np.testing.assert_allclose(sol.L, gains, atol=1e-8)
+    x, us = x0, []
+    for t in range(T_):  # the noiseless nominal under the optimal affine policy
+        us.append(gains[t] @ x + offsets[t])
+        x = A @ x + B @ us[-1]
+    np.testing.assert_allclose(sol.U, np.array(us), atol=1e-8)
+    assert float(sol.value) == pytest.approx(value, rel=1e-9)
+    assert bool(sol.converged)

@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
+from cagefree.agents.belief_ilqg import BeliefILQG
 from cagefree.agents.bic import BIC
 from cagefree.agents.exhaustive_search import ExhaustiveSearch
 from cagefree.agents.greedy import Greedy
@@ -114,6 +115,7 @@ for _name, _factory in {
     "sacbp": SACBP,              # belief envs (…Belief-v0)
     "greedy": Greedy,            # belief envs: gradient step on the information cost after one filter update
     "mcts_dpw": MCTSDPW,         # belief envs: MCTS with double progressive widening
+    "belief_ilqg": BeliefILQG,   # FlatBeliefModel belief envs: offline belief-space iLQG (van den Berg et al. 2012)
     "position_controller": NominalPolicyAgent,  # belief envs whose model has a nominal_policy
     "bic": BIC,                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
     "rssac": RSSAC,              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
@@ -140,5 +142,5 @@ for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env
     register(_algo, _learned(_algo))
 
 __all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "ILEQGAgent", "RATiLQR", "PETS",
-           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
+           "MLPPolicy", "SB3Agent", "SACBP", "RSSAC", "NominalSearch", "ExhaustiveSearch", "Greedy", "MCTSDPW", "BeliefILQG", "NominalPolicyAgent", "BIC", "REGISTRY", "make", "register",
            "agent_defaults", "resolve_settings"]

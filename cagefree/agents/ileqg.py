@@ -24,6 +24,16 @@ structure can instead supply PSD Hessians itself (``cost_hessian``/``terminal_co
 Gauss-Newton approximation, see ``cagefree.protocols.CurvatureModel``): the eigendecompositions of the
 projection are most of a step's time on small problems. (2) Controls are clipped into
 ``[u_low, u_high]`` in every rollout (the "clamped" forward pass), so the plan is what the robot can execute.
+
+State- and control-dependent noise (risk neutral only): with ``noise_factor(x, u, t) -> N`` (n, p) the step is
+``x⁺ = dynamics(x, u, t) + N(x, u) w`` (plus the constant noise W, which may then be None), w ~ N(0, I_p), and
+the backward pass takes the expectation of the quadratic value model through the linearised factor
+``N + N_x δx + N_u δu`` (Todorov & Li 2005; van den Berg, Patil & Alterovitz 2012, whose belief-space iLQG
+is this with x the belief and N the observation-driven spread of its mean): with ``F_i``, ``G_i`` the
+derivatives of N's column i, ``Q_x += Σ F_iᵀSn_i``, ``Q_u += Σ G_iᵀSn_i``, ``Q_xx += Σ F_iᵀSF_i``,
+``Q_uu += Σ G_iᵀSG_i``, ``Q_ux += Σ G_iᵀSF_i`` and ``s += ½ Σ n_iᵀSn_i``. ``noise_rows`` (static indices)
+says which state entries the noise moves (the others' rows of N are zero), which makes these terms cheap
+for a large state whose noise enters a few entries (a belief: the mean, not the covariance).
 """
 from __future__ import annotations
 
@@ -35,6 +45,7 @@ import jax
 import jax.numpy as jnp
 
 from cagefree.agents.trajectory import rollout
+from cagefree.linalg import UNROLL_MAX_DIM, cho_factor, cho_solve  # noqa: F401  (UNROLL_MAX_DIM re-exported)
 
 
 class ILEQGOptions(NamedTuple):
@@ -49,6 +60,9 @@ class ILEQGOptions(NamedTuple):
     eps_min: float = 1e-6
     psd_cost_hessian: bool = True    # project cost Hessians onto the PSD cone (see module docstring)
     max_evaluations: int | None = None  # cap on evaluations per solve; None: only the natural bound
+    linearize_batch: int | None = None  # None: vmap the Jacobians over every knot; k: k knots at a time (lax.map),
+    #                                     much faster on CPU for a large state (a vmap over 100 knots of a 132-D
+    #                                     belief's Jacobians ran > 10 min where batches of 5 take 1.3 s)
 
 
 class Linearization(NamedTuple):
@@ -63,6 +77,10 @@ class Linearization(NamedTuple):
     h: jax.Array    # ()
     hx: jax.Array   # (n,)
     hxx: jax.Array  # (n, n)
+    N: jax.Array | None = None   # (T, r, p) state-dependent noise factor on its rows (``noise_rows``), or None
+    Nx: jax.Array | None = None  # (T, r, p, n) its derivatives
+    Nu: jax.Array | None = None  # (T, r, p, m)
+    noise_rows: jax.Array | None = None  # (r,) int: the state entries N moves (``noise_rows`` of the solve)
 
 
 class BackwardPass(NamedTuple):
@@ -82,6 +100,7 @@ class ILEQGSolution(NamedTuple):
     breakdown: jax.Array   # () True when W⁻¹ − θS was not positive definite at the initial nominal
     converged: jax.Array   # ()
     evaluations: jax.Array  # () linearisations + backward passes (the cost unit), line-search trials included
+    dl: jax.Array          # (T, m) feed-forward step of the last backward pass (≈ 0 once converged)
 
 
 class _SolveState(NamedTuple):
@@ -108,62 +127,33 @@ def _sym(M):
     return 0.5 * (M + jnp.swapaxes(M, -1, -2))
 
 
-UNROLL_MAX_DIM = 12  # cho_factor/cho_solve unroll up to this size and call LAPACK above it
-
-
-def cho_factor(A):
-    """Cholesky factor of an SPD matrix A (n, n). Returns (L, ok); ok is False when A is not positive definite.
-
-    Unrolled for n <= ``UNROLL_MAX_DIM`` (no LAPACK call: fast for small n and under vmap); above it
-    ``jnp.linalg.cholesky``, because the unrolled graph grows as n³ (at n = 40 it took minutes and ~9 GB to
-    compile inside iLEQG)."""
-    n = A.shape[-1]
-    if n > UNROLL_MAX_DIM:
-        L = jnp.linalg.cholesky(A)
-        ok = jnp.all(jnp.isfinite(L))
-        return jnp.where(ok, L, jnp.eye(n, dtype=A.dtype)), ok
-    L = [[jnp.zeros((), A.dtype)] * n for _ in range(n)]
-    ok = jnp.array(True)
-    for j in range(n):
-        d2 = A[j, j] - sum((L[j][k] ** 2 for k in range(j)), jnp.zeros((), A.dtype))
-        ok = ok & (d2 > 0)
-        d = jnp.sqrt(jnp.where(d2 > 0, d2, 1.0))
-        L[j][j] = d
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), jnp.zeros((), A.dtype))) / d
-    return jnp.stack([jnp.stack(row) for row in L]), ok
-
-
-def cho_solve(L, B):
-    """Solve (L Lᵀ) X = B for X; L (n, n) lower triangular from ``cho_factor``, B (n,) or (n, p)."""
-    n = L.shape[0]
-    if n > UNROLL_MAX_DIM:
-        return jax.scipy.linalg.cho_solve((L, True), B)
-    y = []
-    for i in range(n):  # forward substitution L y = B
-        y.append((B[i] - sum((L[i, k] * y[k] for k in range(i)), jnp.zeros_like(B[0]))) / L[i, i])
-    x = [None] * n
-    for i in reversed(range(n)):  # back substitution Lᵀ x = y
-        x[i] = (y[i] - sum((L[k, i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(B[0]))) / L[i, i]
-    return jnp.stack(x)
-
-
 def _psd(M):
     """Project symmetric matrices (..., k, k) onto the PSD cone."""
     ev, V = jnp.linalg.eigh(M)
     return _sym((V * jnp.maximum(ev, 0.0)[..., None, :]) @ jnp.swapaxes(V, -1, -2))
 
 
+def _over_knots(f: Callable, batch: int | None, *xs):
+    """``vmap(f)(*xs)``, or ``lax.map`` over batches of ``batch`` knots."""
+    if batch is None:
+        return jax.vmap(f)(*xs)
+    return jax.lax.map(lambda a: f(*a), xs, batch_size=batch)
+
+
 def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U, t0, dt,
               psd: bool = False, cost_hessian: Callable | None = None,
-              terminal_cost_hessian: Callable | None = None) -> Linearization:
+              terminal_cost_hessian: Callable | None = None, noise_factor: Callable | None = None,
+              noise_rows: tuple[int, ...] | None = None, batch: int | None = None) -> Linearization:
     """First-order dynamics and second-order cost expansions along (X, U); ``psd`` projects the cost
     Hessians onto the PSD cone, or, where given, takes them from ``cost_hessian(x, u, t)`` ((n+m, n+m), in
-    (x, u) order) and ``terminal_cost_hessian(x, t)`` ((n, n)): PSD approximations the model supplies."""
+    (x, u) order) and ``terminal_cost_hessian(x, t)`` ((n, n)): PSD approximations the model supplies.
+    ``noise_factor(x, u, t) -> (n, p)``: a state- and control-dependent noise factor, expanded to first order
+    on its rows ``noise_rows`` (static indices; None: all). ``batch``: Jacobians over ``batch`` knots at a time
+    (``lax.map``) instead of one vmap over all."""
     T, m = U.shape
     n = X.shape[1]
     ts = t0 + dt * jnp.arange(T)
-    A, B = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)))(X[:-1], U, ts)
+    A, B = _over_knots(jax.jacfwd(dynamics, argnums=(0, 1)), batch, X[:-1], U, ts)
 
     def cost_z(z, t):
         return cost(z[:n], z[n:], t)
@@ -188,40 +178,68 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
     else:
         hxx = _sym(jax.hessian(terminal_cost)(X[-1], tT))
         hxx = _psd(hxx) if psd else hxx
+    noise = (None, None, None, None)
+    if noise_factor is not None:
+        rows = jnp.arange(n) if noise_rows is None else jnp.asarray(noise_rows, jnp.int32)
+
+        def factor(x, u, t):
+            return noise_factor(x, u, t)[rows]
+
+        def factor_and_jacobians(x, u, t):
+            return factor(x, u, t), *jax.jacfwd(factor, argnums=(0, 1))(x, u, t)
+
+        N, Nx, Nu = _over_knots(factor_and_jacobians, batch, X[:-1], U, ts)
+        noise = (N, Nx, Nu, rows)
     return Linearization(A, B, c, cz[:, :n], cz[:, n:], czz[:, :n, :n], czz[:, n:, n:], czz[:, n:, :n],
-                         h, hx, hxx)
+                         h, hx, hxx, *noise)
 
 
 def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
-    """One risk-sensitive Riccati sweep (thesis eqs. 5.24-5.32) with H regularised by μI."""
+    """One risk-sensitive Riccati sweep (thesis eqs. 5.24-5.32) with H regularised by μI. ``W`` None: no
+    constant noise (then θ must be 0); the state-dependent noise of ``lin.N`` (if any) is risk neutral."""
     n = lin.A.shape[1]
     m = lin.B.shape[2]
     I_n, I_m = jnp.eye(n), jnp.eye(m)
-    C = jnp.linalg.cholesky(W)                     # W = C Cᵀ
+    C = None if W is None else jnp.linalg.cholesky(W)   # W = C Cᵀ
     theta_safe = jnp.where(theta > 0, theta, 1.0)
 
     def step(carry, k):
         S, s, s0, ok_H, ok_M = carry
         A, B = lin.A[k], lin.B[k]
-        # Cᵀ M C = I − θ CᵀSC must be PD (M = W⁻¹ − θS); then D = (I − θSW)⁻¹ = I + θ S C (CᵀMC)⁻¹ Cᵀ
-        CSC = _sym(C.T @ S @ C)
-        chol_M, ok_M_k = cho_factor(I_n - theta * CSC)
-        SC = S @ C
-        DS = _sym(S + theta * SC @ cho_solve(chol_M, SC.T))
-        Ds = s + theta * SC @ cho_solve(chol_M, C.T @ s)
+        if C is None:
+            DS, Ds, ok_M_k, risk = S, s, jnp.array(True), jnp.zeros((), S.dtype)
+        else:
+            # Cᵀ M C = I − θ CᵀSC must be PD (M = W⁻¹ − θS); then D = (I − θSW)⁻¹ = I + θ S C (CᵀMC)⁻¹ Cᵀ
+            CSC = _sym(C.T @ S @ C)
+            chol_M, ok_M_k = cho_factor(I_n - theta * CSC)
+            SC = S @ C
+            DS = _sym(S + theta * SC @ cho_solve(chol_M, SC.T))
+            Ds = s + theta * SC @ cho_solve(chol_M, C.T @ s)
+            logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
+            risk = jnp.where(theta > 0, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M,
+                             0.5 * jnp.trace(W @ S))
         Qx = lin.cx[k] + A.T @ Ds
         Qu = lin.cu[k] + B.T @ Ds
         Qxx = lin.cxx[k] + A.T @ DS @ A
-        Quu = _sym(lin.cuu[k] + B.T @ DS @ B + mu * I_m)
+        Quu = lin.cuu[k] + B.T @ DS @ B + mu * I_m
         Qux = lin.cux[k] + B.T @ DS @ A
+        if lin.N is not None:  # E[v(x⁺)] through the linearised factor N + N_x δx + N_u δu (risk neutral)
+            N, Nx, Nu, rows = lin.N[k], lin.Nx[k], lin.Nu[k], lin.noise_rows
+            Srr = DS[rows][:, rows]                               # (r, r): N moves only these entries
+            SN = Srr @ N                                          # (r, p)
+            SNx = jnp.einsum("ac,cib->aib", Srr, Nx)              # (r, p, n)
+            Qx = Qx + jnp.einsum("aib,ai->b", Nx, SN)
+            Qu = Qu + jnp.einsum("aib,ai->b", Nu, SN)
+            Qxx = Qxx + jnp.einsum("aib,aid->bd", Nx, SNx)
+            Quu = Quu + jnp.einsum("aib,ac,cid->bd", Nu, Srr, Nu)
+            Qux = Qux + jnp.einsum("aib,aid->bd", Nu, SNx)
+            risk = risk + 0.5 * jnp.sum(N * SN)
+        Quu = _sym(Quu)
         chol_H, ok_H_k = cho_factor(Quu)
         L = -cho_solve(chol_H, Qux)
         dl = -cho_solve(chol_H, Qu)
         S_new = _sym(Qxx + L.T @ Quu @ L + L.T @ Qux + Qux.T @ L)
         s_new = Qx + L.T @ Quu @ dl + L.T @ Qu + Qux.T @ dl
-        logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
-        risk = jnp.where(theta > 0, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M,
-                         0.5 * jnp.trace(W @ S))
         s0_new = lin.c[k] + s0 + 0.5 * dl @ Quu @ dl + dl @ Qu + risk
         return (S_new, s_new, s0_new, ok_H & ok_H_k, ok_M & ok_M_k), (L, dl)
 
@@ -263,11 +281,17 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
 
 def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
                 options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None,
-                cost_hessian: Callable | None = None, terminal_cost_hessian: Callable | None = None) -> ILEQGSolution:
+                cost_hessian: Callable | None = None, terminal_cost_hessian: Callable | None = None,
+                noise_factor: Callable | None = None, noise_rows: tuple[int, ...] | None = None,
+                state_difference: Callable | None = None) -> ILEQGSolution:
     """Solve the iLEQG problem from the initial guess U0 (T, m); jit- and vmap-able (e.g. over θ).
 
     ``u_low``/``u_high`` (m,) bound the controls (clipped in every rollout); None means unbounded.
     ``cost_hessian``/``terminal_cost_hessian``: optional PSD Hessian approximations (see ``linearize``).
+    ``noise_factor(x, u, t) -> (n, p)`` with ``noise_rows``: state- and control-dependent noise (see the module
+    docstring; risk neutral: θ must be 0, a ValueError where θ is a concrete non-zero number). ``W`` None: no
+    constant noise (θ must be 0 too). ``state_difference(x, x_ref) -> (n,)``: the deviation the feedback acts on
+    (default ``x − x_ref``; e.g. wrapping an angle).
 
     Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
     when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
@@ -281,9 +305,14 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     lane's evaluation count; ``options.max_evaluations`` caps that count (the best nominal so far is
     returned, ``converged`` False).
     """
-    W = jnp.asarray(W)
+    if (W is None or noise_factor is not None) and not isinstance(theta, jax.core.Tracer) \
+            and float(theta) != 0.0:
+        raise ValueError(f"ileqg_solve: state-dependent noise (noise_factor) and W=None are risk neutral only, "
+                         f"theta must be 0, got {float(theta)}")
+    W = None if W is None else jnp.asarray(W)
     theta = jnp.asarray(theta, dtype=U0.dtype)
     opt = options
+    difference = (lambda x, x_ref: x - x_ref) if state_difference is None else state_difference
     lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
     hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
     ts = t0 + dt * jnp.arange(U0.shape[0])
@@ -291,13 +320,13 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     @jax.jit  # traced once for the placeholder below and the loop body
     def evaluate(X, U, mu, delta, active, W, theta, t0):
         lin = linearize(dynamics, cost, terminal_cost, X, U, t0, dt, opt.psd_cost_hessian, cost_hessian,
-                        terminal_cost_hessian)
+                        terminal_cost_hessian, noise_factor, noise_rows, opt.linearize_batch)
         return _regularized_backward_pass(lin, W, theta, mu, delta, opt, active)
 
     def forward(X, U, bp, eps):
         def step(x, inp):
             Xk, Uk, Lk, dlk, t = inp
-            u = jnp.clip(Uk + eps * dlk + Lk @ (x - Xk), lo, hi)
+            u = jnp.clip(Uk + eps * dlk + Lk @ difference(x, Xk), lo, hi)
             x_next = dynamics(x, u, t)
             return x_next, (x_next, u)
 
@@ -350,4 +379,4 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
                        jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
     c = jax.lax.while_loop(cond, body, init)
     value = jnp.where(c.breakdown, jnp.inf, c.bp.value)
-    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals)
+    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals, c.bp.dl)

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from cagefree.filters.gaussian import GaussianBelief, symmetrize
 from cagefree.filters.kalman import gain_update
+from cagefree.linalg import cho_factor, cho_solve
 
 TWO_PI = 2.0 * jnp.pi
 
@@ -77,16 +78,24 @@ def cd_ekf_update(belief: GaussianBelief, y, h: Callable, R, wrap_innovation: tu
     return out
 
 
-def cd_ekf_sample_update(belief: GaussianBelief, z, h: Callable, R, wrap_state: tuple[int, ...] = ()):
+def cd_ekf_sample_update(belief: GaussianBelief, z, h: Callable, R, wrap_state: tuple[int, ...] = (),
+                         unrolled: bool = False):
     """The update with a reading drawn from the predictive N(h(µ), HΣHᵀ + R) by z ~ N(0, I) (m,), as a planner's
     generative model needs it: H and S are formed once, the innovation is chol(S)·z. Returns (belief, y).
-    Equal to ``cd_ekf_update`` with that y (and no innovation wrapping: the draw is already the innovation)."""
+    Equal to ``cd_ekf_update`` with that y (and no innovation wrapping: the draw is already the innovation).
+    ``unrolled``: the Cholesky factor and solves of S by ``cagefree.linalg`` (no LAPACK call for m <= 12; the
+    same factorisation), for planners that batch thousands of these (see ``cagefree.linalg``)."""
     P = belief.cov
     H = jax.jacfwd(h)(belief.mean)
     R_ = R(belief.mean) if callable(R) else R
-    chol = jnp.linalg.cholesky(symmetrize(H @ P @ H.T + R_))
+    S = symmetrize(H @ P @ H.T + R_)
+    if unrolled:
+        chol = cho_factor(S)[0]
+        K = cho_solve(chol, H @ P).T                                 # P Hᵀ S⁻¹
+    else:
+        chol = jnp.linalg.cholesky(S)
+        K = jax.scipy.linalg.cho_solve((chol, True), H @ P).T          # P Hᵀ S⁻¹
     innovation = chol @ z
-    K = jax.scipy.linalg.cho_solve((chol, True), H @ P).T          # P Hᵀ S⁻¹
     I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
     out = GaussianBelief(belief.mean + K @ innovation, symmetrize(I_KH @ P @ I_KH.T + K @ R_ @ K.T))
     if wrap_state:

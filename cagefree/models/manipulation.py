@@ -33,6 +33,7 @@ from cagefree.config import Validated, param, whole_ratio
 from cagefree.filters import (GaussianBelief, cd_ekf_predict, cd_ekf_sample_update, cd_ekf_update, flat_size,
                               flatten, unflatten)
 from cagefree.jax_setup import shared_jit
+from cagefree.linalg import cho_factor
 
 STATE_DIM = 11   # (px, py, θ, vx, vy, ω, m, J, rx, ry, µ)
 POSE_DIM = 6     # (px, py, θ, vx, vy, ω): the part the cost and the residual norm see
@@ -392,6 +393,54 @@ class ManipulationModel:
         nxt, _ = cd_ekf_sample_update(predicted, z, lambda x: sensor(x, u), self.sensor_noise,
                                       wrap_state=(THETA,))
         return u, self.project(nxt), -self.running_cost(r, belief, u) * self.dt
+
+    # -- the flat belief of belief iLQG (cagefree.protocols.FlatBeliefModel) -----------------------
+    # b (132,) = (mean (11,), the covariance row by row (121,)): the authors' [µ; vec Σ], on which their
+    # policy's L_k (3 × 132) acts (reference_code_facts.md §2.7).
+    flat_stochastic_dims = tuple(range(STATE_DIM))  # an observation moves the mean only
+
+    @staticmethod
+    def _unflat(b) -> GaussianBelief:
+        return GaussianBelief(b[:STATE_DIM], b[STATE_DIM:].reshape(STATE_DIM, STATE_DIM))
+
+    def flat_belief(self, r, belief: GaussianBelief):
+        """(r, belief) -> (mean, vec Σ) (132,); r (the last control) is not part of it: a step sets it."""
+        return jnp.concatenate([jnp.asarray(belief.mean), jnp.asarray(belief.cov).reshape(-1)])
+
+    def flat_belief_step(self, b, u, z):
+        """One env step of the env's filter (``_filter_step``): dt/dtc CD-EKF prediction cells under u, the
+        update with the reading y = h(µ) + chol(HΣHᵀ + R)·z (z = 0: the most likely one), the estimate projected
+        onto physical plates. θ is not wrapped (the cost and the position controller are 2π-periodic in θ, and
+        an unwrapped θ keeps the planner's rollouts continuous; ``flat_belief_error`` wraps deviations). The
+        Cholesky factor of the 9×9 innovation covariance is unrolled (``cagefree.linalg``: no LAPACK call in the
+        solver's batched Jacobians)."""
+        p = self.params
+        predicted = cd_ekf_predict(self._unflat(b), u, dynamics, self.process_noise, p.dtc, p.substeps)
+        post, _ = cd_ekf_sample_update(predicted, z, lambda x: sensor(x, u), self.sensor_noise, unrolled=True)
+        return self.flat_belief(None, self.project(post))
+
+    def flat_belief_cost(self, b, u):
+        """c(b, u)·dt at the belief before the step (the belief env's reward, negated)."""
+        belief = self._unflat(b)
+        return belief_cost(belief.mean, belief.cov, u, self.params) * self.dt
+
+    def flat_terminal_cost(self, b):
+        belief = self._unflat(b)
+        return terminal_belief_cost(belief.mean, belief.cov, self.params)
+
+    def flat_belief_error(self, b, b_ref):
+        """b − b_ref with the θ entry wrapped to [−π, π)."""
+        d = b - b_ref
+        return d.at[THETA].set(angle_error(b[THETA], b_ref[THETA]))
+
+    def flat_belief_is_valid(self, b):
+        """Finite, with a symmetric positive definite covariance (its Cholesky factor exists)."""
+        cov = self._unflat(b).cov
+        _, ok = cho_factor(0.5 * (cov + cov.T))
+        return jnp.all(jnp.isfinite(b)) & ok
+
+    def flat_nominal_policy(self, b):
+        return position_controller(b[:STATE_DIM], self.params)
 
 
 def _filter_step(model: ManipulationModel, belief, u, y, t):
