@@ -135,6 +135,7 @@ def test_lqg_belief_ilqg_is_the_separation_principle_answer():
     np.testing.assert_allclose(sol.X[:, N:].reshape(T + 1, N, N), covs, atol=1e-10)  # the Kalman recursion
     np.testing.assert_allclose(sol.dl, 0.0, atol=1e-6)
     assert float(sol.value) == pytest.approx(cost, rel=1e-9)       # expected cost, the mean's spread included
+    assert float(sol.expected_cost) == pytest.approx(cost, rel=1e-9)
 
 
 def _agent(model=None, **settings):
@@ -223,7 +224,8 @@ def test_a_failed_solve_is_reported_and_the_nominal_acts(model, what):
 
 @pytest.mark.parametrize("settings", [{"horizon": 0}, {"horizon": 1001}, {"max_iterations": 0},
                                       {"tolerance": -1.0}, {"linearize_batch": 0}, {"float64": 1},
-                                      {"no_such_key": 1}, {"max_evaluations": 0}])
+                                      {"no_such_key": 1}, {"max_evaluations": 0},
+                                      {"line_search_value": "cost"}, {"cache": 3}])
 def test_bad_settings_raise(settings):
     env = gym.make(BELIEF, config={"max_steps": 2})
     with pytest.raises(ValueError):

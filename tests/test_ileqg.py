@@ -194,3 +194,16 @@ def test_state_and_control_dependent_noise_is_exact_on_an_affine_noise_lq_proble
     np.testing.assert_allclose(sol.U, np.array(us), atol=1e-8)
     assert float(sol.value) == pytest.approx(value, rel=1e-9)
     assert bool(sol.converged)
+
+
+def test_line_search_on_the_expected_cost():
+    """line_search_value="expected_cost" (the candidate's own cost, standard iLQG) also finds the LQR optimum;
+    the returned expected cost equals the cost-to-go once converged; an unknown choice raises ValueError."""
+    m = MODEL
+    args = (m.dynamics, m.cost, m.terminal_cost, m.noise_cov, jnp.asarray(X0, jnp.float32), jnp.zeros((T, m.action_dim)),
+            0.0, 0.0, m.dt)
+    sol = ileqg_solve(*args, ILEQGOptions(line_search_value="expected_cost"))
+    np.testing.assert_allclose(np.asarray(sol.L), np.array(leqg_riccati(MODEL, T, 0.0)[0]), atol=1e-5)
+    assert bool(sol.converged) and float(sol.expected_cost) == pytest.approx(float(sol.value), rel=1e-5)
+    with pytest.raises(ValueError, match="line_search_value"):
+        ileqg_solve(*args, ILEQGOptions(line_search_value="cost"))

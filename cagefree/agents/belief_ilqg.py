@@ -64,6 +64,10 @@ class BeliefILQGSettings(Validated):
     # The exact cost Hessians (the paper assumes a cost convex in the belief; the plate's is: quadratic in the
     # mean, linear in Σ). True projects them onto the PSD cone by a batched eigendecomposition (LAPACK).
     psd_cost_hessian: bool = False
+    # The line search accepts a candidate whose expected cost (Σ c + the mean-spread terms) is not larger
+    # ("expected_cost", standard iLQG), or, as iLQG/iLEQG here, whose backward-pass cost-to-go is not larger
+    # ("cost_to_go": on the plate it never accepted a step from the P-controller, see docs/agents.md)
+    line_search_value: str = param("expected_cost", choices=("expected_cost", "cost_to_go"))
     linearize_batch: int | None = param(5, ge=1, le=1000)  # knots per batch of Jacobians (None: one vmap)
     float64: bool = True            # solve in double precision (the policy is applied in float64 NumPy)
     cache: str = "auto"             # "auto": $CAGEFREE_POLICY_CACHE or ~/.cache/cagefree/policies; "off"; a folder
@@ -71,7 +75,8 @@ class BeliefILQGSettings(Validated):
     def options(self) -> ILEQGOptions:
         return ILEQGOptions(max_iterations=self.max_iterations, tolerance=self.tolerance, mu_min=self.mu_min,
                             delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian,
-                            max_evaluations=self.max_evaluations, linearize_batch=self.linearize_batch)
+                            max_evaluations=self.max_evaluations, linearize_batch=self.linearize_batch,
+                            line_search_value=self.line_search_value)
 
 
 def belief_problem(model):
@@ -131,7 +136,7 @@ class Policy(NamedTuple):
     U: np.ndarray           # (T, m)
     L: np.ndarray           # (T, m, d)
     dl: np.ndarray          # (T, m)
-    value: float            # expected cost of the policy (iLQG's cost-to-go at the solution)
+    value: float            # expected cost of the nominal (Σ c + the mean-spread terms, iLQG's model of it)
     iterations: int
     evaluations: int
     converged: bool
@@ -208,7 +213,7 @@ def read_policy(path: Path, key: str, shapes: dict[str, tuple[int, ...]]) -> Pol
 
 def policy_failure(sol, valid) -> str | None:
     """Why a solution must not be applied, or None."""
-    if not np.isfinite(float(sol.value)):
+    if not (np.isfinite(float(sol.value)) and np.isfinite(float(sol.expected_cost))):
         return "the belief iLQG solve diverged: non-finite expected cost (a non-finite or invalid belief, e.g. a " \
                "covariance that is not positive definite, along every candidate)"
     for name in _ARRAYS:
@@ -265,7 +270,7 @@ class BeliefILQG(BeliefAgent):
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         failure = policy_failure(sol, valid)
         arrays = {k: np.asarray(getattr(sol, k), np.float64) for k in _ARRAYS}
-        return Policy(float(t0), *(arrays[k] for k in _ARRAYS), float(sol.value), int(sol.iterations),
+        return Policy(float(t0), *(arrays[k] for k in _ARRAYS), float(sol.expected_cost), int(sol.iterations),
                       int(sol.evaluations), bool(sol.converged), wall, cpu, failure)
 
     def _shapes(self, d: int) -> dict[str, tuple[int, ...]]:

@@ -60,6 +60,11 @@ class ILEQGOptions(NamedTuple):
     eps_min: float = 1e-6
     psd_cost_hessian: bool = True    # project cost Hessians onto the PSD cone (see module docstring)
     max_evaluations: int | None = None  # cap on evaluations per solve; None: only the natural bound
+    # What the line search compares: "cost_to_go", the backward pass's s_0 of the candidate (the reference code:
+    # its cost plus the improvement the next step predicts), or "expected_cost", the candidate's own expected
+    # cost Σ(c + ½tr(W S)) + h (standard iLQG; belief iLQG's choice: from the P-controller nominal of the plate
+    # the s_0 test rejected every step, 14 evaluations, while the cost of the ε = 1 step was 23% lower)
+    line_search_value: str = "cost_to_go"
     linearize_batch: int | None = None  # None: vmap the Jacobians over every knot; k: k knots at a time (lax.map),
     #                                     much faster on CPU for a large state (a vmap over 100 knots of a 132-D
     #                                     belief's Jacobians ran > 10 min where batches of 5 take 1.3 s)
@@ -89,6 +94,8 @@ class BackwardPass(NamedTuple):
     value: jax.Array  # () approximate risk-sensitive cost-to-go s_0 (inf if not ok)
     ok_H: jax.Array   # () every H positive definite
     ok_M: jax.Array   # () no neurotic breakdown
+    expected: jax.Array | None = None  # () the nominal's own cost Σ(c_k + noise term_k) + h, without the
+    #                                    predicted improvement (inf if not ok)
 
 
 class ILEQGSolution(NamedTuple):
@@ -101,6 +108,7 @@ class ILEQGSolution(NamedTuple):
     converged: jax.Array   # ()
     evaluations: jax.Array  # () linearisations + backward passes (the cost unit), line-search trials included
     dl: jax.Array          # (T, m) feed-forward step of the last backward pass (≈ 0 once converged)
+    expected_cost: jax.Array  # () the returned nominal's Σ(c_k + noise term_k) + h (= value once dl = 0)
 
 
 class _SolveState(NamedTuple):
@@ -204,7 +212,7 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
     theta_safe = jnp.where(theta > 0, theta, 1.0)
 
     def step(carry, k):
-        S, s, s0, ok_H, ok_M = carry
+        S, s, s0, e0, ok_H, ok_M = carry
         A, B = lin.A[k], lin.B[k]
         if C is None:
             DS, Ds, ok_M_k, risk = S, s, jnp.array(True), jnp.zeros((), S.dtype)
@@ -241,13 +249,15 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
         S_new = _sym(Qxx + L.T @ Quu @ L + L.T @ Qux + Qux.T @ L)
         s_new = Qx + L.T @ Quu @ dl + L.T @ Qu + Qux.T @ dl
         s0_new = lin.c[k] + s0 + 0.5 * dl @ Quu @ dl + dl @ Qu + risk
-        return (S_new, s_new, s0_new, ok_H & ok_H_k, ok_M & ok_M_k), (L, dl)
+        e0_new = lin.c[k] + e0 + risk
+        return (S_new, s_new, s0_new, e0_new, ok_H & ok_H_k, ok_M & ok_M_k), (L, dl)
 
     T = lin.A.shape[0]
-    init = (lin.hxx, lin.hx, lin.h, jnp.array(True), jnp.array(True))
-    (S, s, s0, ok_H, ok_M), (L, dl) = jax.lax.scan(step, init, jnp.arange(T), reverse=True)
+    init = (lin.hxx, lin.hx, lin.h, lin.h, jnp.array(True), jnp.array(True))
+    (S, s, s0, e0, ok_H, ok_M), (L, dl) = jax.lax.scan(step, init, jnp.arange(T), reverse=True)
     ok = ok_H & ok_M & jnp.isfinite(s0)
-    return BackwardPass(L, dl, jnp.where(ok, s0, jnp.inf), ok_H, ok_M)
+    return BackwardPass(L, dl, jnp.where(ok, s0, jnp.inf), ok_H, ok_M,
+                        jnp.where(ok & jnp.isfinite(e0), e0, jnp.inf))
 
 
 _backward_pass_jit = jax.jit(backward_pass)  # one trace per argument shapes, shared by every solve
@@ -313,6 +323,10 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     theta = jnp.asarray(theta, dtype=U0.dtype)
     opt = options
     difference = (lambda x, x_ref: x - x_ref) if state_difference is None else state_difference
+    if opt.line_search_value not in ("cost_to_go", "expected_cost"):
+        raise ValueError(f"ILEQGOptions.line_search_value must be 'cost_to_go' or 'expected_cost', got "
+                         f"{opt.line_search_value!r}")
+    by_cost_to_go = opt.line_search_value == "cost_to_go"
     lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
     hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
     ts = t0 + dt * jnp.arange(U0.shape[0])
@@ -356,7 +370,8 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
         initial = _SolveState(Xn, Un, bpn, mun, deltan, jnp.ones_like(c.eps), jnp.zeros_like(c.it),
                               jnp.ones_like(c.evals), ~bpn.ok_M | first_converged, first_converged,
                               jnp.zeros((), bool), ~bpn.ok_M)
-        good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & (bpn.value <= c.bp.value + 1e-6 * jnp.abs(c.bp.value))
+        new, old = (bpn.value, c.bp.value) if by_cost_to_go else (bpn.expected, c.bp.expected)
+        good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & jnp.isfinite(new) & (new <= old + 1e-6 * jnp.abs(old))
         # accepted: converged when the update moved no control by the tolerance, or when the next line
         # search could not (its first step ε = 1 is too small); μ decreases (Tassa et al. 2012)
         it = c.it + good.astype(jnp.int32)
@@ -379,4 +394,5 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
                        jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
     c = jax.lax.while_loop(cond, body, init)
     value = jnp.where(c.breakdown, jnp.inf, c.bp.value)
-    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals, c.bp.dl)
+    return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals, c.bp.dl,
+                         jnp.where(c.breakdown, jnp.inf, c.bp.expected))
