@@ -8,8 +8,8 @@ agents:
   mcts_dpw: {depth: 10, n_iterations: 240, exploration_constant: 100.0, k_action: 8.0, alpha_action: 0.2,
              k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model}
   position_controller: {}
-  belief_ilqg: {horizon: 100, max_evaluations: 150}   # offline over 20 s from the first belief, P-controller
-                                                      # start (§2.7); the cap bounds the solve (docs/agents.md)
+  belief_ilqg: {horizon: 100, max_evaluations: 400}   # offline over 20 s from the first belief, P-controller
+                                                      # start (§2.7); converges in 167, the cap bounds it
 reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: residual_norm_t5, title: "residual norm t=5 s", format: mean_std}
