@@ -130,6 +130,7 @@ for _name, _factory in {
     "mcts_dpw": "cagefree.agents.mcts_dpw:MCTSDPW",         # belief envs: MCTS with double progressive widening
     "tlqg": "cagefree.agents.tlqg:TLQG",                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR on the plan, KL replanning)
     "ergodic": "cagefree.agents.ergodic:Ergodic",          # ErgodicModel belief envs: receding-horizon ergodic exploration of the information density
+    "belief_ilqg": "cagefree.agents.belief_ilqg:BeliefILQG",  # FlatBeliefModel belief envs: offline belief-space iLQG (van den Berg et al. 2012)
     "nominal_policy": "cagefree.agents.nominal:NominalPolicyAgent",  # belief envs whose model has a nominal_policy
     "position_controller": "cagefree.agents.nominal:NominalPolicyAgent",  # the same agent under its older name
     "bic": "cagefree.agents.bic:BIC",                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
@@ -164,7 +165,7 @@ _LAZY = {**{cls: f"cagefree.agents.{module}" for cls, module in {
     "ILEQGAgent": "rat_ilqr", "RATiLQR": "rat_ilqr", "PETS": "pets", "SACBP": "sacbp", "Greedy": "greedy",
     "MCTSDPW": "mcts_dpw", "TLQG": "tlqg", "Ergodic": "ergodic", "NominalPolicyAgent": "nominal", "BIC": "bic",
     "RSSAC": "rssac", "NominalSearch": "rssac", "ExhaustiveSearch": "exhaustive_search", "SB3Agent": "sb3",
-    "MLPPolicy": "mlp_policy"}.items()}}
+    "MLPPolicy": "mlp_policy", "BeliefILQG": "belief_ilqg"}.items()}}
 
 
 def __getattr__(name: str) -> Any:

@@ -13,6 +13,8 @@ agents:
   tlqg: {horizon_steps: 10, kl_threshold: 25.0, initial_guess: nominal, warm_start: false, offline_solves: none,
          online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000, offline_max_cpu_time: 250.0,
          scale_process_noise: false}
+  belief_ilqg: {horizon: 100, max_evaluations: 400}   # offline over 20 s from the first belief, P-controller
+                                                      # start (§2.7); converges in 167, the cap bounds it
 reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: residual_norm_t5, title: "residual norm t=5 s", format: mean_std}
@@ -30,6 +32,7 @@ experiments:
       - {label: "SACBP", agent: sacbp}
       - {label: "MCTS-DPW", agent: mcts_dpw}
       - {label: "T-LQG", agent: tlqg}
+      - {label: "Belief iLQG", agent: belief_ilqg}
       - {label: "Position controller", agent: position_controller}
   single_runs:  # one run per planner: the plate's path and the parameter estimates with ±2σ bands
     figure: single_runs
