@@ -152,7 +152,7 @@ EXTREMES = [
     ("cagefree/MotionCommunication-v0", {"entropy_floor": 1.0, "codebook_semi_axes": [[100.0, 100.0], [1e-3, 1e-3]],
                                          "waypoints_per_lap": 1000, "image_width": 100_000, "image_height": 1,
                                          "process_noise_position": [1e4] * 3}),
-    ("cagefree/HighwayFast-v0", {"collision_weight": 1e6, "collision_scale": 0.01, "softmin_temperature": 1e-3,
+    ("cagefree/HighwayFast-v0", {"collision_weight": 1e6, "collision_length": 0.01, "collision_width": 0.01, "softmin_temperature": 1e-3,
                                  "tracking_weight": 1e6, "speed_weight": 1e6, "target_speed": 1e3,
                                  "control_weights": [1e6, 1e6], "reference_spacing": 1e3, "reference_points": 100}),
 ]
