@@ -41,7 +41,7 @@ experiments:
       - {label: "Nominal search / synthetic", agent: nominal_search, env: {scene: synthetic}}
       - {label: "Exhaustive search / synthetic", agent: exhaustive_search, env: {scene: synthetic}, max_episodes: 30}
       - {label: "BIC / synthetic", agent: bic, env: {scene: synthetic}}
-  fig4_2_learned:  # RSSAC (θ = 0 and 1) with each scene's held-out learned predictor beside constant velocity
+  fig4_2_learned:  # RSSAC (θ = 0 and 1: Figs 4.2 and 4.3) with each scene's held-out learned predictor beside CV
     figure: fig4_2
     runs:
       - {label: "RSSAC CV / ETH", agent: rssac, env: {scene: eth}}
@@ -54,6 +54,12 @@ experiments:
       - {label: "RSSAC θ=1 learned / UNIV", agent: rssac, settings: {theta: 1.0}, env: {scene: univ, predictor: learned}}
       - {label: "RSSAC CV / synthetic", agent: rssac, env: {scene: synthetic}}
       - {label: "RSSAC learned / synthetic", agent: rssac, env: {scene: synthetic, predictor: learned}}
+      - {label: "RSSAC θ=1 CV / ETH", agent: rssac, settings: {theta: 1.0}, env: {scene: eth}}
+      - {label: "RSSAC θ=1 learned / ETH", agent: rssac, settings: {theta: 1.0}, env: {scene: eth, predictor: learned}}
+      - {label: "RSSAC θ=1 CV / HOTEL", agent: rssac, settings: {theta: 1.0}, env: {scene: hotel}}
+      - {label: "RSSAC θ=1 learned / HOTEL", agent: rssac, settings: {theta: 1.0}, env: {scene: hotel, predictor: learned}}
+      - {label: "RSSAC θ=1 CV / synthetic", agent: rssac, settings: {theta: 1.0}, env: {scene: synthetic}}
+      - {label: "RSSAC θ=1 learned / synthetic", agent: rssac, settings: {theta: 1.0}, env: {scene: synthetic, predictor: learned}}
   fig4_3:     # RSSAC θ = 0 vs θ = 1: the spread of the min distance
     figure: fig4_3
     runs:
