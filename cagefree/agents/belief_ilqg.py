@@ -61,12 +61,12 @@ class BeliefILQGSettings(Validated):
     mu_min: float = param(1e-6, gt=0, le=1e6)
     delta0: float = param(2.0, gt=1, le=100)
     eps_min: float = param(1e-6, ge=1e-12, lt=1)
-    # The exact cost Hessians (the paper assumes a cost convex in the belief; the plate's is: quadratic in the
+    # The exact cost Hessians (the paper assumes a cost convex in the belief; the shipped model's is: quadratic in the
     # mean, linear in Σ). True projects them onto the PSD cone by a batched eigendecomposition (LAPACK).
     psd_cost_hessian: bool = False
     # The line search accepts a candidate whose expected cost (Σ c + the mean-spread terms) is not larger
     # ("expected_cost", standard iLQG), or, as iLQG/iLEQG here, whose backward-pass cost-to-go is not larger
-    # ("cost_to_go": on the plate it never accepted a step from the P-controller, see docs/agents.md)
+    # ("cost_to_go": from the nominal controller it accepted no step in the test case of docs/agents.md)
     line_search_value: str = param("expected_cost", choices=("expected_cost", "cost_to_go"))
     linearize_batch: int | None = param(5, ge=1, le=1000)  # knots per batch of Jacobians (None: one vmap)
     float64: bool = True            # solve in double precision (the policy is applied in float64 NumPy)

@@ -62,7 +62,7 @@ class ILEQGOptions(NamedTuple):
     max_evaluations: int | None = None  # cap on evaluations per solve; None: only the natural bound
     # What the line search compares: "cost_to_go", the backward pass's s_0 of the candidate (the reference code:
     # its cost plus the improvement the next step predicts), or "expected_cost", the candidate's own expected
-    # cost Σ(c + ½tr(W S)) + h (standard iLQG; belief iLQG's choice: from the P-controller nominal of the plate
+    # cost Σ(c + ½tr(W S)) + h (standard iLQG; belief iLQG's choice: from the nominal controller of the agents.md case
     # the s_0 test rejected every step, 14 evaluations, while the cost of the ε = 1 step was 23% lower)
     line_search_value: str = "cost_to_go"
     linearize_batch: int | None = None  # None: vmap the Jacobians over every knot; k: k knots at a time (lax.map),
