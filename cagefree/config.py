@@ -12,6 +12,7 @@ with a message that names the new one.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import numbers
 import os
@@ -219,6 +220,18 @@ def check_module(module: Any, package: str, what: str, allow_external: bool = Fa
 
 
 _VARIABLE = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}|\$(\w+)")
+
+
+def load_entry_point(spec: str, what: str) -> Any:
+    """The attribute a ``"module:attribute"`` string names, imported; ValueError naming ``what`` and the string
+    when it is malformed or does not import."""
+    module, _, attribute = spec.partition(":")
+    if not module or not attribute:
+        raise ValueError(f"{what}: an entry point is 'module:attribute', got {spec!r}")
+    try:
+        return getattr(importlib.import_module(module), attribute)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"{what}: entry point {spec!r} not found: it does not import ({err})") from err
 
 
 def expand_path(text: str, base: str | Path) -> str:

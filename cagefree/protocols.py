@@ -270,7 +270,7 @@ class PlannerSampleSink(Protocol):
     """An env whose truth may be drawn from the planner's own samples of the uncertain world (an experiment
     option, e.g. the authors' coupling of a simulated agent's motion to the planner's predictions). When
     ``wants_planner_samples`` is true, the evaluation loop hands it, after every ``act``, the agent's
-    ``world_samples`` (the last ``SampledCostModel.sample_world`` draw, NumPy, as the env's model made it; None
+    ``world_samples`` (the last ``SampledCostModel.sample_world`` draw, as the env's model made it; None
     when the agent draws none); the env uses them for its next draw and falls back to its own otherwise."""
 
     wants_planner_samples: bool

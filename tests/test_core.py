@@ -107,7 +107,7 @@ def test_stepping_after_the_episode_ended_raises(env_id):
     env.step(env.action_space.sample())  # usable again
 
 
-@pytest.mark.parametrize("name", ["sacbp", "greedy", "mcts_dpw"])
+@pytest.mark.parametrize("name", ["sacbp", "greedy", "mcts_dpw", "ergodic"])
 def test_belief_agents_reject_bad_observations(name):
     env = gym.make(BELIEF, config={"max_steps": 4})
     agent = agents.make(name, env, **({"n_iterations": 2, "depth": 2} if name == "mcts_dpw" else {}))

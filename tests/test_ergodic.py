@@ -286,14 +286,3 @@ def test_wrong_envs_are_refused():
     with pytest.raises(ValueError, match="domain_high > domain_low"):
         Ergodic(model, gym.spaces.Box(-1, 1, (2,), np.float32), gym.spaces.Box(-np.inf, np.inf, (3,), np.float32))
 
-
-def test_bad_observations_are_refused():
-    env = gym.make(BELIEF, config={"max_steps": 4})
-    agent = agents.make("ergodic", env, **SMALL)
-    obs, _ = env.reset(seed=0)
-    bad = obs.copy()
-    bad[3] = np.nan
-    with pytest.raises(ValueError, match="finite"):
-        agent.act(bad)
-    with pytest.raises(ValueError, match="shape"):
-        agent.act(obs[:-1])

@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from cagefree import SCENARIO_AGENTS
 from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
-from cagefree.config import load_yaml, merge_config
+from cagefree.config import load_entry_point, load_yaml, merge_config
 
 # name -> an Agent class (``from_env`` and ``Settings``), a factory(env, **settings) -> Agent, or the
 # ``"module:attribute"`` string of either (imported on first use, so ``import cagefree.agents`` imports no planner)
@@ -33,8 +33,7 @@ def register(name: str, factory: Callable[..., Agent] | str, overwrite: bool = F
     if name in REGISTRY and not overwrite:
         raise ValueError(f"agent {name!r} is registered already (pass overwrite=True to replace it)")
     if isinstance(factory, str):
-        module, _, attribute = factory.partition(":")
-        if not module or not attribute:
+        if not all(factory.partition(":")[::2]):
             raise ValueError(f"agent {name!r}: an entry point is 'module:attribute', got {factory!r}")
         REGISTRY[name] = factory
         return
@@ -51,12 +50,7 @@ def factory_of(name: str) -> Callable[..., Agent]:
         raise ValueError(f"unknown agent {name!r}; registered agents are {sorted(REGISTRY)}")
     entry = REGISTRY[name]
     if isinstance(entry, str):
-        module, _, attribute = entry.partition(":")
-        try:
-            entry = getattr(importlib.import_module(module), attribute)
-        except (ImportError, AttributeError) as err:
-            raise ValueError(f"agent {name!r}: entry point {REGISTRY[name]!r} does not import: {err}") from err
-        REGISTRY[name] = entry
+        REGISTRY[name] = entry = load_entry_point(entry, f"agent {name!r}")
     return entry
 
 

@@ -195,7 +195,7 @@ class RSSAC(BaseAgent):
         check_finite_inputs({"x": x, "t": t, "context": context}, f"{type(self).__name__}: plan_inputs ", info)
         key = jax.random.PRNGKey(self._rng.integers(2**31))
         samples = self.model.sample_world(key, context, self.settings.num_samples)
-        self.world_samples = jax.tree_util.tree_map(np.asarray, samples)  # for a PlannerSampleSink env
+        self.world_samples = samples  # for a PlannerSampleSink env (it converts what it reads)
         U, diagnostics = self._plan(x, t, self._schedule, context, samples)
         U = np.asarray(U)
         diag = {key_: float(value) for key_, value in diagnostics.items()}

@@ -7,7 +7,6 @@ example an entropy). A filter needs the action, so this is a ``gym.Wrapper``, no
 """
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
+from cagefree.config import load_entry_point
 from cagefree.jax_setup import ensure_jax_usable
 from cagefree.protocols import BeliefFilter, missing_members
 
@@ -25,11 +25,7 @@ def load_filter(spec: Any, env: gym.Env) -> BeliefFilter:
     """A filter object, or one built from ``env.unwrapped.model`` by a factory: a callable or an entry point
     string ``"module:function"`` (what the ``…Belief-v0`` registrations name, so the spec stays picklable)."""
     if isinstance(spec, str):
-        module, _, name = spec.partition(":")
-        try:
-            spec = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError) as err:
-            raise ValueError(f"filter entry point {spec!r} not found (expected 'module:function')") from err
+        spec = load_entry_point(spec, "filter")
     if isinstance(spec, Callable) and missing_members(spec, BeliefFilter):
         spec = spec(env.unwrapped.model)
     missing = missing_members(spec, BeliefFilter)
