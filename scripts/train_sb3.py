@@ -10,13 +10,13 @@ import argparse
 import json
 
 from cagefree.jax_setup import MAX_THREADS, threads_argument
-from cagefree.training import ALGOS, hyperparameters, train
+from cagefree.training import ALGORITHMS, hyperparameters, train
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--env", default="cagefree/PedestrianCrossing-v0")
-    parser.add_argument("--algo", choices=ALGOS, default="ppo")
+    parser.add_argument("--algo", choices=ALGORITHMS, default="ppo")
     parser.add_argument("--timesteps", type=int, default=None, help="default: n_timesteps of the hyper-parameters")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="models", help="folder for the saved .zip")

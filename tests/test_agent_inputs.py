@@ -28,13 +28,13 @@ BOX1 = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 @pytest.mark.parametrize("settings_cls, key, value", [
     (DPWSettings, "n_iterations", 10**9), (DPWSettings, "grid_points", 10**9), (DPWSettings, "depth", 10**6),
     (DPWSettings, "exploration_constant", 1e300), (DPWSettings, "k_action", 1e300), (DPWSettings, "batch_size", 10**9),
-    (ILEQGSettings, "horizon", 10**6), (ILEQGSettings, "max_iterations", 10**9), (ILEQGSettings, "theta", 1e300),
+    (ILEQGSettings, "horizon_steps", 10**6), (ILEQGSettings, "max_iterations", 10**9), (ILEQGSettings, "theta", 1e300),
     (ILEQGSettings, "eps_min", 1e-300), (ILEQGSettings, "delta0", 1e300),
     (RATiLQRSettings, "num_samples", 10**6), (RATiLQRSettings, "cem_iterations", 10**6),
     (RATiLQRSettings, "max_redraws", 10**6), (RATiLQRSettings, "kl_bound", 1e300),
     (RATiLQRSettings, "sigma_init", 1e300),
-    (PETSSettings, "horizon", 10**6), (PETSSettings, "num_particles", 10**9), (PETSSettings, "iterations", 10**6),
-    (SACBPSettings, "num_samples", 10**9), (SACBPSettings, "horizon", 1e300),
+    (PETSSettings, "horizon_steps", 10**6), (PETSSettings, "num_particles", 10**9), (PETSSettings, "cem_iterations", 10**6),
+    (SACBPSettings, "num_samples", 10**9), (SACBPSettings, "horizon_s", 1e300),
     (RSSACSettings, "num_samples", 10**9), (RSSACSettings, "directions", 10**9), (RSSACSettings, "theta", 1e300),
     (ExhaustiveSearchSettings, "num_samples", 10**9), (ExhaustiveSearchSettings, "amplitude", 1e300),
     (agents.BIC.Settings, "lq_steps", 10**9), (agents.Greedy.Settings, "samples_per_action", 10**9),
@@ -45,12 +45,12 @@ def test_huge_settings_raise_naming_the_limit(settings_cls, key, value):
         settings_cls(**{key: value})
 
 
-@pytest.mark.parametrize("settings", [dict(num_sequences=10_000, num_particles=10_000)])
+@pytest.mark.parametrize("settings", [dict(num_samples=10_000, num_particles=10_000)])
 def test_sampling_planner_products_are_bounded(settings):
-    with pytest.raises(ValueError, match=r"num_sequences · num_particles · horizon <="):
+    with pytest.raises(ValueError, match=r"num_samples · num_particles · horizon_steps <="):
         PETSSettings(**settings)
-    with pytest.raises(ValueError, match=r"num_samples · horizon <= 100000"):
-        RATiLQRSettings(kl_bound=1.0, num_samples=1000, horizon=1000)
+    with pytest.raises(ValueError, match=r"num_samples · horizon_steps <= 100000"):
+        RATiLQRSettings(kl_bound=1.0, num_samples=1000, horizon_steps=1000)
 
 
 def test_settings_lists_and_sequence_counts_are_bounded():
@@ -109,12 +109,12 @@ def test_env_dependent_products_are_bounded_at_construction():
         MCTSDPW(Chain(), box3, BELIEF_OBS, DPWSettings(grid_points=100))
     with pytest.raises(ValueError, match=r"n_iterations · actions <="):
         MCTSDPW(Chain(), gym.spaces.Discrete(5000), BELIEF_OBS, DPWSettings(n_iterations=100_000))
-    with pytest.raises(ValueError, match=r"horizon / dtc <= 100000 cells"):
-        SACBP(Chain(dtc=1e-5, dt=0.1), BOX1, BELIEF_OBS, SACBPSettings(horizon=10.0, epsilon=0.01))
-    with pytest.raises(ValueError, match=r"num_samples · horizon / dtc <="):
-        SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon=100.0, num_samples=10_000, epsilon=0.01))
+    with pytest.raises(ValueError, match=r"horizon_s / dtc <= 100000 cells"):
+        SACBP(Chain(dtc=1e-5, dt=0.1), BOX1, BELIEF_OBS, SACBPSettings(horizon_s=10.0, epsilon=0.01))
+    with pytest.raises(ValueError, match=r"num_samples · horizon_s / dtc <="):
+        SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon_s=100.0, num_samples=10_000, epsilon=0.01))
     with pytest.raises(ValueError, match="a positive multiple of dt"):  # 0 cells used to be accepted
-        SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon=0.001, epsilon=0.001, tcalc=0.0))
+        SACBP(Chain(), BOX1, BELIEF_OBS, SACBPSettings(horizon_s=0.001, epsilon=0.001, tcalc=0.0))
     with pytest.raises(ValueError, match=r"actions · samples_per_action <="):
         Greedy(Chain(), gym.spaces.Discrete(10_000), BELIEF_OBS, Greedy.Settings(samples_per_action=1000))
 
@@ -123,10 +123,10 @@ def test_crowd_planner_cells_are_bounded():
     env = gym.make(CROWD)
     with pytest.raises(ValueError, match="replan_interval a positive multiple of the env step"):
         agents.make("exhaustive_search", env, replan_interval=1e-9)  # 0 cells used to be accepted
-    with pytest.raises(ValueError, match=r"horizon / dtc <= 10000 cells"):
-        agents.make("rssac", env, horizon=900.0, tcalc=0.0)
-    with pytest.raises(ValueError, match=r"num_samples · horizon / dtc <="):
-        agents.make("rssac", env, horizon=100.0, num_samples=10_000)
+    with pytest.raises(ValueError, match=r"horizon_s / dtc <= 10000 cells"):
+        agents.make("rssac", env, horizon_s=900.0, tcalc=0.0)
+    with pytest.raises(ValueError, match=r"num_samples · horizon_s / dtc <="):
+        agents.make("rssac", env, horizon_s=100.0, num_samples=10_000)
 
 
 def test_defaults_and_scenario_settings_stay_valid():
@@ -256,7 +256,7 @@ BOX2 = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
 
 @pytest.mark.parametrize("make_agent", [
-    lambda: RSSAC(NaNCostWorld(), BOX2, OBS2, RSSACSettings(horizon=0.3, num_samples=2, tcalc=0.0, epsilons=(0.0, 0.1),
+    lambda: RSSAC(NaNCostWorld(), BOX2, OBS2, RSSACSettings(horizon_s=0.3, num_samples=2, tcalc=0.0, epsilons=(0.0, 0.1),
                                                             amplitudes=(1.0,), directions=1)),
     lambda: ExhaustiveSearch(NaNCostWorld(), BOX2, OBS2, ExhaustiveSearchSettings(depth=1, directions=1,
                                                                                   num_samples=2)),
@@ -277,7 +277,7 @@ def test_mpc_reports_a_non_finite_cost_to_go_as_failed():
 
     model = NaNCost(A=np.eye(1), B=np.eye(1), Q=np.eye(1), R=np.eye(1), Qf=np.eye(1), Wm=0.1 * np.eye(1))
     agent = ILEQGAgent(model, gym.spaces.Box(-10, 10, (1,), np.float32), gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
-                       ILEQGSettings(horizon=3, max_iterations=1))
+                       ILEQGSettings(horizon_steps=3, max_iterations=1))
     agent.reset(seed=0)
     action = agent.act(np.array([1.0, 0.0], np.float32))
     info = agent.last_info

@@ -10,7 +10,7 @@ SMALL = {
     "ilqg": {},
     "ileqg": {"theta": 0.5},
     "rat_ilqr": {"num_samples": 6, "num_elite": 2, "cem_iterations": 2},
-    "pets": {"iterations": 2, "num_sequences": 10, "num_particles": 5, "num_elite": 3},
+    "pets": {"cem_iterations": 2, "num_samples": 10, "num_particles": 5, "num_elite": 3},
     "random": {},
 }
 KEYS = {

@@ -122,7 +122,7 @@ B0 = np.concatenate([X0, P0.reshape(-1)])
 def test_lqg_belief_ilqg_is_the_separation_principle_answer():
     model = LQGBelief()
     assert isinstance(model, FlatBeliefModel)
-    settings = BeliefILQGSettings(horizon=T, linearize_batch=None)
+    settings = BeliefILQGSettings(horizon_steps=T, linearize_batch=None)
     with jax.enable_x64(True):
         sol = jax.jit(lambda b: belief_ilqg_solve(model, settings.options(), T, b))(jnp.asarray(B0))
         sol = jax.tree_util.tree_map(np.asarray, sol)
@@ -142,7 +142,7 @@ def _agent(model=None, **settings):
     model = model or LQGBelief()
     box = gym.spaces.Box(-np.inf, np.inf, (N + N * N + 1,), np.float32)
     action = gym.spaces.Box(model.action_low, model.action_high, dtype=np.float32)
-    return BeliefILQG(model, action, box, BeliefILQGSettings(horizon=T, linearize_batch=None, **settings))
+    return BeliefILQG(model, action, box, BeliefILQGSettings(horizon_steps=T, linearize_batch=None, **settings))
 
 
 def _obs(b=B0, t=0.0):
@@ -276,7 +276,7 @@ def test_smoke_episode_on_the_plate():
     steps = 3
 
     def make(env):
-        return agents.make("belief_ilqg", env, horizon=steps, max_evaluations=2, cache="off")
+        return agents.make("belief_ilqg", env, horizon_steps=steps, max_evaluations=2, cache="off")
 
     rows = evaluate(make, BELIEF, episodes=1, seed=0, config={"max_steps": steps})
     assert len(rows) == 1 and rows[0]["length"] == steps

@@ -22,7 +22,7 @@ BELIEF, RAW = "cagefree/RangeOnlyTrackingBelief-v0", "cagefree/RangeOnlyTracking
 CONFIG = {
     "env_id": BELIEF,
     "env": {},
-    "agents": {"ilqg": {"horizon": 5}},
+    "agents": {"ilqg": {"horizon_steps": 5}},
     "summary_columns": [{"key": "return", "title": "return after {final_time:g} s", "format": "mean_std", "digits": 1}],
     "experiments": {
         "a": {"columns": [{"key": "length", "title": "steps", "format": "median", "digits": 0}],
@@ -97,7 +97,7 @@ def test_benchmark_pedestrian_crossing(tmp_path):
     assert main(["--config", "pedestrian_crossing", "--episodes", "2", "--max-steps", "4", "--out", str(tmp_path),
                  "--experiments", "table5_1,fig5_4,fig5_5,fig5_2",  # table5_2 (no figure) only adds runs
                  "--set", "rat_ilqr.cem_iterations=1", "--set", "rat_ilqr.num_samples=6", "--set", "rat_ilqr.num_elite=2",
-                 "--set", "pets.num_particles=4", "--set", "pets.iterations=2"]) == 0
+                 "--set", "pets.num_particles=4", "--set", "pets.cem_iterations=2"]) == 0
     for name in ("episodes.csv", "summary.md", "table5_1.png", "fig5_4.png", "fig5_5.png", "fig5_2.png"):
         assert (tmp_path / name).exists(), name
     summary = (tmp_path / "summary.md").read_text()
@@ -106,7 +106,7 @@ def test_benchmark_pedestrian_crossing(tmp_path):
     rows = read_csv(tmp_path / "episodes.csv")
     assert len(rows) == 2 * 7  # seven distinct runs, shared between experiments
     assert np.isfinite(float(rows[0]["min_separation"]))
-    assert json.loads(rows[0]["settings"])["horizon"] == 20  # resolved settings, YAML defaults included
+    assert json.loads(rows[0]["settings"])["horizon_steps"] == 20  # resolved settings, YAML defaults included
 
 
 def test_benchmark_highway_config(tmp_path):
@@ -115,7 +115,7 @@ def test_benchmark_highway_config(tmp_path):
                  "--experiments", "intersection", "--env", "vehicles=2", "--env", "reference_points=3",
                  "--set", "ilqg.max_iterations=3", "--set", "rat_ilqr.max_iterations=3",
                  "--set", "rat_ilqr.cem_iterations=1", "--set", "rat_ilqr.num_samples=2", "--set", "rat_ilqr.num_elite=1",
-                 "--set", "pets.num_particles=2", "--set", "pets.iterations=1"]) == 0
+                 "--set", "pets.num_particles=2", "--set", "pets.cem_iterations=1"]) == 0
     assert (tmp_path / "intersection.png").exists()
     summary = (tmp_path / "summary.md").read_text()
     assert "RAT iLQR" in summary and "| crashes |" in summary and "highway-env return" in summary
@@ -133,7 +133,7 @@ def test_benchmark_tracking_config(tmp_path):
 def test_benchmark_manipulation_config(tmp_path):
     assert main(["--config", "manipulation", "--episodes", "1", "--max-steps", "3", "--out", str(tmp_path),
                  "--set", "mcts_dpw.n_iterations=4", "--set", "mcts_dpw.depth=2", "--set", "sacbp.num_samples=2",
-                 "--set", "sacbp.horizon=0.4"]) == 0
+                 "--set", "sacbp.horizon_s=0.4"]) == 0
     for name in ("episodes.csv", "summary.md", "fig3_3.png", "single_runs.png"):
         assert (tmp_path / name).exists(), name
     summary = (tmp_path / "summary.md").read_text()
@@ -150,7 +150,7 @@ def test_columns_env_ids_and_config_agents(tmp_path, calls):
         ("iLQG", BELIEF), ("Random", BELIEF), ("Random raw", RAW), ("Random belief", BELIEF)}
     rows = {r["label"]: r for r in read_csv(tmp_path / "episodes.csv")}
     settings = json.loads(rows["iLQG"]["settings"])
-    assert settings["horizon"] == 5 and settings["theta"] == 0.0  # the custom file's agents:, dataclass defaults
+    assert settings["horizon_steps"] == 5 and settings["theta"] == 0.0  # the custom file's agents:, dataclass defaults
     assert rows["Random raw"]["env_id"] == RAW and json.loads(rows["Random raw"]["env"])["num_targets"] == 4
 
 
@@ -161,7 +161,7 @@ def test_cache_follows_yaml_defaults_and_version(tmp_path, calls, monkeypatch):
     bench(config, tmp_path / "out")
     assert len(calls) == 4  # all cached
     changed = json.loads(json.dumps(CONFIG))
-    changed["agents"]["ilqg"]["horizon"] = 6
+    changed["agents"]["ilqg"]["horizon_steps"] = 6
     bench(write_config(tmp_path, changed), tmp_path / "out")
     assert [c[0] for c in calls[4:]] == ["iLQG"]
     monkeypatch.setattr(cagefree, "__version__", "9.9")
@@ -225,11 +225,11 @@ def test_set_values_are_yaml_scalars():
     assert parse_overrides(["sb3.deterministic=False", "sb3.algo=td3", "a.n=2", "a.x=0.5", "a.l=[1, 2]"]) == {
         "sb3": {"deterministic": False, "algo": "td3"}, "a": {"n": 2, "x": 0.5, "l": [1, 2]}}
     with pytest.raises(ValueError, match="AGENT.KEY=VALUE"):
-        parse_overrides(["horizon=3"])
+        parse_overrides(["horizon_steps=3"])
 
 
-@pytest.mark.parametrize("item, message", [("nope.horizon=3", r"\['nope'\].*\['ilqg', 'random'\]"),
-                                           ("ilqg.nope=3", r"allowed keys are .*'horizon'"),
+@pytest.mark.parametrize("item, message", [("nope.horizon_steps=3", r"\['nope'\].*\['ilqg', 'random'\]"),
+                                           ("ilqg.nope=3", r"allowed keys are .*'horizon_steps'"),
                                            ("ilqg=3", "AGENT.KEY=VALUE")])
 def test_set_errors_exit_cleanly(tmp_path, calls, capsys, item, message):
     with pytest.raises(SystemExit) as exc:
@@ -290,9 +290,9 @@ def test_env_overrides_reach_every_run(tmp_path, calls):
 
 def test_benchmark_crowd_navigation_config(tmp_path):
     data = ROOT.parent / "shared" / "data" / "eth_ucy"
-    fast = ["--set", "rssac.num_samples=2", "--set", "rssac.horizon=0.8"]
+    fast = ["--set", "rssac.num_samples=2", "--set", "rssac.horizon_s=0.8"]
     if data.is_dir():
-        fast += ["--set", "nominal_search.num_samples=2", "--set", "nominal_search.horizon=0.8",
+        fast += ["--set", "nominal_search.num_samples=2", "--set", "nominal_search.horizon_s=0.8",
                  "--set", "exhaustive_search.depth=1", "--set", "exhaustive_search.num_samples=2"]
     else:  # without the ETH/UCY files only the intersection experiment can run
         fast += ["--experiments", "fig4_6"]

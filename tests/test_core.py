@@ -57,11 +57,11 @@ def test_bad_config_values_raise_naming_key_and_value(env_id, config, key):
 
 
 @pytest.mark.parametrize("name,env_id,settings,key", [
-    ("ilqg", PC, {"horizon": 2.7}, "horizon"), ("ileqg", PC, {"theta": float("nan")}, "theta"),
+    ("ilqg", PC, {"horizon_steps": 2.7}, "horizon_steps"), ("ileqg", PC, {"theta": float("nan")}, "theta"),
     ("rat_ilqr", PC, {"cem_iterations": 0}, "cem_iterations"), ("rat_ilqr", PC, {"mu_init": -1.0}, "mu_init"),
     ("rat_ilqr", PC, {"sigma_init": 0.0}, "sigma_init"), ("pets", PC, {"smoothing": float("nan")}, "smoothing"),
     ("rat_ilqr", PC, {"use_theta_max": "false"}, "use_theta_max"), ("mcts_dpw", BELIEF, {"depth": -1}, "depth"),
-    ("sacbp", BELIEF, {"tcalc": 5.0}, "tcalc"), ("sacbp", BELIEF, {"horizon": 2.7}, "horizon"),
+    ("sacbp", BELIEF, {"tcalc": 5.0}, "tcalc"), ("sacbp", BELIEF, {"horizon_s": 2.7}, "horizon_s"),
     ("sacbp", BELIEF, {"num_samples": 0}, "num_samples"),
 ])
 def test_bad_settings_raise_naming_key(name, env_id, settings, key):
@@ -71,8 +71,8 @@ def test_bad_settings_raise_naming_key(name, env_id, settings, key):
 
 def test_settings_resolution_includes_yaml_defaults_and_is_validated():
     env = gym.make(PC)
-    resolved = agents.resolve_settings("pets", env, {"iterations": 3})
-    assert resolved["num_particles"] == 50 and resolved["iterations"] == 3 and "init_std_fraction" in resolved
+    resolved = agents.resolve_settings("pets", env, {"cem_iterations": 3})
+    assert resolved["num_particles"] == 50 and resolved["cem_iterations"] == 3 and "init_std_fraction" in resolved
     assert agents.resolve_settings("pets", env, agent_configs={})["num_particles"] == 50  # dataclass default
     with pytest.raises(ValueError, match="allowed keys"):
         agents.resolve_settings("pets", env, {"num_particle": 3})
@@ -151,7 +151,7 @@ def test_every_env_pickles_mid_episode(env_id):
 
 
 AGENTS = [("ilqg", PC, {}), ("ileqg", PC, {}), ("rat_ilqr", PC, {"num_samples": 4, "num_elite": 2, "cem_iterations": 1}),
-          ("pets", PC, {"iterations": 1, "num_particles": 3}), ("random", PC, {}), ("sacbp", BELIEF, {"num_samples": 2}),
+          ("pets", PC, {"cem_iterations": 1, "num_particles": 3}), ("random", PC, {}), ("sacbp", BELIEF, {"num_samples": 2}),
           ("greedy", BELIEF, {}), ("mcts_dpw", BELIEF, {"n_iterations": 3, "depth": 2}), ("random", BELIEF, {})]
 
 
@@ -256,7 +256,7 @@ class LineSearch:
 
 @pytest.mark.parametrize("make_agent", [
     lambda m, a, o: Greedy(m, a, o),
-    lambda m, a, o: SACBP(m, a, o, SACBPSettings(horizon=1.0, num_samples=8, epsilon=0.1, tcalc=0.05)),
+    lambda m, a, o: SACBP(m, a, o, SACBPSettings(horizon_s=1.0, num_samples=8, epsilon=0.1, tcalc=0.05)),
     lambda m, a, o: MCTSDPW(m, a, o, DPWSettings(depth=3, n_iterations=60, grid_points=3, exploration_constant=0.5)),
 ], ids=["greedy", "sacbp", "mcts_dpw"])
 def test_belief_planners_move_towards_the_informative_place_on_a_user_model(make_agent):
@@ -301,7 +301,7 @@ def test_an_unhashable_user_model_is_planned_on():
     base = LinearModel(A=np.eye(1), B=np.eye(1), Q=np.eye(1), R=np.eye(1), Qf=np.eye(1), Wm=0.1 * np.eye(1))
     model = Mutable(**{k: getattr(base, k) for k in ("A", "B", "Q", "R", "Qf", "Wm")})
     agent = agents.ILEQGAgent(model, gym.spaces.Box(-10, 10, (1,), np.float32),
-                              gym.spaces.Box(-np.inf, np.inf, (2,), np.float32), agents.ILEQGAgent.Settings(horizon=5))
+                              gym.spaces.Box(-np.inf, np.inf, (2,), np.float32), agents.ILEQGAgent.Settings(horizon_steps=5))
     agent.reset(seed=0)
     assert agent.act(np.array([1.0, 0.0], np.float32))[0] < 0  # pushes x = 1 back towards 0
 

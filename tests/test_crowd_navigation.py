@@ -238,7 +238,7 @@ def test_mode_insertion_gradient_equals_finite_differences_of_the_risk(theta):
 
 def _plan(theta, seed=0, **settings):
     model, x, t, ctx = _planning_inputs(CROSS, steps=20)
-    s = rssac.RSSACSettings(horizon=1.6, num_samples=8, theta=theta, **settings)
+    s = rssac.RSSACSettings(horizon_s=1.6, num_samples=8, theta=theta, **settings)
     samples = model.sample_world(jax.random.PRNGKey(seed), ctx, s.num_samples)
     U0 = 0.5 * jax.random.normal(jax.random.PRNGKey(seed + 100), (80, 2))
     U, diag = jax.jit(lambda *a: rssac.rssac_step(model, s, *a))(x, t, U0, ctx, samples)
@@ -263,14 +263,14 @@ def test_chosen_perturbation_never_raises_the_sampled_risk(seed, theta):
 
 def test_nominal_candidates():
     U = jnp.ones((30, 2))
-    s = rssac.RSSACSettings(horizon=0.6, tcalc=0.1)
+    s = rssac.RSSACSettings(horizon_s=0.6, tcalc=0.1)
     cands = rssac.nominal_candidates(U, s, 0.02, 0.4)
     assert cands.shape == (17, 30, 2)
     np.testing.assert_array_equal(cands[0], U)
     np.testing.assert_allclose(cands[1:, 5:25], np.broadcast_to(cands[1:, 5:6], (16, 20, 2)))
     np.testing.assert_array_equal(cands[1:, :5], 1.0)
     np.testing.assert_allclose(np.linalg.norm(cands[1:, 10], axis=1), [2.0] * 8 + [4.0] * 8, rtol=1e-5)
-    only = rssac.nominal_candidates(U, rssac.NominalSearchSettings(horizon=0.6), 0.02, 0.4)
+    only = rssac.nominal_candidates(U, rssac.NominalSearchSettings(horizon_s=0.6), 0.02, 0.4)
     np.testing.assert_array_equal(only[0], 0.0)
 
 
@@ -303,8 +303,8 @@ def test_exhaustive_search_picks_the_brute_force_minimum():
 
 # -- episodes -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name,settings", [
-    ("rssac", {"horizon": 1.2, "num_samples": 4}), ("rssac", {"horizon": 1.2, "num_samples": 4, "theta": 1.0}),
-    ("nominal_search", {"horizon": 1.2, "num_samples": 4}),
+    ("rssac", {"horizon_s": 1.2, "num_samples": 4}), ("rssac", {"horizon_s": 1.2, "num_samples": 4, "theta": 1.0}),
+    ("nominal_search", {"horizon_s": 1.2, "num_samples": 4}),
     ("exhaustive_search", {"depth": 2, "directions": 4, "num_samples": 4}), ("bic", {})])
 def test_planner_episodes(name, settings):
     env = _env(CROSS, max_steps=12)
@@ -320,7 +320,7 @@ def test_planner_episodes(name, settings):
 
 def test_planners_say_they_need_the_info_dict():
     env = _env(CROSS)
-    agent = agents.make("rssac", env, horizon=1.2, num_samples=2)
+    agent = agents.make("rssac", env, horizon_s=1.2, num_samples=2)
     obs, _ = env.reset(seed=0)
     with pytest.raises(ValueError, match="info"):
         agent.act(obs)
@@ -331,7 +331,7 @@ def test_rssac_on_the_synthetic_crowd_is_safer_than_driving_blind():
     env = _env(max_steps=40)
     results = {}
     for name, settings in {"rssac": {}, "blind": {"amplitudes": (), "perturb": False}}.items():
-        agent = agents.make("rssac", env, horizon=2.4, num_samples=10, **settings)
+        agent = agents.make("rssac", env, horizon_s=2.4, num_samples=10, **settings)
         dists = [smoke_episode(agent, env, seed)[0]["min_distance"] for seed in range(3)]
         results[name] = np.mean(dists)
     assert results["rssac"] > results["blind"]
@@ -339,7 +339,7 @@ def test_rssac_on_the_synthetic_crowd_is_safer_than_driving_blind():
 
 def test_rendering_with_the_planners_predictions():
     env = gym.make(NAV, render_mode="rgb_array")
-    agent = agents.make("rssac", env, horizon=1.2, num_samples=3)
+    agent = agents.make("rssac", env, horizon_s=1.2, num_samples=3)
     obs, info = env.reset(seed=0)
     agent.reset(seed=0)
     env.step(agent.act(obs, info))

@@ -192,7 +192,7 @@ def test_fig4_4_recorded_rssac_episode(tmp_path):
     import cagefree.evaluation
 
     env = gym.make("cagefree/CrowdIntersection-v0", config={"max_steps": 25})
-    agent = cagefree.agents.make("rssac", env, num_samples=3, horizon=1.2)
+    agent = cagefree.agents.make("rssac", env, num_samples=3, horizon_s=1.2)
     ep = cagefree.evaluation.run_episode(agent, env, seed=0, record=True, max_steps=25)
     env.close()
     run = RunResult("RSSAC θ=0", "rssac", {"theta": 0.0}, "cagefree/CrowdIntersection-v0",

@@ -18,7 +18,7 @@ from conftest import PC, smoke_episode
 
 BELIEF = "cagefree/RangeOnlyTrackingBelief-v0"
 LOW, HIGH = np.array([-1.0, 2.0]), np.array([3.0, 4.0])   # a 4 × 2 rectangle, not at the origin
-SMALL = {"horizon": 1.0, "basis_size": 4, "grid_cells": 8, "iterations": 3}
+SMALL = {"horizon_s": 1.0, "basis_size": 4, "grid_cells": 8, "iterations": 3}
 
 
 def _analytic_basis(x, k):
@@ -137,7 +137,7 @@ def _two_bump_model(dt=0.5, high=10.0):
 
 def test_the_optimiser_lowers_the_ergodic_metric_within_the_bounds():
     model = _two_bump_model()
-    settings = ErgodicSettings(horizon=20.0, basis_size=8, grid_cells=32, iterations=60)
+    settings = ErgodicSettings(horizon_s=20.0, basis_size=8, grid_cells=32, iterations=60)
     r0 = jnp.array([5.0, 5.0])
     U0 = jnp.zeros((40, 2))
     U, info = jax.jit(lambda r, U0: ergodic_plan(model, settings, r, None, U0, jnp.zeros((1, 2)), 0))(r0, U0)
@@ -153,7 +153,7 @@ def test_the_optimiser_lowers_the_ergodic_metric_within_the_bounds():
 def test_memory_enters_the_time_average():
     """With remembered positions the coefficients are the mean over memory and plan together."""
     model = _two_bump_model()
-    settings = ErgodicSettings(horizon=2.0, basis_size=4, grid_cells=8)
+    settings = ErgodicSettings(horizon_s=2.0, basis_size=4, grid_cells=8)
     ks = ergodic.wave_numbers(4, 2)
     U = jnp.full((4, 2), 0.5)
     past = jnp.array([[1.0, 1.0], [2.0, 3.0]])

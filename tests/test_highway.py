@@ -109,7 +109,7 @@ def test_ilqg_drives_the_adapter():
     from cagefree import agents
 
     env = gym.make(FAST, config={"duration": 3, "vehicles": 2, "reference_points": 3})  # a small, fast state
-    agent = agents.make("ilqg", env, horizon=3, max_iterations=10)
+    agent = agents.make("ilqg", env, horizon_steps=3, max_iterations=10)
     obs, info = env.reset(seed=0)
     agent.reset(seed=0)
     for _ in range(2):

@@ -103,4 +103,4 @@ def test_planners_refuse_the_options(config):
     with pytest.raises(ValueError, match=r"observation=.*action=.*observation='absolute', action='continuous'"):
         make("ilqg", env)
     env.close()
-    make("ilqg", gym.make(FAST, config={"vehicles": 2, "reference_points": 3}), horizon=3)  # the defaults build
+    make("ilqg", gym.make(FAST, config={"vehicles": 2, "reference_points": 3}), horizon_steps=3)  # the defaults build

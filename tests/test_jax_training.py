@@ -53,7 +53,7 @@ def trained(request, tmp_path_factory):
 
 
 def test_recipes_validate_keys_ids_and_budgets(tmp_path):
-    for algo in fn.ALGOS:
+    for algo in fn.ALGORITHMS:
         for env_id in yaml.safe_load((cagefree.config.CONFIG_DIR / "jax" / f"{algo}.yml").read_text()):
             fn.recipe(env_id, algo)  # every shipped recipe is valid
     with pytest.raises(ValueError, match="unknown ppo recipe key.*'num_env'"):

@@ -22,7 +22,7 @@ SCENARIOS = {"pedestrian_crossing", "target_tracking", "manipulation", "crowd_na
 def tiny_config(**section):
     """The pedestrian-crossing config with a cheap leaderboard section (iLQG with a short horizon, random)."""
     cfg = copy.deepcopy(load_yaml("pedestrian_crossing"))
-    cfg["agents"]["ilqg"] = {"theta": 0.0, "horizon": 5}
+    cfg["agents"]["ilqg"] = {"theta": 0.0, "horizon_steps": 5}
     cfg["leaderboard"] = {"env": {"kl": 32.02},
                           "metric": {"key": "min_separation", "title": "min sep", "better": "higher"},
                           "runs": [{"label": "iLQG", "agent": "ilqg"}, {"label": "Random", "agent": "random"}],

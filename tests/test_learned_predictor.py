@@ -184,7 +184,7 @@ def test_crowd_env_plans_with_the_learned_predictor():
     env = gym.make(CROWD, config={"predictor": "learned", "max_steps": 3})
     model = env.unwrapped.model
     assert isinstance(model.predictor, LearnedPredictor) and model.predictor.info["held_out"] == "eth"
-    agent = agents.make("rssac", env, horizon=1.2, num_samples=4)
+    agent = agents.make("rssac", env, horizon_s=1.2, num_samples=4)
     obs, info = env.reset(seed=0)
     agent.reset(seed=0)
     obs, reward, *_ = env.step(agent.act(obs, info))

@@ -53,7 +53,7 @@ def test_mode_insertion_gradient_matches_finite_differences_for_the_belief_flow(
 
 
 def test_sacbp_is_no_worse_than_its_nominal_in_expectation():
-    settings = SACBPSettings(horizon=0.4, num_samples=10, epsilon=0.04, tcalc=0.15)
+    settings = SACBPSettings(horizon_s=0.4, num_samples=10, epsilon=0.04, tcalc=0.15)
     b0, T = _belief(), 40
     rng = np.random.default_rng(3)
     z = jnp.asarray(rng.standard_normal((10, 2, 9)), jnp.float32)
@@ -77,7 +77,7 @@ def test_position_controller_is_the_authors():
 
 
 @pytest.mark.parametrize("name,settings", [
-    ("sacbp", {"num_samples": 2, "horizon": 0.4}), ("position_controller", {}),
+    ("sacbp", {"num_samples": 2, "horizon_s": 0.4}), ("position_controller", {}),
     ("mcts_dpw", {"n_iterations": 6, "depth": 2, "grid_points": 3})])
 def test_belief_agent_smoke_and_evaluate_policy(name, settings):
     from stable_baselines3.common.evaluation import evaluate_policy

@@ -26,7 +26,7 @@ def test_cem_finds_the_minimiser_of_s0_plus_d_over_theta(d):
     curve = np.array([objective(th, d) for th in grid])
     best = grid[np.argmin(curve)]
     assert 0.05 < best < grid[np.isfinite(curve)].max() * 0.95  # an interior minimiser
-    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=d, horizon=T, cem_iterations=8))
+    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=d, horizon_steps=T, cem_iterations=8))
     agent.reset(seed=0)
     agent.act(np.array([1.0, 0.0], np.float32))
     info = agent.last_info
@@ -38,8 +38,8 @@ def test_cem_finds_the_minimiser_of_s0_plus_d_over_theta(d):
 
 
 def test_zero_kl_bound_is_ilqg():
-    rat = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.0, horizon=T))
-    ilqg = ILEQGAgent(SCALAR, ACT, OBS, ILEQGAgent.Settings(horizon=T))  # θ = 0 by default
+    rat = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.0, horizon_steps=T))
+    ilqg = ILEQGAgent(SCALAR, ACT, OBS, ILEQGAgent.Settings(horizon_steps=T))  # θ = 0 by default
     obs = np.array([1.0, 0.0], np.float32)
     rat.reset(seed=0)
     ilqg.reset(seed=0)
@@ -48,7 +48,7 @@ def test_zero_kl_bound_is_ilqg():
 
 
 def test_use_theta_max_executes_theta_max():
-    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.5, horizon=T, use_theta_max=True))
+    agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=0.5, horizon_steps=T, use_theta_max=True))
     agent.reset(seed=1)
     agent.act(np.array([1.0, 0.0], np.float32))
     info = agent.last_info
@@ -60,7 +60,7 @@ def test_pets_lowers_the_cost_of_a_deterministic_problem():
                         Wm=1e-6 * np.eye(2), u_max=1.5)
     obs_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
     act_space = gym.spaces.Box(-1.5, 1.5, (2,), np.float32)
-    agent = PETS(model, act_space, obs_space, PETSSettings(horizon=8, num_particles=2))
+    agent = PETS(model, act_space, obs_space, PETSSettings(horizon_steps=8, num_particles=2))
     agent.reset(seed=0)
     x0 = np.array([2.0, -1.0], np.float32)
 
@@ -82,7 +82,7 @@ def test_compiled_search_is_seeded_and_capped():
     obs = np.array([1.0, 0.0], np.float32)
 
     def run(seed, cap=8):
-        agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=1.0, horizon=T, sample_max_evaluations=cap))
+        agent = RATiLQR(SCALAR, ACT, OBS, RATiLQRSettings(kl_bound=1.0, horizon_steps=T, sample_max_evaluations=cap))
         agent.reset(seed=seed)
         agent.act(obs)
         return agent.last_info

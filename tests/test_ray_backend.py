@@ -22,7 +22,7 @@ from process_helpers import FailingAgent, alive as _alive, wait_until as _wait_u
 os.environ.setdefault("RAY_DISABLE_IMPORT_WARNING", "1")
 
 CONFIG = {"max_steps": 5}
-ILQG = partial(agents.make, "ilqg", horizon=4)  # JAX in every worker: results must still be bit-identical
+ILQG = partial(agents.make, "ilqg", horizon_steps=4)  # JAX in every worker: results must still be bit-identical
 TIMING = ("step_time_median", "step_time_p95", "first_step_time")
 
 

@@ -13,14 +13,14 @@ import pytest
 import yaml
 
 from cagefree.config import CONFIG_DIR
-from cagefree.training import ALGOS, hyperparameters, parse_kwargs
+from cagefree.training import ALGORITHMS, hyperparameters, parse_kwargs
 
 # keys RL Zoo's ExperimentManager consumes itself; every other key is passed to the algorithm
 ZOO_KEYS = {"n_timesteps", "policy", "n_envs", "policy_kwargs", "env_kwargs", "normalize", "frame_stack",
             "env_wrapper", "vec_env_wrapper", "callback", "monitor_kwargs", "noise_type", "noise_std"}
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ALGORITHMS)
 def test_sb3_yml_is_an_rl_zoo_conf_file(algo):
     sb3 = pytest.importorskip("stable_baselines3")
     table = yaml.safe_load((CONFIG_DIR / "sb3" / f"{algo}.yml").read_text())
@@ -160,7 +160,7 @@ def test_every_baseline_id_has_recipes():
 
     ids = ["PedestrianCrossing-v0", "RangeOnlyTrackingBelief-v0", "ObjectManipulationBelief-v0", "CrowdNavigation-v0",
            "CrowdIntersection-v0", "MotionCommunicationBelief-v0", "HighwayFast-v0"]
-    jax_recipes = {a: yaml.safe_load((CONFIG_DIR / "jax" / f"{a}.yml").read_text()) for a in ALGOS}
+    jax_recipes = {a: yaml.safe_load((CONFIG_DIR / "jax" / f"{a}.yml").read_text()) for a in ALGORITHMS}
     for name in ids:
         env_id = f"cagefree/{name}"
         box = isinstance(gym.spec(env_id).entry_point and gym.make(env_id).action_space, gym.spaces.Box)

@@ -11,7 +11,7 @@ expected cost including the mean's spread (not the deterministic maximum-likelih
 dynamics alone): this is ``cagefree.agents.ileqg.ileqg_solve`` at θ = 0 with ``noise_factor`` = N on the
 mean's entries (``flat_stochastic_dims``), the same solver, line search and regularisation as iLQG/iLEQG.
 
-Offline: the whole episode (``horizon`` steps of ``dt``) is solved once from the first belief of an episode,
+Offline: the whole episode (``horizon_steps`` steps of ``dt``) is solved once from the first belief of an episode,
 initialised with the closed-loop roll-out of the model's nominal controller (``flat_nominal_policy``) through g;
 then each step applies ``u = clip(ū_k + l_k + L_k (b ⊖ b̄_k))`` held over dt (the authors' policy file: L_k,
 l_k, ū_k; l_k is the last backward pass's feed-forward, ≈ 0 once converged; ⊖ is ``flat_belief_error``).
@@ -54,7 +54,9 @@ class BeliefILQGSettings(Validated):
     """Belief iLQG settings; defaults: the authors' offline 20 s solve (100 steps of 0.2 s), iLQG's solver
     defaults (``cagefree.agents.ileqg.ILEQGOptions``) and an evaluation cap that bounds the solve's time."""
 
-    horizon: int = param(100, ge=1, le=1000)            # steps of dt solved offline from the first belief
+    renamed = {"horizon": "horizon_steps"}
+
+    horizon_steps: int = param(100, ge=1, le=1000)      # steps of dt solved offline from the first belief
     max_iterations: int = param(100, ge=1, le=1000)     # accepted iLQG iterations
     max_evaluations: int | None = param(None, ge=1, le=100_000)  # linearisations (line-search trials included)
     tolerance: float = param(1e-2, gt=0, le=1e3)        # converged when no control moves by more
@@ -237,17 +239,17 @@ class BeliefILQG(BeliefAgent):
     Model = FlatBeliefModel
     _compiled_attributes = ("_solve", "_valid", "_flat", "_error", "_nominal")
 
-    def __init__(self, model, action_space, observation_space, settings: BeliefILQGSettings = BeliefILQGSettings()):
-        self.settings = settings
+    def __init__(self, model, action_space, observation_space, settings: BeliefILQGSettings | None = None):
+        self.settings = settings = settings or BeliefILQGSettings()
         self._policy: Policy | None = None   # the last solve, kept for episodes that start from the same belief
         self._policy_key: str | None = None
         self._episode: Policy | None = None  # this episode's policy (None until the first act)
         self._fallback = False
-        super().__init__(model, action_space, observation_space)
+        super().__init__(model, action_space, observation_space, settings)
 
     def _build(self) -> None:
         model, s = self.model, self.settings
-        self._solve = shared_jit(belief_ilqg_solve, model, s.options(), s.horizon)
+        self._solve = shared_jit(belief_ilqg_solve, model, s.options(), s.horizon_steps)
         self._valid = shared_jit(_belief_valid_all, model)
         self._flat = shared_jit(type(model).flat_belief, model)
         self._error = shared_jit(type(model).flat_belief_error, model)
@@ -274,7 +276,7 @@ class BeliefILQG(BeliefAgent):
                       int(sol.evaluations), bool(sol.converged), wall, cpu, failure)
 
     def _shapes(self, d: int) -> dict[str, tuple[int, ...]]:
-        T, m = self.settings.horizon, int(np.prod(self.action_space.shape))
+        T, m = self.settings.horizon_steps, int(np.prod(self.action_space.shape))
         return {"X": (T + 1, d), "U": (T, m), "L": (T, m, d), "dl": (T, m)}
 
     def policy_for(self, b0: np.ndarray, t0: float) -> tuple[Policy, str]:

@@ -8,13 +8,11 @@ to u₀ whose next position stays in the robot's buffered Voronoi cell among the
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from cagefree.actions import clip_action
 from cagefree.agents.base import BaseAgent, check_finite_inputs
 from cagefree.config import Validated, param
 from cagefree.protocols import BufferedCellModel
@@ -109,14 +107,8 @@ class BIC(BaseAgent):
     Settings = BICSettings
     Model = BufferedCellModel
 
-    def __init__(self, model, action_space, observation_space, settings: BICSettings | None = None):
-        super().__init__(action_space, observation_space, model)
-        self.settings = settings or BICSettings()
-
-    def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
-        """The float32 (2,) input for this observation; ``info`` is passed to ``model.cell_inputs``."""
-        obs = self.check_observation(observation)
-        start = time.perf_counter()
+    def _act(self, obs: np.ndarray, info: dict | None) -> tuple[np.ndarray, dict[str, Any]]:
+        """The (2,) input for this observation; ``info`` is passed to ``model.cell_inputs``."""
         m, dt = self.model, float(self.model.dto)
         position, velocity, others, reference = (np.asarray(x, np.float64)
                                                  for x in m.cell_inputs(obs, {} if info is None else info))
@@ -139,11 +131,7 @@ class BIC(BaseAgent):
         if infeasible:  # empty cell (or a numerical failure): brake
             u = -velocity / dt
         norm = np.linalg.norm(u)
-        if not np.isfinite(norm):  # overflow (a huge state): never act on it
-            u, norm, infeasible, failure = np.zeros(2), 0.0, True, f"non-finite input {u.tolist()}: acted 0"
-        if norm > m.control_limit:
+        if np.isfinite(norm) and norm > m.control_limit:  # a non-finite input (overflow) is BaseAgent's fallback
             u = u * (m.control_limit / norm)
-        self.last_info = {"compute_time": time.perf_counter() - start, "infeasible": bool(infeasible),
-                          "projected": bool(projected), "num_constraints": len(h), "failed": failure is not None,
-                          **({"failure": failure} if failure else {})}
-        return clip_action(u, self.action_space)
+        return u, {"infeasible": bool(infeasible or not np.isfinite(norm)), "projected": bool(projected),
+                   "num_constraints": len(h), **({"failure": failure} if failure else {})}

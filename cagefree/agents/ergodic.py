@@ -4,7 +4,7 @@ Mathew & Mezić's Fourier-basis metric, ``cagefree.ergodic``), replanned online 
 At each replan the planner asks the model for the information density of the current belief on a grid over
 the workspace (``ErgodicModel.information_density``: e.g. the expected entropy reduction of a measurement
 taken at each point), takes its Fourier coefficients φ_k, and optimises the control sequence U (H, m) over the
-planning horizon (H = horizon / dt steps of the env's dt, each control held for one step) to minimise
+planning horizon (H = horizon_s / dt steps of the env's dt, each control held for one step) to minimise
 
     J(U) = ergodic_weight · Σ_k Λ_k (c_k(U) − φ_k)²
            + control_weight · (1/H) Σ_n ½ u_nᵀ Cu u_n               (Cu = diag(model.control_cost_diag))
@@ -17,7 +17,7 @@ at the last memory / dt env steps (the current one included). The solver is the 
 plan shifted by the steps executed since (zeros appended; ``warm_start=False``: from zero controls, the
 nominal the thesis names). The first control is executed; the plan is recomputed every ``replan_every`` env
 steps (1: after every observation, as in the thesis; a larger value executes the plan open-loop in between,
-e.g. the thesis' "Ergodic (Open-Loop)" run is ``horizon=200, replan_every=1000``).
+e.g. the thesis' "Ergodic (Open-Loop)" run is ``horizon_s=200, replan_every=1000``).
 
 The planner is open-loop with respect to the belief: the density is that of the current belief, and the effect
 of the measurements along the plan on it is not modelled (as the thesis describes its baseline).
@@ -39,7 +39,7 @@ from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import ErgodicModel
 
-MAX_PLAN_STEPS = 10_000         # horizon / dt
+MAX_PLAN_STEPS = 10_000         # horizon_s / dt
 MAX_COEFFICIENTS = 10_000       # basis_size ** d
 MAX_GRID_POINTS = 1_000_000     # grid_cells ** d
 MAX_BASIS_EVALUATIONS = 10**8   # (plan steps + memory steps + grid points) · coefficients
@@ -52,7 +52,7 @@ class ErgodicSettings(Validated):
     lost, so every value is our choice. Why each default (the numbers for the thesis' scenario, and the
     measurements behind them, are in ``docs/agents.md``, section "Ergodic exploration"):
 
-    * ``horizon`` (s, a whole number of env steps; 20): long enough for one plan to cross the workspace at
+    * ``horizon_s`` (s, a whole number of env steps; 20): long enough for one plan to cross the workspace at
       the speed limit, so that its time average can spread over every region that holds information. A plan
       that reaches only a small part of the workspace has a time average close to a point; the metric then
       reduces to climbing the smoothed density, and the robot parks on its peak (measured with 10 s).
@@ -74,7 +74,9 @@ class ErgodicSettings(Validated):
       alone, as in the thesis' description; the density itself already reflects what was measured).
     """
 
-    horizon: float = param(20.0, gt=0, le=10_000)        # s
+    renamed = {"horizon": "horizon_s"}
+
+    horizon_s: float = param(20.0, gt=0, le=10_000)      # s
     basis_size: int = param(10, ge=1, le=100)             # cosine terms per axis
     grid_cells: int = param(40, ge=1, le=10_000)          # density grid cells per axis
     ergodic_weight: float = param(100.0, gt=0, le=1e12)
@@ -158,14 +160,14 @@ class Ergodic(BeliefAgent):
                 or not np.all(high > low):
             raise ValueError(f"Ergodic needs a finite workspace with domain_high > domain_low, both (d,); the model "
                              f"gives domain_low={low.tolist()}, domain_high={high.tolist()}")
-        ratio = s.horizon / model.dt
+        ratio = s.horizon_s / model.dt
         self._H = int(round(ratio))
         if self._H < 1 or abs(ratio - self._H) > 1e-6 * max(1.0, ratio) or self._H > MAX_PLAN_STEPS:
-            raise ValueError(f"Ergodic needs horizon ({s.horizon} s) a whole number of env steps dt ({model.dt} s), "
+            raise ValueError(f"Ergodic needs horizon_s ({s.horizon_s} s) a whole number of env steps dt ({model.dt} s), "
                              f"1 to {MAX_PLAN_STEPS} of them; got {ratio:.6g}")
         if s.replan_every > self._H:
             raise ValueError(f"Ergodic needs replan_every ({s.replan_every} steps) <= the plan's {self._H} steps "
-                             f"(horizon {s.horizon} s / dt {model.dt} s)")
+                             f"(horizon_s {s.horizon_s} s / dt {model.dt} s)")
         self._memory = int(round(s.memory / model.dt))
         coefficients, points = s.basis_size**dim, s.grid_cells**dim
         if self._memory > MAX_MEMORY_STEPS or coefficients > MAX_COEFFICIENTS or points > MAX_GRID_POINTS \
@@ -175,7 +177,7 @@ class Ergodic(BeliefAgent):
                              f"coefficients <= {MAX_BASIS_EVALUATIONS:.0e}; got {self._memory} memory steps, "
                              f"{coefficients} coefficients, {points} grid points, {self._H} plan steps (d = {dim})")
         self._dim = dim
-        super().__init__(model, action_space, observation_space)
+        super().__init__(model, action_space, observation_space, s)
         self.reset()
 
     def _build(self) -> None:

@@ -10,20 +10,16 @@ sequence's first interval is executed and the search is repeated every ``replan_
 from __future__ import annotations
 
 import itertools
-import time
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cagefree.agents.base import BaseAgent, check_finite_inputs
+from cagefree.agents.base import SampledCostAgent, steps
 from cagefree.agents.rssac import entropic_risk
-from cagefree.agents.sac import steps
 from cagefree.config import Validated, param
-from cagefree.jax_setup import configure_jax, shared_jit
-from cagefree.protocols import SampledCostModel
+from cagefree.jax_setup import shared_jit
 
 
 MAX_SCORED_COSTS = 10**7  # sequences · num_samples sampled costs per replan
@@ -68,62 +64,29 @@ def search_step(model, settings: ExhaustiveSearchSettings, x, t, context, sample
     return jnp.repeat(sequences[best], per, axis=0), risks[best], risks
 
 
-class ExhaustiveSearch(BaseAgent):
+class ExhaustiveSearch(SampledCostAgent):
     """Exhaustive search on a ``SampledCostModel`` env; ``act(observation, info)``. ``last_info``:
     ``compute_time`` (long on replanning steps, ~0 in between), ``replanned``, ``risk``, ``failed`` (a
-    non-finite plan or risk: the old plan goes on; ``failure`` gives the reason). Non-finite planner inputs
-    (``plan_inputs``) raise ValueError naming the field."""
+    non-finite plan or risk: the old plan goes on, zero control once it runs out; ``failure`` gives the
+    reason). Non-finite planner inputs (``plan_inputs``) raise ValueError naming the field."""
 
     Settings = ExhaustiveSearchSettings
-    Model = SampledCostModel
     _compiled_attributes = ("_search",)
 
     def __init__(self, model, action_space, observation_space, settings: ExhaustiveSearchSettings | None = None):
-        self.settings = s = settings or ExhaustiveSearchSettings()
-        super().__init__(action_space, observation_space, model)
-        configure_jax()
-        self._per_step = steps(model.dt, model.dtc)
-        self._interval = steps(s.replan_interval or model.dto, model.dtc)
-        if (self._per_step < 1 or self._interval < self._per_step or self._interval % self._per_step
-                or self._interval > s.depth * steps(model.dto, model.dtc)):
+        s = settings or ExhaustiveSearchSettings()
+        per_step, interval = steps(model.dt, model.dtc), steps(s.replan_interval or model.dto, model.dtc)
+        if per_step < 1 or interval < per_step or interval % per_step or interval > s.depth * steps(model.dto, model.dtc):
             raise ValueError(f"ExhaustiveSearch needs replan_interval a positive multiple of the env step ({model.dt} s) "
                              f"and at most depth · dto ({s.depth * model.dto} s), got {s.replan_interval} s")
         self._sequences = jnp.asarray(primitive_sequences(s))
-        self._build()
-        self.reset()
+        super().__init__(model, action_space, observation_space, s,
+                         schedule_cells=s.depth * steps(model.dto, model.dtc), replan_cells=interval)
 
     def _build(self) -> None:
         self._search = shared_jit(search_step, self.model, self.settings)
 
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._plan: np.ndarray | None = None
-        self._cursor = 0
-
-    def act(self, observation, info=None) -> np.ndarray:
-        start = time.perf_counter()
-        x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
-        check_finite_inputs({"x": x, "t": t, "context": context}, "ExhaustiveSearch: plan_inputs ", info)
-        replanned = self._plan is None or self._cursor >= self._interval
-        diagnostics: dict[str, Any] = {"failed": False}
-        if replanned:
-            key = jax.random.PRNGKey(self._rng.integers(2**31))
-            samples = self.model.sample_world(key, context, self.settings.num_samples)
-            plan, risk, _ = self._search(x, t, context, samples, self._sequences)
-            plan, risk = np.asarray(plan), float(risk)
-            if np.all(np.isfinite(plan)) and np.isfinite(risk):
-                self._plan, self._cursor = plan, 0
-                diagnostics["risk"] = risk
-            else:  # numerical failure: keep executing the old plan, or stop accelerating
-                diagnostics["failed"] = True
-                diagnostics["failure"] = (f"non-finite {'plan' if np.isfinite(risk) else f'risk {risk}'}: "
-                                          f"kept the old plan (zero control once it runs out)")
-                if self._plan is None:
-                    self._plan, self._cursor = np.zeros((self._interval, 2), np.float32), 0
-        cells = self._plan[self._cursor:self._cursor + self._per_step]
-        if len(cells) < self._per_step:  # the plan ran out (repeated failures): no acceleration
-            cells = np.zeros((self._per_step, 2), np.float32)
-        self._cursor += self._per_step
-        action = np.asarray(self.model.project_control(cells.mean(axis=0)), np.float32)
-        self.last_info = {**diagnostics, "replanned": replanned, "compute_time": time.perf_counter() - start}
-        return action
+    def replan(self, x, t, context, samples, warm_start):
+        plan, risk, _ = self._search(x, t, context, samples, self._sequences)
+        risk = float(risk)
+        return np.asarray(plan), {"risk": risk} if np.isfinite(risk) else {"failure": f"non-finite risk {risk}"}

@@ -62,14 +62,14 @@ class Greedy(BeliefAgent):
     _compiled_attributes = ("_gradient", "_values")
 
     def __init__(self, model, action_space, observation_space, settings: GreedySettings | None = None):
-        self.settings = settings or GreedySettings()
+        self.settings = settings = settings or GreedySettings()
         self.discrete = isinstance(action_space, gym.spaces.Discrete)
         if not self.discrete:
             check_model(model, BeliefModel, "Greedy (Box actions)")
         elif action_space.n * self.settings.samples_per_action > MAX_DRAWS:
             raise ValueError(f"Greedy needs actions · samples_per_action <= {MAX_DRAWS:.0e} draws per step, got "
                              f"{action_space.n} · {self.settings.samples_per_action}")
-        super().__init__(model, action_space, observation_space)
+        super().__init__(model, action_space, observation_space, settings)
 
     def _build(self) -> None:
         self._gradient = None if self.discrete else shared_jit(greedy_gradient, self.model)

@@ -454,7 +454,7 @@ class MCTSDPW(BeliefAgent):
     _compiled_attributes = ("_search",)
 
     def __init__(self, model, action_space, observation_space, settings: DPWSettings | None = None):
-        self.settings = settings or DPWSettings()
+        self.settings = settings = settings or DPWSettings()
         if self.settings.rollout == "model" and not hasattr(model, "nominal_policy"):
             raise ValueError(f"MCTS-DPW rollout='model' needs a model with nominal_policy(robot, belief) -> "
                              f"action; {type(model).__name__} has none")
@@ -466,7 +466,7 @@ class MCTSDPW(BeliefAgent):
         if count * s.n_iterations > MAX_NODE_ENTRIES:
             raise ValueError(f"MCTS-DPW needs n_iterations · actions <= {MAX_NODE_ENTRIES:.0e} (the tree holds "
                              f"n(s, a) for every state node and action), got {s.n_iterations} · {count}")
-        super().__init__(model, action_space, observation_space)
+        super().__init__(model, action_space, observation_space, settings)
 
     def _build(self) -> None:
         self._actions = action_array(action_set(self.action_space, self.settings.grid_points))
@@ -474,8 +474,8 @@ class MCTSDPW(BeliefAgent):
         self._search = shared_jit(_seeded_search, self.model, self.settings)
 
     def decide(self, robot, belief, t) -> tuple[Any, dict[str, Any]]:
-        seed = np.uint32(self._rng.integers(2**32))
-        best, q, _, size, calls = jax.device_get(self._search(self._actions, self._limits, robot, belief, seed))
+        best, q, _, size, calls = jax.device_get(self._search(self._actions, self._limits, robot, belief,
+                                                              self.next_seed()))
         return self._actions[int(best)], {"tree_size": int(size), "best_q": float(q[int(best)]),
                                           "generative_calls": int(calls)}
 

@@ -18,7 +18,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cagefree.actions import clip_action
 from cagefree.agents.base import BaseAgent, check_trained_spaces
 from cagefree.training.files import read_model, read_sidecar, space_from_json
 
@@ -34,7 +33,7 @@ class MLPPolicy(BaseAgent):
 
     def __init__(self, layout: dict[str, Any], arrays: dict[str, np.ndarray], observation_space: gym.Space,
                  action_space: gym.Space, where: str = "the policy"):
-        super().__init__(action_space, observation_space)
+        super().__init__(None, action_space, observation_space)
         kind, activation = layout.get("kind"), layout.get("activation")
         if kind not in KINDS or activation not in ACTIVATIONS:
             raise ValueError(f"{where}: kind={kind!r} and activation={activation!r} must be in {KINDS} and "
@@ -72,14 +71,13 @@ class MLPPolicy(BaseAgent):
             x = self.activation(x @ kernel + bias)
         return x @ self.head[0] + self.head[1]
 
-    def act(self, observation: np.ndarray, info: dict | None = None):
-        out = self.forward(self.check_observation(observation))
-        self.last_info: dict[str, Any] = {}
+    def _act(self, observation: np.ndarray, info: dict | None):
+        out = self.forward(observation)
         if self.kind == "categorical":
-            return int(np.argmax(out)) + int(self.action_space.start)
+            return int(np.argmax(out)) + int(self.action_space.start), {}
         if self.kind == "squashed_gaussian":
             out = (self.high + self.low) / 2 + np.tanh(out) * (self.high - self.low) / 2
-        return clip_action(np.clip(out, self.low, self.high).astype(np.float32), self.action_space)
+        return np.clip(out, self.low, self.high), {}
 
     @classmethod
     def load(cls, path: str | Path, env: gym.Env | None = None, sha256: str | None = None) -> MLPPolicy:

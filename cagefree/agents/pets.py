@@ -1,6 +1,6 @@
 """PETS-style sampling MPC (Chua et al. 2018) as the thesis' baseline (§5.5.2).
 
-Cross-entropy in the space of open-loop control sequences: each of ``num_sequences`` candidates is scored
+Cross-entropy in the space of open-loop control sequences: each of ``num_samples`` candidates is scored
 by the mean cost of ``num_particles`` trajectories whose noise is drawn from the **true** Gaussian mixture
 (``model.sample_true_noise``), as the thesis lets PETS do. All candidates of one iteration share the same
 noise draws (common random numbers). The elite mean and variance are smoothed as in RATiLQR.jl
@@ -21,28 +21,30 @@ from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
-MAX_ROLLOUT_STEPS = 10**7  # num_sequences · num_particles · horizon: rollout states of one CEM iteration
+MAX_ROLLOUT_STEPS = 10**7  # num_samples · num_particles · horizon_steps: rollout states of one CEM iteration
 
 
 @dataclass(frozen=True)
 class PETSSettings(Validated):
-    horizon: int = param(20, ge=1, le=1000)
-    iterations: int = param(5, ge=1, le=100)             # CEM iterations
-    num_sequences: int = param(25, ge=2, le=10_000)     # control sequences per iteration
+    renamed = {"horizon": "horizon_steps", "iterations": "cem_iterations", "num_sequences": "num_samples"}
+
+    horizon_steps: int = param(20, ge=1, le=1000)
+    cem_iterations: int = param(5, ge=1, le=100)         # CEM iterations
+    num_samples: int = param(25, ge=2, le=10_000)       # control sequences per iteration
     num_particles: int = param(50, ge=1, le=10_000)     # noise trajectories per sequence
     num_elite: int = param(5, ge=2)
     smoothing: float = param(0.1, ge=0, lt=1)            # α
     init_std_fraction: float = param(0.5, gt=0, le=10)        # initial std = fraction × (high − low)
 
     def check(self) -> None:
-        if self.num_elite > self.num_sequences:
-            raise ValueError(f"PETSSettings needs num_elite ({self.num_elite}) <= num_sequences "
-                             f"({self.num_sequences})")
-        steps = self.num_sequences * self.num_particles * self.horizon  # rollout states held per iteration
+        if self.num_elite > self.num_samples:
+            raise ValueError(f"PETSSettings needs num_elite ({self.num_elite}) <= num_samples "
+                             f"({self.num_samples})")
+        steps = self.num_samples * self.num_particles * self.horizon_steps  # rollout states held per iteration
         if steps > MAX_ROLLOUT_STEPS:
-            raise ValueError(f"PETSSettings needs num_sequences · num_particles · horizon <= {MAX_ROLLOUT_STEPS:.0e} "
-                             f"(the states one CEM iteration holds), got {self.num_sequences} · "
-                             f"{self.num_particles} · {self.horizon} = {steps}")
+            raise ValueError(f"PETSSettings needs num_samples · num_particles · horizon_steps <= "
+                             f"{MAX_ROLLOUT_STEPS:.0e} (the states one CEM iteration holds), got {self.num_samples} · "
+                             f"{self.num_particles} · {self.horizon_steps} = {steps}")
 
 
 def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
@@ -62,7 +64,7 @@ def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
     def iteration(carry, key):
         mean, var, best_cost, best_U = carry
         k_u, k_w = jax.random.split(key)
-        U = mean + jnp.sqrt(var) * jax.random.normal(k_u, (s.num_sequences, *mean.shape))
+        U = mean + jnp.sqrt(var) * jax.random.normal(k_u, (s.num_samples, *mean.shape))
         U = jnp.clip(U, low, high)
         noise = model.sample_true_noise(k_w, (s.num_particles, mean.shape[0]))
         costs = jax.vmap(sequence_cost, in_axes=(0, None))(U, noise)
@@ -75,7 +77,7 @@ def pets_plan(model, settings: PETSSettings, key, x0, t0, mean0):
         better = costs[i] < best_cost
         return (mean, var, jnp.where(better, costs[i], best_cost), jnp.where(better, U[i], best_U)), None
 
-    keys = jax.random.split(key, s.iterations)
+    keys = jax.random.split(key, s.cem_iterations)
     init = (mean0, var0, jnp.asarray(jnp.inf, mean0.dtype), mean0)
     (mean, _, best_cost, _), _ = jax.lax.scan(iteration, init, keys)
     return jnp.clip(mean, low, high), best_cost
@@ -88,16 +90,11 @@ class PETS(MPCAgent):
     Model = SampledNoiseModel
     _compiled_attributes = ("_solve",)
 
-    def __init__(self, model, action_space, observation_space, settings: PETSSettings | None = None):
-        self.settings = settings or PETSSettings()
-        super().__init__(model, action_space, observation_space, self.settings.horizon)
-
     def _build(self) -> None:
         self._solve = shared_jit(pets_plan, self.model, self.settings)
 
     def plan(self, x, t, warm_start):
-        key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))
-        mean, best_cost = self._solve(key, x, np.float32(t), warm_start)
+        mean, best_cost = self._solve(self.next_key(), x, np.float32(t), warm_start)
         info = {"best_sampled_cost": float(best_cost)}
         if not np.isfinite(info["best_sampled_cost"]):
             info["failure"] = f"every sampled cost was non-finite (best_sampled_cost {info['best_sampled_cost']})"

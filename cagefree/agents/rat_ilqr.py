@@ -29,8 +29,10 @@ from cagefree.protocols import CurvatureModel
 class ILEQGSettings(Validated):
     """iLEQG settings (reference-code defaults; horizon 20 controls = the thesis' N = 19)."""
 
+    renamed = {"horizon": "horizon_steps"}
+
     theta: float = param(0.0, ge=0, le=1e6)   # risk sensitivity; 0 = iLQG
-    horizon: int = param(20, ge=1, le=1000)
+    horizon_steps: int = param(20, ge=1, le=1000)
     max_iterations: int = param(100, ge=1, le=1000)
     tolerance: float = param(1e-2, gt=0, le=1e3)
     mu_min: float = param(1e-6, gt=0, le=1e6)
@@ -44,7 +46,7 @@ class ILEQGSettings(Validated):
                             delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian)
 
 
-MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon: the knots (linearisations) of one CEM batch
+MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon_steps: the knots (linearisations) of one CEM batch
 
 
 @dataclass(frozen=True)
@@ -66,9 +68,9 @@ class RATiLQRSettings(ILEQGSettings):
         if self.num_elite > self.num_samples:
             raise ValueError(f"RATiLQRSettings needs num_elite ({self.num_elite}) <= num_samples "
                              f"({self.num_samples})")
-        if self.num_samples * self.horizon > MAX_SAMPLE_KNOTS:
-            raise ValueError(f"RATiLQRSettings needs num_samples · horizon <= {MAX_SAMPLE_KNOTS} (the knots its "
-                             f"vmapped θ solves hold), got {self.num_samples} · {self.horizon}")
+        if self.num_samples * self.horizon_steps > MAX_SAMPLE_KNOTS:
+            raise ValueError(f"RATiLQRSettings needs num_samples · horizon_steps <= {MAX_SAMPLE_KNOTS} (the knots "
+                             f"its vmapped θ solves hold), got {self.num_samples} · {self.horizon_steps}")
 
     def cem_options(self) -> CEMOptions:
         return CEMOptions(self.num_samples, self.num_elite, self.cem_iterations,
@@ -217,10 +219,6 @@ class ILEQGAgent(MPCAgent):
 
     _compiled_attributes = ("_solve",)
 
-    def __init__(self, model, action_space, observation_space, settings: ILEQGSettings | None = None):
-        self.settings = settings or self.Settings()
-        super().__init__(model, action_space, observation_space, self.settings.horizon)
-
     def _build(self) -> None:
         static = (self.model, self.settings.options(), self.settings.clip_controls)
         self._solve = shared_jit(ileqg_model_solve_with_retries, *static)
@@ -261,7 +259,7 @@ class RATiLQR(ILEQGAgent):
             sol = self._solve(x, warm_start, np.float32(0.0), np.float32(t))[0]
             return np.asarray(sol.U), {"theta_star": 0.0, "theta_max": 0.0, "theta_ratio": 0.0, "breakdowns": 0,
                                        "objective": float(sol.value), **_solution_info(sol)}
-        seed = self._rng.integers(2**32, dtype=np.uint32)
+        seed = self.next_seed()
         r = jax.device_get(self._plan_cem(x, warm_start, np.float32(t), seed, np.asarray(self._cem_init, np.float32),
                                           np.float32(d), self.settings.use_theta_max))
         self._cem_init = (float(r.cem_init[0]), float(r.cem_init[1]))

@@ -26,20 +26,16 @@ is all zeros (the authors' "nominal search only" baseline).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents import sac
-from cagefree.agents.sac import steps
-from cagefree.agents.base import BaseAgent, check_finite_inputs
+from cagefree.agents.base import SampledCostAgent, steps
 from cagefree.config import Validated, param
-from cagefree.jax_setup import configure_jax, shared_jit
-from cagefree.protocols import SampledCostModel
+from cagefree.jax_setup import shared_jit
 
 EPSILONS = (0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08)
 MAX_EPSILONS, MAX_AMPLITUDES = 64, 16  # ε candidates; nominal candidates 1 + amplitudes · directions <= 1025
@@ -49,7 +45,9 @@ MAX_SAMPLE_CELLS = 10**7               # num_samples · horizon / dtc: the sampl
 
 @dataclass(frozen=True)
 class RSSACSettings(Validated):
-    horizon: float = param(4.8, gt=0, le=1000)         # s
+    renamed = {"horizon": "horizon_s"}
+
+    horizon_s: float = param(4.8, gt=0, le=1000)       # s
     num_samples: int = param(30, ge=1, le=10_000)      # M world samples per replan
     theta: float = param(0.0, ge=0, le=1e6)            # risk sensitivity θ (0: risk neutral)
     tcalc: float = param(0.1, ge=0)                    # s, computation time the nominal window and τ skip
@@ -63,9 +61,9 @@ class RSSACSettings(Validated):
             raise ValueError(f"epsilons must hold 1 to {MAX_EPSILONS} durations, got {len(self.epsilons)}")
         if len(self.amplitudes) > MAX_AMPLITUDES:
             raise ValueError(f"amplitudes must hold at most {MAX_AMPLITUDES} values, got {len(self.amplitudes)}")
-        if self.tcalc + max(self.epsilons) >= self.horizon:
+        if self.tcalc + max(self.epsilons) >= self.horizon_s:
             raise ValueError(f"tcalc + max(epsilons) = {self.tcalc + max(self.epsilons)} s must be below the "
-                             f"horizon {self.horizon} s")
+                             f"horizon_s {self.horizon_s} s")
 
 
 @dataclass(frozen=True)
@@ -152,66 +150,47 @@ def rssac_step(model, settings: RSSACSettings, x, t, U, context, samples):
                    "epsilon": jnp.where(improved, eps, 0.0), "tau": tau * dtc, "score": scores[tau]}
 
 
-class RSSAC(BaseAgent):
+class RSSAC(SampledCostAgent):
     """RSSAC on an env whose model is a ``SampledCostModel``; ``act(observation, info)`` (the model may need
-    ``info``, e.g. for measured histories). ``last_info``: ``compute_time``, ``risk`` (after),
-    ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau`` (s after now), ``inserted``,
-    ``nominal_candidate``, ``predictions`` (the first 5 world samples, for rendering) and ``failed`` (a
-    non-finite schedule or risk: the shifted previous schedule is executed; ``failure`` gives the reason).
-    ``world_samples``: the last act's world samples (``model.sample_world``), which the evaluation loop hands to
-    an env that asks for them (``protocols.PlannerSampleSink``).
-    Non-finite planner inputs (``plan_inputs``) raise ValueError naming the field."""
+    ``info``, e.g. for measured histories), replanning every env step (``SampledCostAgent``). ``last_info``:
+    ``compute_time``, ``risk`` (after), ``risk_nominal``, ``epsilon`` (s, 0 if the nominal was kept), ``tau``
+    (s after now), ``inserted``, ``nominal_candidate``, ``predictions`` (the first 5 world samples, for
+    rendering) and ``failed`` (a non-finite schedule or risk: the previous schedule goes on; ``failure`` gives
+    the reason)."""
 
     Settings = RSSACSettings
-    Model = SampledCostModel
     _compiled_attributes = ("_plan",)
 
     def __init__(self, model, action_space, observation_space, settings: RSSACSettings | None = None):
-        self.settings = s = settings or self.Settings()
-        super().__init__(action_space, observation_space, model)
-        configure_jax()
-        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dt, model.dtc)
-        if self._T < 1 or self._per < 1 or self._T < self._per:
-            raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= env step ({model.dt} s) <= "
-                             f"horizon ({s.horizon} s)")
-        if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
-            raise ValueError(f"{type(self).__name__} needs horizon / dtc <= {MAX_CELLS} cells and num_samples · "
-                             f"horizon / dtc <= {MAX_SAMPLE_CELLS:.0e}, got {self._T} cells (horizon {s.horizon} s, "
-                             f"dtc {model.dtc} s) and num_samples {s.num_samples}")
-        self._build()
-        self.reset()
+        s = settings or self.Settings()
+        cells = steps(s.horizon_s, model.dtc)
+        if cells > MAX_CELLS or s.num_samples * cells > MAX_SAMPLE_CELLS:
+            raise ValueError(f"{type(self).__name__} needs horizon_s / dtc <= {MAX_CELLS} cells and num_samples · "
+                             f"horizon_s / dtc <= {MAX_SAMPLE_CELLS:.0e}, got {cells} cells (horizon_s {s.horizon_s} "
+                             f"s, dtc {model.dtc} s) and num_samples {s.num_samples}")
+        super().__init__(model, action_space, observation_space, s, schedule_cells=cells,
+                         replan_cells=steps(model.dt, model.dtc))
 
     def _build(self) -> None:
         self._plan = shared_jit(rssac_step, self.model, self.settings)
 
-    def reset(self, seed: int | None = None) -> None:
-        super().reset(seed)
-        self._schedule = np.zeros((self._T, self.model.action_dim), np.float32)
-        self.world_samples = None
+    def replan(self, x, t, context, samples, warm_start):
+        U, diagnostics = self._plan(x, t, warm_start, context, samples)
+        diag = {key: float(value) for key, value in diagnostics.items()}
+        if not np.isfinite(diag["risk"]):  # no non-finite number reported
+            diag = {k: v for k, v in diag.items() if np.isfinite(v)}
+            diag["failure"] = f"non-finite risk {float(diagnostics['risk'])}"
+        diag["nominal_candidate"] = int(diag["nominal_candidate"])
+        return np.asarray(U), diag
 
-    def act(self, observation, info=None) -> np.ndarray:
-        start = time.perf_counter()
-        x, t, context = self.model.plan_inputs(self.check_observation(observation), info)
-        check_finite_inputs({"x": x, "t": t, "context": context}, f"{type(self).__name__}: plan_inputs ", info)
-        key = jax.random.PRNGKey(self._rng.integers(2**31))
-        samples = self.model.sample_world(key, context, self.settings.num_samples)
-        self.world_samples = samples  # for a PlannerSampleSink env (it converts what it reads)
-        U, diagnostics = self._plan(x, t, self._schedule, context, samples)
-        U = np.asarray(U)
-        diag = {key_: float(value) for key_, value in diagnostics.items()}
-        failure = ("non-finite schedule" if not np.all(np.isfinite(U)) else
-                   f"non-finite risk {diag['risk']}" if not np.isfinite(diag["risk"]) else None)
-        if failure:  # keep the previous schedule rather than execute garbage (no non-finite number reported)
-            U = self._schedule
-            diag = {k: v for k, v in diag.items() if np.isfinite(v) and k not in ("epsilon", "tau", "score")}
-            diag["failure"] = f"{failure}: kept the shifted previous schedule"
-        action = np.asarray(self.model.project_control(U[: self._per].mean(axis=0)), np.float32)
-        self._schedule = np.concatenate([U[self._per:], np.zeros((self._per, U.shape[1]), np.float32)])
-        self.last_info = {**diag, "inserted": not failure and diag.get("epsilon", 0.0) > 0, "failed": bool(failure),
-                          "nominal_candidate": int(diag["nominal_candidate"]),
-                          "predictions": np.asarray(jax.tree_util.tree_leaves(samples)[0][:5]),
-                          "compute_time": time.perf_counter() - start}
-        return action
+    def _act(self, observation, info):
+        action, diag = super()._act(observation, info)
+        diag.pop("replanned")  # every step
+        failed = "failure" in diag
+        if failed:
+            diag = {k: v for k, v in diag.items() if k not in ("epsilon", "tau", "score")}
+        return action, {**diag, "inserted": not failed and diag.get("epsilon", 0.0) > 0,
+                        "predictions": np.asarray(jax.tree_util.tree_leaves(self.world_samples)[0][:5])}
 
 
 class NominalSearch(RSSAC):

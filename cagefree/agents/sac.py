@@ -17,11 +17,6 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 
-def steps(seconds: float, dtc: float) -> int:
-    """Number of dtc cells in ``seconds``."""
-    return int(round(seconds / dtc))
-
-
 class Perturbation(NamedTuple):
     value: jnp.ndarray      # (m,) v*
     tau_index: jnp.ndarray  # () grid index of τ: the perturbation covers indices [τ − ε_steps, τ)

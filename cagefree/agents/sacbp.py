@@ -1,6 +1,6 @@
 """SACBP (thesis Algorithms 3.1 and 3.2): sequential action control in belief space.
 
-SACBP keeps a control schedule over the horizon (``horizon`` s on a ``dtc`` grid). At each call the first
+SACBP keeps a control schedule over the horizon (``horizon_s`` s on a ``dtc`` grid). At each call the first
 observation interval of the schedule is the model's nominal policy (``nominal_policy(r, b)`` held over the
 interval, the closed-loop nominal of thesis §3.2.3 as in the authors' code; zero if the model has none), then
 SACBP samples ``num_samples`` observation sequences from the belief along the schedule (forward pass),
@@ -24,27 +24,28 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents import sac
-from cagefree.agents.sac import steps
-from cagefree.agents.base import BeliefAgent
+from cagefree.agents.base import BeliefAgent, steps
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 
 
-MAX_CELLS = 100_000          # horizon / dtc
-MAX_SAMPLE_CELLS = 10**6     # num_samples · horizon / dtc: belief states kept for the adjoint
+MAX_CELLS = 100_000          # horizon_s / dtc
+MAX_SAMPLE_CELLS = 10**6     # num_samples · horizon_s / dtc: belief states kept for the adjoint
 
 
 @dataclass(frozen=True)
 class SACBPSettings(Validated):
-    horizon: float = param(2.0, gt=0, le=1000)   # s
+    renamed = {"horizon": "horizon_s"}
+
+    horizon_s: float = param(2.0, gt=0, le=1000)  # s
     num_samples: int = param(10, ge=1, le=10_000)  # N Monte Carlo observation sequences
-    epsilon: float = param(0.16, gt=0)           # s, perturbation duration (<= horizon)
-    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window (< horizon)
+    epsilon: float = param(0.16, gt=0)           # s, perturbation duration (<= horizon_s)
+    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window (< horizon_s)
 
     def check(self) -> None:
-        if self.epsilon > self.horizon or self.tcalc >= self.horizon:
-            raise ValueError(f"SACBPSettings needs epsilon <= horizon and tcalc < horizon, got epsilon="
-                             f"{self.epsilon}, tcalc={self.tcalc}, horizon={self.horizon}")
+        if self.epsilon > self.horizon_s or self.tcalc >= self.horizon_s:
+            raise ValueError(f"SACBPSettings needs epsilon <= horizon_s and tcalc < horizon_s, got epsilon="
+                             f"{self.epsilon}, tcalc={self.tcalc}, horizon_s={self.horizon_s}")
 
 
 def rollout_cost(model, r0, belief0, U, noise, sample: bool):
@@ -108,16 +109,16 @@ class SACBP(BeliefAgent):
     _compiled_attributes = ("_plan",)
 
     def __init__(self, model, action_space, observation_space, settings: SACBPSettings | None = None):
-        self.settings = s = settings or SACBPSettings()
-        super().__init__(model, action_space, observation_space)
-        self._T, self._per = steps(s.horizon, model.dtc), steps(model.dt, model.dtc)
+        super().__init__(model, action_space, observation_space, settings)
+        s = self.settings
+        self._T, self._per = steps(s.horizon_s, model.dtc), steps(model.dt, model.dtc)
         if self._T < self._per or self._T % self._per or steps(s.epsilon, model.dtc) < 1 or s.epsilon >= model.dt:
-            raise ValueError(f"SACBP needs horizon ({s.horizon} s) a positive multiple of dt ({model.dt} s) and "
+            raise ValueError(f"SACBP needs horizon_s ({s.horizon_s} s) a positive multiple of dt ({model.dt} s) and "
                              f"dtc ({model.dtc} s) <= epsilon ({s.epsilon} s) < dt")
         if self._T > MAX_CELLS or s.num_samples * self._T > MAX_SAMPLE_CELLS:
-            raise ValueError(f"SACBP needs horizon / dtc <= {MAX_CELLS} cells and num_samples · horizon / dtc <= "
+            raise ValueError(f"SACBP needs horizon_s / dtc <= {MAX_CELLS} cells and num_samples · horizon_s / dtc <= "
                              f"{MAX_SAMPLE_CELLS:.0e} (the belief states the adjoint keeps), got {self._T} cells "
-                             f"(horizon {s.horizon} s, dtc {model.dtc} s) and num_samples {s.num_samples}")
+                             f"(horizon_s {s.horizon_s} s, dtc {model.dtc} s) and num_samples {s.num_samples}")
         self.reset()
 
     def _build(self) -> None:

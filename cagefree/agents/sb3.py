@@ -24,7 +24,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cagefree.actions import clip_action
 from cagefree.agents.base import BaseAgent, check_trained_spaces
 from cagefree.config import Validated, merge_config, param
 from cagefree.training import check_sha256, read_model, read_sidecar, space_from_json
@@ -110,7 +109,7 @@ class SB3Agent(BaseAgent):
     Settings = SB3Settings
 
     def __init__(self, policy, deterministic: bool = True, observation_normalization: dict | None = None):
-        super().__init__(policy.action_space, policy.observation_space)
+        super().__init__(None, policy.action_space, policy.observation_space)
         self.policy = policy
         self.deterministic = deterministic
         self.observation_normalization = None
@@ -176,11 +175,9 @@ class SB3Agent(BaseAgent):
         """ValueError unless the env's spaces have the model's space types and shapes (``check_trained_spaces``)."""
         check_trained_spaces(self, env)
 
-    def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
-        obs = self.check_observation(observation)
+    def _act(self, obs: np.ndarray, info: dict | None):
         if self.observation_normalization is not None:
             mean, scale, clip = self.observation_normalization
             obs = np.clip((obs - mean) / scale, -clip, clip).astype(np.float32)
         action, _ = self.policy.predict(obs, deterministic=self.deterministic)
-        self.last_info: dict[str, Any] = {}
-        return clip_action(action, self.action_space)
+        return action, {}

@@ -418,12 +418,12 @@ class TLQG(BeliefAgent):
     _compiled_attributes = ("planner",)
 
     def __init__(self, model, action_space, observation_space, settings: TLQGSettings | None = None):
-        self.settings = settings or TLQGSettings()
+        self.settings = settings = settings or TLQGSettings()
         if self.settings.initial_guess == "nominal" and model is not None and not hasattr(model, "tlqg_nominal"):
             raise ValueError(f"TLQG initial_guess='nominal' needs a model with tlqg_nominal(x) -> u; "
                              f"{type(model).__name__} has none (use initial_guess='gradient' or 'zero')")
         self._clear()
-        super().__init__(model, action_space, observation_space)
+        super().__init__(model, action_space, observation_space, settings)
 
     def _build(self) -> None:
         self.planner = TLQGPlanner(self.model, self.settings)

@@ -6,9 +6,9 @@
 env_id: cagefree/CrowdNavigation-v0
 env: {data_dir: !path "${CAGEFREE_DATA:-../../../shared/data/eth_ucy}"}
 agents:
-  rssac: {horizon: 4.8, num_samples: 30, theta: 0.0, tcalc: 0.1, amplitudes: [2.0, 4.0], directions: 8,
+  rssac: {horizon_s: 4.8, num_samples: 30, theta: 0.0, tcalc: 0.1, amplitudes: [2.0, 4.0], directions: 8,
           epsilons: [0.0, 0.001, 0.002, 0.004, 0.008, 0.016, 0.02, 0.04, 0.08]}
-  nominal_search: {horizon: 4.8, num_samples: 30, theta: 0.0, tcalc: 0.1, amplitudes: [2.0, 4.0], directions: 8}
+  nominal_search: {horizon_s: 4.8, num_samples: 30, theta: 0.0, tcalc: 0.1, amplitudes: [2.0, 4.0], directions: 8}
   exhaustive_search: {depth: 4, amplitude: 3.0, directions: 8, num_samples: 30, theta: 0.0}
   bic: {min_distance: 0.8, lq_steps: 12}
 reports: cagefree.reports.crowd_navigation   # FIGURES: the experiments' `figure:`

@@ -8,10 +8,10 @@ env_id: cagefree/HighwayIntersection-v0
 reports: cagefree.reports.highway
 env: {}
 agents:
-  ilqg: {theta: 0.0, horizon: 8, max_iterations: 50}
-  rat_ilqr: {kl_bound: 1.0, horizon: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
+  ilqg: {theta: 0.0, horizon_steps: 8, max_iterations: 50}
+  rat_ilqr: {kl_bound: 1.0, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
              mu_init: 0.05, sigma_init: 0.1}   # the θ scale of this cost: θ ≈ 1 breaks down (W⁻¹ − θS not PD)
-  pets: {horizon: 8, iterations: 5, num_sequences: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
+  pets: {horizon_steps: 8, cem_iterations: 5, num_samples: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
 summary_columns:
   - {key: crashed, title: "crashes", format: count}
   - {key: is_success, title: "successes (arrived / not crashed)", format: count}

@@ -4,7 +4,7 @@
 env_id: cagefree/ObjectManipulationBelief-v0
 env: {}
 agents:
-  sacbp: {horizon: 2.0, num_samples: 10, epsilon: 0.04, tcalc: 0.15}
+  sacbp: {horizon_s: 2.0, num_samples: 10, epsilon: 0.04, tcalc: 0.15}
   mcts_dpw: {depth: 10, n_iterations: 240, exploration_constant: 100.0, k_action: 8.0, alpha_action: 0.2,
              k_state: 8.0, alpha_state: 0.2, discount: 1.0, grid_points: 7, rollout: model, batch_size: 24}
   position_controller: {}
@@ -13,7 +13,7 @@ agents:
   tlqg: {horizon_steps: 10, kl_threshold: 25.0, initial_guess: nominal, warm_start: false, offline_solves: none,
          online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000, offline_max_cpu_time: 250.0,
          scale_process_noise: false}
-  belief_ilqg: {horizon: 100, max_evaluations: 400}   # offline over 20 s from the first belief, P-controller
+  belief_ilqg: {horizon_steps: 100, max_evaluations: 400}   # offline over 20 s from the first belief, P-controller
                                                       # start (§2.7); converges in 167, the cap bounds it
 reports: cagefree.reports.manipulation   # FIGURES: the experiments' `figure:`
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}

@@ -5,11 +5,11 @@ env_id: cagefree/PedestrianCrossing-v0
 reports: cagefree.reports.pedestrian_crossing   # FIGURES: the experiments' `figure:`
 env: {}
 agents:
-  ilqg: {theta: 0.0, horizon: 20}
-  ileqg: {theta: 1.0, horizon: 20}
-  rat_ilqr: {kl_bound: 32.02, horizon: 20, num_samples: 10, num_elite: 3, cem_iterations: 5, mu_init: 1.0,
+  ilqg: {theta: 0.0, horizon_steps: 20}
+  ileqg: {theta: 1.0, horizon_steps: 20}
+  rat_ilqr: {kl_bound: 32.02, horizon_steps: 20, num_samples: 10, num_elite: 3, cem_iterations: 5, mu_init: 1.0,
              sigma_init: 2.0}  # d: the KL bound the planner is robust to (never read from the env)
-  pets: {horizon: 20, iterations: 5, num_sequences: 25, num_particles: 50, num_elite: 5, smoothing: 0.1}
+  pets: {horizon_steps: 20, cem_iterations: 5, num_samples: 25, num_particles: 50, num_elite: 5, smoothing: 0.1}
 
 # Experiments of scripts/benchmark.py (seeds 0..episodes-1), schema in cagefree/benchmark.py. A run is
 # {label, agent, settings, env, env_id}; runs with the same agent, resolved settings, env id and resolved env

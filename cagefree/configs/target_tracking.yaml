@@ -4,7 +4,7 @@ env_id: cagefree/RangeOnlyTrackingBelief-v0
 reports: cagefree.reports.target_tracking   # FIGURES: the experiments' `figure:`
 env: {}
 agents:
-  sacbp: {horizon: 2.0, num_samples: 10, epsilon: 0.16, tcalc: 0.15}
+  sacbp: {horizon_s: 2.0, num_samples: 10, epsilon: 0.16, tcalc: 0.15}
   mcts_dpw: {depth: 10, n_iterations: 25, exploration_constant: 10.0, k_action: 10.0, alpha_action: 0.3,
              k_state: 3.0, alpha_state: 0.1, discount: 1.0, grid_points: 5}
   greedy: {}
@@ -14,7 +14,7 @@ agents:
          offline_solves: none, online_max_iter: 50, online_max_cpu_time: 0.2, offline_max_iter: 3000,
          offline_max_cpu_time: 250.0, scale_process_noise: false}
   # ergodic exploration (not in the thesis' code: our settings, reasons in docs/agents.md "Ergodic exploration")
-  ergodic: {horizon: 20.0, basis_size: 10, grid_cells: 40, ergodic_weight: 100.0, control_weight: 1.0,
+  ergodic: {horizon_s: 20.0, basis_size: 10, grid_cells: 40, ergodic_weight: 100.0, control_weight: 1.0,
             barrier_weight: 100.0, iterations: 30, backtracks: 20, replan_every: 1, warm_start: true, memory: 0.0}
 summary_columns:  # {key: episode row key, title ({final_time}: steps run × dt), format: mean_std | count | median}
   - {key: worst_entropy_t50, title: "worst entropy t=50 s", format: mean_std}

@@ -426,14 +426,14 @@ class HighwayEnvDriver(BaseAgent):
             raise ValueError(f"highway_idm acts every simulation frame: make the env with config "
                              f"policy_frequency={config['simulation_frequency']} (= simulation_frequency), got "
                              f"policy_frequency={config['policy_frequency']}")
-        super().__init__(env.action_space, env.observation_space)
+        super().__init__(None, env.action_space, env.observation_space)
         self.adapter, self._driver = adapter, None
 
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
         self._driver = None
 
-    def act(self, observation, info=None) -> np.ndarray:
+    def _act(self, observation, info) -> tuple[np.ndarray, dict[str, float]]:
         from highway_env.vehicle.behavior import IDMVehicle
 
         sim = self.adapter.highway.unwrapped
@@ -456,9 +456,8 @@ class HighwayEnvDriver(BaseAgent):
         p = self.adapter.ego_params
         (a_lo, a_hi), (s_lo, s_hi) = p.acceleration_range, p.steering_range
         a, s = driver.action["acceleration"], driver.action["steering"]
-        self.last_info = {"acceleration": float(a), "steering": float(s)}
-        return np.clip([2 * (a - a_lo) / (a_hi - a_lo) - 1, 2 * (s - s_lo) / (s_hi - s_lo) - 1],
-                       -1.0, 1.0).astype(np.float32)
+        return np.clip([2 * (a - a_lo) / (a_hi - a_lo) - 1, 2 * (s - s_lo) / (s_hi - s_lo) - 1], -1.0, 1.0), \
+            {"acceleration": float(a), "steering": float(s)}
 
 
 def idm_driver(env: gym.Env) -> HighwayEnvDriver:

@@ -100,12 +100,12 @@ def ship(path: Path, baseline_dir: Path, figure_dir: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     from cagefree.baselines import BASELINE_DIR
-    from cagefree.training.sb3 import ALGOS
+    from cagefree.training.sb3 import ALGORITHMS
 
     parser = argparse.ArgumentParser(prog="cagefree train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", required=True, help="a registered env id (cagefree/<name>-v0 or your own)")
-    parser.add_argument("--algo", choices=ALGOS, default="ppo")
+    parser.add_argument("--algo", choices=ALGORITHMS, default="ppo")
     parser.add_argument("--trainer", choices=("auto", "jax", "sb3"), default="auto",
                         help="auto: jax where the id has a JAX recipe, else sb3")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS))

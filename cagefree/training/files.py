@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+ALGORITHMS = ("ppo", "sac")  # what `cagefree train` trains (both trainers)
 MAX_MODEL_BYTES = 2**30  # a model zip, and the sum of its entries unpacked, are at most 1 GiB
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 

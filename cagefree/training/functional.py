@@ -30,9 +30,8 @@ from gymnax.environments import environment
 
 from cagefree.config import CONFIG_DIR, check_name
 from cagefree.training.curves import Curve
-from cagefree.training.files import recipe_entry, sidecar_path, space_to_json
+from cagefree.training.files import ALGORITHMS, recipe_entry, sidecar_path, space_to_json
 
-ALGOS = ("ppo", "sac")
 POLICY_FORMAT = "cagefree-mlp-policy/1"
 # rejax keyword arguments a recipe may set (besides total_timesteps, eval_freq and env_config)
 RECIPE_KEYS = {
@@ -111,8 +110,8 @@ class BatchedResets:
 def recipe(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The recipe of ``env_id`` in ``configs/jax/<algo>.yml`` (or ``path``), validated: ValueError naming
     the ids that have one, or the unknown key and the allowed ones."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     entry = recipe_entry(env_id, algo, CONFIG_DIR / "jax", path)
     allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"}
     unknown = sorted(set(entry) - allowed)

@@ -22,17 +22,16 @@ from typing import Any
 
 from cagefree.config import CONFIG_DIR
 from cagefree.jax_setup import check_threads
-from cagefree.training.files import recipe_entry, sidecar_path, space_to_json
+from cagefree.training.files import ALGORITHMS, recipe_entry, sidecar_path, space_to_json
 
-ALGOS = ("ppo", "sac")
 EVAL_SEED_OFFSET = 10_000  # evaluation envs during training: seeds never used by the training envs
 
 
 def hyperparameters(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, Any]:
     """The YAML entry of ``env_id`` in ``configs/sb3/<algo>.yml`` (or ``path``); ValueError naming the ids
     that have one if ``env_id`` has none, FileNotFoundError if ``path`` does not exist."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     return recipe_entry(env_id, algo, CONFIG_DIR / "sb3", path)
 
 
