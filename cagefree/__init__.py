@@ -15,9 +15,11 @@ import gymnasium as gym
 __version__ = "0.9.0"
 __all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "SCENARIO_AGENTS", "__version__"]
 
-# agents that belong to one scenario (``cagefree.agents`` registers these entry points, importing nothing yet)
-SCENARIO_AGENTS: dict[str, str] = {
-    "highway_idm": "cagefree.envs.highway:idm_driver",  # highway-env's own IDM/MOBIL driver (reads the simulator)
+# agents that belong to one scenario: name -> (entry point, summary); ``cagefree.agents`` registers them,
+# importing nothing yet
+SCENARIO_AGENTS: dict[str, tuple[str, str]] = {
+    "highway_idm": ("cagefree.envs.highway:idm_driver",
+                    "highway adapter envs: highway-env's own IDM/MOBIL driver (reads the simulator: a reference)"),
 }
 
 ENV_IDS: dict[str, str] = {

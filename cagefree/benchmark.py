@@ -412,19 +412,24 @@ def compute(unique: dict[str, Run], results: dict[str, Rows], episodes: int, see
     finished run is cached. ``extra_files``: run key -> files that join its cache key (``cache_key``)."""
     from tqdm.auto import tqdm
 
-    from cagefree import agents
-
     for key, run in tqdm(unique.items(), desc="runs", file=sys.stderr):
         n = min(episodes, run.max_episodes or episodes)
         seeds = [seed + i for i in range(n)]
         path = cache_dir / f"{cache_key(run, seeds, (extra_files or {}).get(key))}.json"
         rows = read_cache(path, seeds, run.metrics) if reuse else None
         if rows is None:
-            factory = partial(agents.make, run.agent, **run.settings)
+            factory = partial(_build_agent, run.agent, run.settings)
             rows = evaluation.evaluate(factory, run.env_id, n, seed=seed, config=run.env, n_jobs=n_jobs,
                                        progress=run.label, backend=backend)
             write_cache(path, rows)
         results[key] = rows
+
+
+def _build_agent(name: str, settings: dict[str, Any], env: gym.Env):
+    """``agents.build`` with the run's resolved settings (a module-level function: picklable for workers)."""
+    from cagefree import agents
+
+    return agents.build(name, env, settings)
 
 
 def write_csv(path: Path, rows: Rows) -> None:
@@ -448,7 +453,7 @@ def record_episodes(runs: list[Run], seed: int) -> dict[str, dict[str, Any]]:
     episodes = {}
     for run in runs:
         env = gym.make(run.env_id, config=run.env)
-        episodes[run.label] = evaluation.run_episode(agents.make(run.agent, env, **run.settings), env, seed, record=True)
+        episodes[run.label] = evaluation.run_episode(agents.build(run.agent, env, run.settings), env, seed, record=True)
         env.close()
     return episodes
 
@@ -464,7 +469,7 @@ def warmup(unique: dict[str, Run], seed: int) -> list[tuple[str, float]]:
         start = time.perf_counter()
         env = gym.make(run.env_id, config=run.env)
         try:
-            agent = agents.make(run.agent, env, **run.settings)
+            agent = agents.build(run.agent, env, run.settings)
             obs, info = env.reset(seed=seed)
             agent.reset(seed=seed)
             agent.act(obs, info)

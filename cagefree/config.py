@@ -60,12 +60,30 @@ class Bounds:
                 and (self.le is None or v <= self.le) and (self.lt is None or v < self.lt))
 
 
+@dataclasses.dataclass(frozen=True)
+class FieldDoc:
+    """What a settings field means: ``doc`` (one phrase), ``unit`` ("" where it has none) and ``thesis`` (the
+    value the thesis or the authors' code used, as text; "" where they have none, e.g. our own options)."""
+
+    doc: str = ""
+    unit: str = ""
+    thesis: str = ""
+
+
 def param(default: Any, *, ge=None, gt=None, le=None, lt=None, choices=None, length=None,
-          allow_inf: bool = False, max_length: int | None = None) -> Any:
+          allow_inf: bool = False, max_length: int | None = None, doc: str = "", unit: str = "",
+          thesis: str = "") -> Any:
     """A dataclass field with a default and the bounds ``Validated`` checks (``choices`` for strings; the
-    numeric bounds apply to each entry of a tuple field)."""
+    numeric bounds apply to each entry of a tuple field), documented by ``doc``, ``unit`` and ``thesis``
+    (``FieldDoc``; ``field_docs`` reads them)."""
     bounds = Bounds(ge, gt, le, lt, tuple(choices) if choices is not None else None, length, allow_inf, max_length)
-    return dataclasses.field(default=default, metadata={"bounds": bounds})
+    return dataclasses.field(default=default, metadata={"bounds": bounds, "doc": FieldDoc(doc, unit, thesis)})
+
+
+def field_docs(cls: type) -> dict[str, tuple[Any, Bounds, FieldDoc]]:
+    """Field name -> (default, bounds, ``FieldDoc``) of a ``Validated`` dataclass, in declaration order."""
+    return {f.name: (f.default, f.metadata.get("bounds", Bounds()), f.metadata.get("doc", FieldDoc()))
+            for f in dataclasses.fields(cls) if f.init}
 
 
 def whole_ratio(params: Any, numerator: str, denominator: str, low: int, high: int, why: str = "") -> int:

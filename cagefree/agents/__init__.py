@@ -16,18 +16,19 @@ from typing import Any
 import gymnasium as gym
 
 from cagefree import SCENARIO_AGENTS
-from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent
+from cagefree.agents.base import Agent, BaseAgent, BeliefAgent, MPCAgent, RandomAgent, SampledCostAgent
 from cagefree.config import load_entry_point, load_yaml, merge_config
 
 # name -> an Agent class (``from_env`` and ``Settings``), a factory(env, **settings) -> Agent, or the
 # ``"module:attribute"`` string of either (imported on first use, so ``import cagefree.agents`` imports no planner)
 REGISTRY: dict[str, Callable[..., Agent] | str] = {}
+SUMMARIES: dict[str, str] = {}  # name -> what the agent is, one line (the README's agent table)
 
 
-def register(name: str, factory: Callable[..., Agent] | str, overwrite: bool = False) -> None:
+def register(name: str, factory: Callable[..., Agent] | str, overwrite: bool = False, summary: str = "") -> None:
     """Register an Agent class (built with ``from_env``), ``factory(env, **settings) -> Agent``, or the
     ``"module:attribute"`` entry point of either (imported when first used), under ``name`` (e.g. a user's own
-    planner). A name registered already raises unless ``overwrite``."""
+    planner), with a one-line ``summary``. A name registered already raises unless ``overwrite``."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"an agent name must be a non-empty string, got {name!r}")
     if name in REGISTRY and not overwrite:
@@ -35,12 +36,12 @@ def register(name: str, factory: Callable[..., Agent] | str, overwrite: bool = F
     if isinstance(factory, str):
         if not all(factory.partition(":")[::2]):
             raise ValueError(f"agent {name!r}: an entry point is 'module:attribute', got {factory!r}")
-        REGISTRY[name] = factory
+        REGISTRY[name], SUMMARIES[name] = factory, summary
         return
     if not (hasattr(factory, "from_env") if isinstance(factory, type) else callable(factory)):
         raise ValueError(f"agent {name!r}: expected an Agent class with from_env or a factory(env, **settings), "
                          f"got {factory!r}")
-    REGISTRY[name] = factory
+    REGISTRY[name], SUMMARIES[name] = factory, summary
 
 
 def factory_of(name: str) -> Callable[..., Agent]:
@@ -106,35 +107,58 @@ def resolve_settings(name: str, env: gym.Env, overrides: Mapping[str, Any] | Non
     return dataclasses.asdict(merge_config(settings_cls(), merged, what=f"{name} setting"))
 
 
+def build(name: str, env: gym.Env, settings: Mapping[str, Any]) -> Agent:
+    """Build the registered agent ``name`` for ``env`` from settings resolved already (``resolve_settings``,
+    as the benchmark stores them): no config file is read again, so the agent runs with exactly these."""
+    factory = factory_of(name)
+    construct = factory.from_env if isinstance(factory, type) else factory
+    return construct(env, **settings)
+
+
 def make(name: str, env: gym.Env, **overrides: Any) -> Agent:
     """Build the registered agent ``name`` for ``env``: scenario defaults, then ``overrides``."""
-    settings = resolve_settings(name, env, overrides)
-    factory = factory_of(name)
-    build = factory.from_env if isinstance(factory, type) else factory
-    return build(env, **settings)
+    return build(name, env, resolve_settings(name, env, overrides))
 
 
-for _name, _factory in {
-    "ilqg": "cagefree.agents.rat_ilqr:ILEQGAgent",          # iLEQG at θ = 0 (configs set theta: 0)
-    "ileqg": "cagefree.agents.rat_ilqr:ILEQGAgent",         # iLEQG at a fixed θ
-    "rat_ilqr": "cagefree.agents.rat_ilqr:RATiLQR",         # use_theta_max=True: iLEQG with θ_max
-    "pets": "cagefree.agents.pets:PETS",
-    "sacbp": "cagefree.agents.sacbp:SACBP",              # belief envs (…Belief-v0)
-    "greedy": "cagefree.agents.greedy:Greedy",            # belief envs: gradient step on the information cost after one filter update
-    "mcts_dpw": "cagefree.agents.mcts_dpw:MCTSDPW",         # belief envs: MCTS with double progressive widening
-    "tlqg": "cagefree.agents.tlqg:TLQG",                # TLQGModel belief envs: T-LQG (CasADi + Ipopt NLP, LQR on the plan, KL replanning)
-    "ergodic": "cagefree.agents.ergodic:Ergodic",          # ErgodicModel belief envs: receding-horizon ergodic exploration of the information density
-    "belief_ilqg": "cagefree.agents.belief_ilqg:BeliefILQG",  # FlatBeliefModel belief envs: offline belief-space iLQG (van den Berg et al. 2012)
-    "nominal_policy": "cagefree.agents.nominal:NominalPolicyAgent",  # belief envs whose model has a nominal_policy
-    "position_controller": "cagefree.agents.nominal:NominalPolicyAgent",  # the same agent under its older name
-    "bic": "cagefree.agents.bic:BIC",                  # BufferedCellModel envs: LQ reference follower projected onto the buffered input cell
-    "rssac": "cagefree.agents.rssac:RSSAC",              # SampledCostModel envs: risk-sensitive SAC (θ = 0: risk neutral)
-    "nominal_search": "cagefree.agents.rssac:NominalSearch",  # RSSAC without the perturbation
-    "exhaustive_search": "cagefree.agents.exhaustive_search:ExhaustiveSearch",  # SampledCostModel envs: every motion-primitive sequence
-    "random": "cagefree.agents.base:RandomAgent",
-    "sb3": "cagefree.agents.sb3:SB3Agent",             # path=<model.zip>, algo=ppo|sac|..., deterministic, sha256 (SB3Settings)
-}.items():
-    register(_name, _factory)
+for _name, _factory, _summary in (
+    ("ilqg", "cagefree.agents.rat_ilqr:ILEQGAgent",
+     "iLQG: iLEQG at θ = 0 on a TrajectoryModel (the configs set theta 0)"),
+    ("ileqg", "cagefree.agents.rat_ilqr:ILEQGAgent",
+     "iLEQG at a fixed risk sensitivity θ"),
+    ("rat_ilqr", "cagefree.agents.rat_ilqr:RATiLQR",
+     "RAT iLQR (Algorithm 5.1): cross-entropy over θ of iLEQG's cost-to-go + d/θ (use_theta_max: iLEQG at θ_max)"),
+    ("pets", "cagefree.agents.pets:PETS",
+     "PETS: cross-entropy over control sequences scored on samples of the true noise mixture"),
+    ("sacbp", "cagefree.agents.sacbp:SACBP",
+     "SACBP (Algorithms 3.1, 3.2) on a belief env: SAC perturbations from autodiff adjoints of the belief flow"),
+    ("greedy", "cagefree.agents.greedy:Greedy",
+     "belief envs: a step down the information-cost gradient (Box) or the best sampled one-step value (Discrete)"),
+    ("mcts_dpw", "cagefree.agents.mcts_dpw:MCTSDPW",
+     "belief envs: MCTS with double progressive widening over the belief MDP, batched and compiled"),
+    ("tlqg", "cagefree.agents.tlqg:TLQG",
+     "TLQGModel belief envs: T-LQG (Ipopt via CasADi through the EKF covariance recursion, LQR, KL replanning)"),
+    ("ergodic", "cagefree.agents.ergodic:Ergodic",
+     "ErgodicModel belief envs: receding-horizon ergodic exploration of the information density"),
+    ("belief_ilqg", "cagefree.agents.belief_ilqg:BeliefILQG",
+     "FlatBeliefModel belief envs: offline belief-space iLQG (van den Berg et al. 2012), cached"),
+    ("nominal_policy", "cagefree.agents.nominal:NominalPolicyAgent",
+     "belief envs whose model has a nominal_policy: that policy alone"),
+    ("position_controller", "cagefree.agents.nominal:NominalPolicyAgent",
+     "alias of nominal_policy (the manipulation name)"),
+    ("bic", "cagefree.agents.bic:BIC",
+     "BufferedCellModel envs: buffered input cell (LQ reference follower projected onto the buffered Voronoi cell)"),
+    ("rssac", "cagefree.agents.rssac:RSSAC",
+     "SampledCostModel envs: risk-sensitive SAC (Algorithm 4.1; θ = 0: risk neutral)"),
+    ("nominal_search", "cagefree.agents.rssac:NominalSearch",
+     "SampledCostModel envs: RSSAC without the perturbation (the best nominal candidate)"),
+    ("exhaustive_search", "cagefree.agents.exhaustive_search:ExhaustiveSearch",
+     "SampledCostModel envs: every motion-primitive sequence scored by the entropic risk"),
+    ("random", "cagefree.agents.base:RandomAgent",
+     "uniformly random actions from a seeded generator"),
+    ("sb3", "cagefree.agents.sb3:SB3Agent",
+     "a trained Stable-Baselines3 model (path=<model.zip>), loaded without unpickling"),
+):
+    register(_name, _factory, summary=_summary)
 
 
 def _learned(algo: str) -> Callable[..., Agent]:
@@ -148,11 +172,12 @@ def _learned(algo: str) -> Callable[..., Agent]:
     return factory
 
 
-for _name, _entry in SCENARIO_AGENTS.items():  # a scenario's own agents (cagefree/__init__.py)
-    register(_name, _entry)
+for _name, (_entry, _summary) in SCENARIO_AGENTS.items():  # a scenario's own agents (cagefree/__init__.py)
+    register(_name, _entry, summary=_summary)
 
 for _algo in ("ppo", "sac"):  # learned baselines: the shipped policy of the env's id, or path=<model.zip>
-    register(_algo, _learned(_algo))
+    register(_algo, _learned(_algo), summary=f"the shipped {_algo.upper()} policy of the env's id "
+                                             f"(cagefree/baselines/), or path=<policy.zip>")
 
 # planner classes, imported on first access (PEP 562) like the registry's entries
 _LAZY = {**{cls: f"cagefree.agents.{module}" for cls, module in {
@@ -168,5 +193,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", *_LAZY, "REGISTRY", "make", "register",
-           "factory_of", "agent_defaults", "resolve_settings"]
+__all__ = ["Agent", "BaseAgent", "BeliefAgent", "MPCAgent", "RandomAgent", "SampledCostAgent", *_LAZY, "REGISTRY",
+           "SUMMARIES", "build", "make", "register", "factory_of", "agent_defaults", "resolve_settings"]

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import BeliefAgent
-from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve
+from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve, option_param, options_of
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import FlatBeliefModel
@@ -56,29 +56,39 @@ class BeliefILQGSettings(Validated):
 
     renamed = {"horizon": "horizon_steps"}
 
-    horizon_steps: int = param(100, ge=1, le=1000)      # steps of dt solved offline from the first belief
-    max_iterations: int = param(100, ge=1, le=1000)     # accepted iLQG iterations
-    max_evaluations: int | None = param(None, ge=1, le=100_000)  # linearisations (line-search trials included)
-    tolerance: float = param(1e-2, gt=0, le=1e3)        # converged when no control moves by more
-    mu_min: float = param(1e-6, gt=0, le=1e6)
-    delta0: float = param(2.0, gt=1, le=100)
-    eps_min: float = param(1e-6, ge=1e-12, lt=1)
+    horizon_steps: int = param(100, ge=1, le=1000,
+        doc="steps solved offline from the episode's first belief", unit='env steps', thesis='100 (20 s)')
+    max_iterations: int = option_param("max_iterations", ge=1, le=1000,
+        doc="accepted iLQG iterations")
+    max_evaluations: int | None = option_param("max_evaluations", ge=1, le=100_000,
+        doc="linearisations per solve, line-search trials included (None: no cap)",
+        unit="evaluations", thesis="(the authors' converged in 167; 400 here)")
+    tolerance: float = option_param("tolerance", gt=0, le=1e3,
+        doc="converged when no control moves by more", unit="control units")
+    mu_min: float = option_param("mu_min", gt=0, le=1e6,
+        doc="smallest regularisation of the backward pass")
+    delta0: float = option_param("delta0", gt=1, le=100,
+        doc="growth factor of the regularisation")
+    eps_min: float = option_param("eps_min", ge=1e-12, lt=1,
+        doc="smallest line-search step before a solve gives up")
     # The exact cost Hessians (the paper assumes a cost convex in the belief; the shipped model's is: quadratic in the
     # mean, linear in Σ). True projects them onto the PSD cone by a batched eigendecomposition (LAPACK).
-    psd_cost_hessian: bool = False
+    psd_cost_hessian: bool = param(False,
+        doc="project cost Hessians onto the PSD cone (LAPACK eigendecomposition)")
     # The line search accepts a candidate whose expected cost (Σ c + the mean-spread terms) is not larger
     # ("expected_cost", standard iLQG), or, as iLQG/iLEQG here, whose backward-pass cost-to-go is not larger
     # ("cost_to_go": from the nominal controller it accepted no step in the test case of docs/agents.md)
-    line_search_value: str = param("expected_cost", choices=("expected_cost", "cost_to_go"))
-    linearize_batch: int | None = param(5, ge=1, le=1000)  # knots per batch of Jacobians (None: one vmap)
-    float64: bool = True            # solve in double precision (the policy is applied in float64 NumPy)
-    cache: str = "auto"             # "auto": $CAGEFREE_POLICY_CACHE or ~/.cache/cagefree/policies; "off"; a folder
+    line_search_value: str = param("expected_cost", choices=("expected_cost", "cost_to_go"),
+        doc="what the line search compares: 'expected_cost' or the backward pass's 'cost_to_go'")
+    linearize_batch: int | None = param(5, ge=1, le=1000,
+        doc="knots per batch of Jacobians (None: one vmap over all)", unit="knots")
+    float64: bool = param(True,
+        doc="solve in double precision")
+    cache: str = param("auto",
+        doc="solve cache: 'auto' ($CAGEFREE_POLICY_CACHE or ~/.cache/cagefree/policies), 'off', or a folder")
 
     def options(self) -> ILEQGOptions:
-        return ILEQGOptions(max_iterations=self.max_iterations, tolerance=self.tolerance, mu_min=self.mu_min,
-                            delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian,
-                            max_evaluations=self.max_evaluations, linearize_batch=self.linearize_batch,
-                            line_search_value=self.line_search_value)
+        return options_of(self)
 
 
 def belief_problem(model):

@@ -20,8 +20,10 @@ from cagefree.protocols import BufferedCellModel
 
 @dataclass(frozen=True)
 class BICSettings(Validated):
-    min_distance: float = param(0.8, gt=0, le=100)  # m; each cell is retracted by min_distance / 2
-    lq_steps: int = param(12, ge=1, le=1000)        # N, the LQ horizon in steps of dto
+    min_distance: float = param(0.8, gt=0, le=100,
+        doc="safety distance; each buffered cell is retracted by half of it", unit="m", thesis="0.8")
+    lq_steps: int = param(12, ge=1, le=1000,
+        doc="LQ tracker horizon (N)", unit="steps of dto", thesis="12")
 
 
 def double_integrator(dt: float) -> tuple[np.ndarray, np.ndarray]:

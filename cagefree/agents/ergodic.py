@@ -76,18 +76,30 @@ class ErgodicSettings(Validated):
 
     renamed = {"horizon": "horizon_s"}
 
-    horizon_s: float = param(20.0, gt=0, le=10_000)      # s
-    basis_size: int = param(10, ge=1, le=100)             # cosine terms per axis
-    grid_cells: int = param(40, ge=1, le=10_000)          # density grid cells per axis
-    ergodic_weight: float = param(100.0, gt=0, le=1e12)
-    control_weight: float = param(1.0, ge=0, le=1e12)     # × the model's Cu, averaged over the horizon
-    barrier_weight: float = param(100.0, ge=0, le=1e12)   # per m² outside the workspace, averaged over the horizon
-    iterations: int = param(30, ge=1, le=10_000)          # solver iterations per replan
-    backtracks: int = param(20, ge=0, le=60)              # line-search halvings per iteration
-    tolerance: float = param(1e-6, ge=0, le=1e6)          # stop when max|P(U − ∇J) − U| <= tolerance
-    replan_every: int = param(1, ge=1, le=10**6)          # env steps between replans
-    warm_start: bool = True
-    memory: float = param(0.0, ge=0, le=1e7)              # s of executed trajectory in the time average
+    horizon_s: float = param(20.0, gt=0, le=10_000,
+        doc="planning horizon (a whole number of env steps)", unit="s", thesis="(code lost; ours)")
+    basis_size: int = param(10, ge=1, le=100,
+        doc="cosine basis terms per axis")
+    grid_cells: int = param(40, ge=1, le=10_000,
+        doc="information-density grid cells per axis (>= basis_size)")
+    ergodic_weight: float = param(100.0, gt=0, le=1e12,
+        doc="weight of the ergodic metric in the plan's objective")
+    control_weight: float = param(1.0, ge=0, le=1e12,
+        doc="weight of the model's control cost, averaged over the plan")
+    barrier_weight: float = param(100.0, ge=0, le=1e12,
+        doc="weight of the squared distance outside the workspace, averaged over the plan", unit="per m²")
+    iterations: int = param(30, ge=1, le=10_000,
+        doc="projected-gradient iterations per replan", thesis="30 (ErgodicControl.jl max_iters)")
+    backtracks: int = param(20, ge=0, le=60,
+        doc="line-search halvings per iteration")
+    tolerance: float = param(1e-6, ge=0, le=1e6,
+        doc="stop early when max|P(U − ∇J) − U| is at most this")
+    replan_every: int = param(1, ge=1, le=10**6,
+        doc="env steps between replans", unit="env steps", thesis="1")
+    warm_start: bool = param(True,
+        doc="start from the shifted previous plan")
+    memory: float = param(0.0, ge=0, le=1e7,
+        doc="executed trajectory kept in the time average", unit="s", thesis="0")
 
     def check(self) -> None:
         if self.grid_cells < self.basis_size:

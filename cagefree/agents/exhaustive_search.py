@@ -27,12 +27,18 @@ MAX_SCORED_COSTS = 10**7  # sequences · num_samples sampled costs per replan
 
 @dataclass(frozen=True)
 class ExhaustiveSearchSettings(Validated):
-    depth: int = param(4, ge=1, le=8)                 # tree depth (intervals of dto)
-    amplitude: float = param(3.0, ge=0, le=1000)      # control magnitude of the primitives
-    directions: int = param(8, ge=1, le=360)
-    num_samples: int = param(30, ge=1, le=10_000)
-    theta: float = param(0.0, ge=0, le=1e6)           # risk sensitivity of the score
-    replan_interval: float | None = param(None, gt=0)  # s; None: the model's dto (at most depth · dto)
+    depth: int = param(4, ge=1, le=8,
+        doc="tree depth: primitives of dto each", unit="intervals of dto", thesis="4")
+    amplitude: float = param(3.0, ge=0, le=1000,
+        doc="control magnitude of the primitives", unit="m/s²", thesis="3")
+    directions: int = param(8, ge=1, le=360,
+        doc="primitive directions (plus the zero control)", thesis="8")
+    num_samples: int = param(30, ge=1, le=10_000,
+        doc="world samples scoring every sequence", thesis="30")
+    theta: float = param(0.0, ge=0, le=1e6,
+        doc="risk sensitivity of the score (entropic risk)", thesis="0")
+    replan_interval: float | None = param(None, gt=0,
+        doc="time between replans (None: the model's dto, at most depth · dto)", unit='s', thesis='0.4 (dto)')
 
     def check(self) -> None:
         sequences = (self.directions + 1) ** self.depth

@@ -24,8 +24,11 @@ from cagefree.protocols import BeliefModel, BeliefTransitionModel, check_model
 
 @dataclass(frozen=True)
 class GreedySettings(Validated):
-    speed: float = param(1.0, gt=0, le=1000)    # Box actions: norm of the action (m/s for a velocity-controlled robot)
-    samples_per_action: int = param(10, ge=1, le=10_000)  # Discrete actions: belief_transition draws per action
+    speed: float = param(1.0, gt=0, le=1000,
+        doc="Box actions: norm of the action down the information-cost gradient",
+        unit="action units (m/s)", thesis="1")
+    samples_per_action: int = param(10, ge=1, le=10_000,
+        doc="Discrete actions: generative belief draws scoring each action", thesis="10")
 
 
 MAX_DRAWS = 10**6  # Discrete actions: actions · samples_per_action belief_transition draws per step

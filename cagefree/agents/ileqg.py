@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from cagefree.agents.trajectory import rollout
+from cagefree.config import param
 from cagefree.linalg import UNROLL_MAX_DIM, cho_factor, cho_solve  # noqa: F401  (UNROLL_MAX_DIM re-exported)
 
 
@@ -68,6 +69,16 @@ class ILEQGOptions(NamedTuple):
     linearize_batch: int | None = None  # None: vmap the Jacobians over every knot; k: k knots at a time (lax.map),
     #                                     much faster on CPU for a large state (a vmap over 100 knots of a 132-D
     #                                     belief's Jacobians ran > 10 min where batches of 5 take 1.3 s)
+
+
+def option_param(name: str, **bounds: Any) -> Any:
+    """A settings-dataclass field whose default is ``ILEQGOptions``' (the one place iLEQG's defaults live)."""
+    return param(ILEQGOptions._field_defaults[name], **bounds)
+
+
+def options_of(settings: Any) -> ILEQGOptions:
+    """The ``ILEQGOptions`` of a settings dataclass: each option it has a field of, the default for the rest."""
+    return ILEQGOptions(**{name: getattr(settings, name) for name in ILEQGOptions._fields if hasattr(settings, name)})
 
 
 class Linearization(NamedTuple):

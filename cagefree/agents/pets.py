@@ -28,13 +28,20 @@ MAX_ROLLOUT_STEPS = 10**7  # num_samples · num_particles · horizon_steps: roll
 class PETSSettings(Validated):
     renamed = {"horizon": "horizon_steps", "iterations": "cem_iterations", "num_sequences": "num_samples"}
 
-    horizon_steps: int = param(20, ge=1, le=1000)
-    cem_iterations: int = param(5, ge=1, le=100)         # CEM iterations
-    num_samples: int = param(25, ge=2, le=10_000)       # control sequences per iteration
-    num_particles: int = param(50, ge=1, le=10_000)     # noise trajectories per sequence
-    num_elite: int = param(5, ge=2)
-    smoothing: float = param(0.1, ge=0, lt=1)            # α
-    init_std_fraction: float = param(0.5, gt=0, le=10)        # initial std = fraction × (high − low)
+    horizon_steps: int = param(20, ge=1, le=1000,
+        doc="controls planned ahead", unit="env steps", thesis="20")
+    cem_iterations: int = param(5, ge=1, le=100,
+        doc="cross-entropy iterations", thesis="5 (RATiLQR.jl pets.jl)")
+    num_samples: int = param(25, ge=2, le=10_000,
+        doc="control sequences sampled per iteration", thesis="25")
+    num_particles: int = param(50, ge=1, le=10_000,
+        doc="noise trajectories of the true mixture per sequence", thesis="50")
+    num_elite: int = param(5, ge=2,
+        doc="elite sequences refitting the sampling distribution", thesis="5")
+    smoothing: float = param(0.1, ge=0, lt=1,
+        doc="α: new mean/variance = (1 − α)·elite + α·previous", thesis="0.1")
+    init_std_fraction: float = param(0.5, gt=0, le=10,
+        doc="initial standard deviation as a fraction of the action range")
 
     def check(self) -> None:
         if self.num_elite > self.num_samples:

@@ -19,7 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve, zeros_like_result
+from cagefree.agents.ileqg import (ILEQGOptions, ILEQGSolution, ileqg_solve, option_param, options_of,
+                                   zeros_like_result)
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import CurvatureModel
@@ -31,19 +32,27 @@ class ILEQGSettings(Validated):
 
     renamed = {"horizon": "horizon_steps"}
 
-    theta: float = param(0.0, ge=0, le=1e6)   # risk sensitivity; 0 = iLQG
-    horizon_steps: int = param(20, ge=1, le=1000)
-    max_iterations: int = param(100, ge=1, le=1000)
-    tolerance: float = param(1e-2, gt=0, le=1e3)
-    mu_min: float = param(1e-6, gt=0, le=1e6)
-    delta0: float = param(2.0, gt=1, le=100)
-    eps_min: float = param(1e-6, ge=1e-12, lt=1)
-    psd_cost_hessian: bool = True   # see cagefree.agents.ileqg
-    clip_controls: bool = True      # plan inside the env's action box
+    theta: float = param(0.0, ge=0, le=1e6,
+        doc="risk sensitivity θ of iLEQG; 0 is iLQG", thesis="0 (iLQG), 1 (iLEQG row)")
+    horizon_steps: int = param(20, ge=1, le=1000,
+        doc="controls planned ahead", unit="env steps", thesis="20 (N = 19)")
+    max_iterations: int = option_param("max_iterations", ge=1, le=1000,
+        doc="accepted iLEQG iterations per solve", thesis="100 (RATiLQR.jl)")
+    tolerance: float = option_param("tolerance", gt=0, le=1e3,
+        doc="converged when no planned control moves by more", unit="control units", thesis="1e-2 (RATiLQR.jl)")
+    mu_min: float = option_param("mu_min", gt=0, le=1e6,
+        doc="smallest Levenberg–Marquardt regularisation of the backward pass", thesis="1e-6 (RATiLQR.jl)")
+    delta0: float = option_param("delta0", gt=1, le=100,
+        doc="growth factor of the regularisation", thesis="2 (RATiLQR.jl)")
+    eps_min: float = option_param("eps_min", ge=1e-12, lt=1,
+        doc="smallest line-search step before a solve gives up", thesis="1e-6 (RATiLQR.jl)")
+    psd_cost_hessian: bool = option_param("psd_cost_hessian",
+        doc="project cost Hessians onto the PSD cone (skipped for a CurvatureModel's Gauss–Newton ones)")
+    clip_controls: bool = param(True,
+        doc="plan inside the env's action box")
 
     def options(self) -> ILEQGOptions:
-        return ILEQGOptions(max_iterations=self.max_iterations, tolerance=self.tolerance, mu_min=self.mu_min,
-                            delta0=self.delta0, eps_min=self.eps_min, psd_cost_hessian=self.psd_cost_hessian)
+        return options_of(self)
 
 
 MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon_steps: the knots (linearisations) of one CEM batch
@@ -53,16 +62,29 @@ MAX_SAMPLE_KNOTS = 100_000  # num_samples · horizon_steps: the knots (linearisa
 class RATiLQRSettings(ILEQGSettings):
     """Cross-entropy search over θ (thesis: ms = 10, me = 3, M = 5)."""
 
-    kl_bound: float | None = param(None, ge=0, le=1e4)  # d; required (agents.make takes it from configs/<scenario>.yaml)
-    num_samples: int = param(10, ge=1, le=1000)     # ms
-    num_elite: int = param(3, ge=1)                 # me
-    cem_iterations: int = param(5, ge=1, le=100)    # M
-    mu_init: float = param(1.0, gt=0, le=1e6)
-    sigma_init: float = param(2.0, gt=0, le=1e6)
-    valid_fraction: float = param(0.5, gt=0, le=1)  # λ: need max(me, λ·ms) valid samples
-    use_theta_max: bool = False     # True: the "iLEQG with θ_max" baseline
-    max_redraws: int = param(20, ge=1, le=100)      # cap on redraws of a CEM batch
-    sample_max_evaluations: int | None = param(8, ge=1, le=10_000)  # cap per CEM sample solve (None: none)
+    kl_bound: float | None = param(None, ge=0, le=1e4,
+        doc=("d, the KL divergence from the model's Gaussian noise the plan is robust to; required "
+             "(configs/<scenario>.yaml)"),
+        unit="nats", thesis="32.02 (pedestrian crossing)")
+    num_samples: int = param(10, ge=1, le=1000,
+        doc="θ samples per cross-entropy batch (ms)", thesis="10")
+    num_elite: int = param(3, ge=1,
+        doc="elite θ samples refitting the distribution (me)", thesis="3")
+    cem_iterations: int = param(5, ge=1, le=100,
+        doc="cross-entropy iterations (M)", thesis="5")
+    mu_init: float = param(1.0, gt=0, le=1e6,
+        doc="mean of the first θ distribution", thesis="1")
+    sigma_init: float = param(2.0, gt=0, le=1e6,
+        doc="standard deviation of the first θ distribution", thesis="2")
+    valid_fraction: float = param(0.5, gt=0, le=1,
+        doc="λ: a batch needs max(me, λ·ms) samples without breakdown, else it is redrawn",
+        thesis="0.5 (RATiLQR.jl)")
+    use_theta_max: bool = param(False,
+        doc="plan at the largest θ without breakdown: the 'iLEQG with θ_max' baseline")
+    max_redraws: int = param(20, ge=1, le=100,
+        doc="cap on redraws of one cross-entropy batch")
+    sample_max_evaluations: int | None = param(8, ge=1, le=10_000,
+        doc="iLEQG evaluations per θ-sample solve (None: no cap; the final solve is uncapped)", unit="evaluations")
 
     def check(self) -> None:
         if self.num_elite > self.num_samples:

@@ -47,14 +47,22 @@ MAX_SAMPLE_CELLS = 10**7               # num_samples · horizon / dtc: the sampl
 class RSSACSettings(Validated):
     renamed = {"horizon": "horizon_s"}
 
-    horizon_s: float = param(4.8, gt=0, le=1000)       # s
-    num_samples: int = param(30, ge=1, le=10_000)      # M world samples per replan
-    theta: float = param(0.0, ge=0, le=1e6)            # risk sensitivity θ (0: risk neutral)
-    tcalc: float = param(0.1, ge=0)                    # s, computation time the nominal window and τ skip
-    epsilons: tuple[float, ...] = param(EPSILONS, ge=0)  # s, perturbation durations searched (1..64 of them)
-    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0, le=1000)  # nominal-search controls a·(cos b, sin b) (<= 16)
-    directions: int = param(8, ge=1, le=64)            # b = 0, 360°/directions, ...
-    perturb: bool = True                               # False: nominal search only
+    horizon_s: float = param(4.8, gt=0, le=1000,
+        doc="planning horizon of the control schedule", unit="s", thesis="4.8")
+    num_samples: int = param(30, ge=1, le=10_000,
+        doc="world samples (predicted futures) per replan (M)", thesis="30")
+    theta: float = param(0.0, ge=0, le=1e6,
+        doc="risk sensitivity θ of the entropic risk; 0 is risk neutral", thesis="0, 1, 2.5, 5")
+    tcalc: float = param(0.1, ge=0,
+        doc="computation time the nominal window and τ skip", unit="s", thesis="0.1")
+    epsilons: tuple[float, ...] = param(EPSILONS, ge=0,
+        doc="perturbation durations searched (1 to 64)", unit="s", thesis="0, 0.001, …, 0.08")
+    amplitudes: tuple[float, ...] = param((2.0, 4.0), ge=0, le=1000,
+        doc="nominal-search control magnitudes a of a·(cos b, sin b) (at most 16)", unit="m/s²", thesis="2, 4")
+    directions: int = param(8, ge=1, le=64,
+        doc="nominal-search directions b = 0, 360°/directions, …", thesis="8")
+    perturb: bool = param(True,
+        doc="insert the SAC perturbation (False: nominal search only)")
 
     def check(self) -> None:
         if not 1 <= len(self.epsilons) <= MAX_EPSILONS:
@@ -68,7 +76,8 @@ class RSSACSettings(Validated):
 
 @dataclass(frozen=True)
 class NominalSearchSettings(RSSACSettings):
-    perturb: bool = False
+    perturb: bool = param(False,
+        doc="insert the SAC perturbation (False: nominal search only)")
 
 
 def entropic_risk(costs, theta: float):

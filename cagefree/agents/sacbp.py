@@ -37,10 +37,14 @@ MAX_SAMPLE_CELLS = 10**6     # num_samples · horizon_s / dtc: belief states kep
 class SACBPSettings(Validated):
     renamed = {"horizon": "horizon_s"}
 
-    horizon_s: float = param(2.0, gt=0, le=1000)  # s
-    num_samples: int = param(10, ge=1, le=10_000)  # N Monte Carlo observation sequences
-    epsilon: float = param(0.16, gt=0)           # s, perturbation duration (<= horizon_s)
-    tcalc: float = param(0.15, ge=0)             # s, computation time budget assumed by the τ window (< horizon_s)
+    horizon_s: float = param(2.0, gt=0, le=1000,
+        doc="planning horizon of the control schedule", unit="s", thesis="2")
+    num_samples: int = param(10, ge=1, le=10_000,
+        doc="Monte Carlo observation sequences per replan (N)", thesis="10")
+    epsilon: float = param(0.16, gt=0,
+        doc="duration of the inserted perturbation", unit="s", thesis="0.16 (tracking), 0.04 (manipulation)")
+    tcalc: float = param(0.15, ge=0,
+        doc="computation time the perturbation window skips", unit="s", thesis="0.15")
 
     def check(self) -> None:
         if self.epsilon > self.horizon_s or self.tcalc >= self.horizon_s:

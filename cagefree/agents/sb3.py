@@ -84,10 +84,14 @@ class SB3Settings(Validated):
     """``path``: the model's .zip (required); ``algo``: None = the sidecar's, else guessed from the file name;
     ``sha256``: the hash the file must have (e.g. a shipped model's recorded hash), besides the sidecar's."""
 
-    path: str = param("")
-    algo: str | None = param(None, choices=ALGORITHMS)
-    deterministic: bool = param(True)
-    sha256: str | None = param(None)
+    path: str = param("",
+        doc="the trained model's .zip (required)")
+    algo: str | None = param(None, choices=ALGORITHMS,
+        doc="SB3 algorithm (None: the sidecar's, else guessed from the file name)")
+    deterministic: bool = param(True,
+        doc="act with the policy's deterministic action")
+    sha256: str | None = param(None,
+        doc="the hash the file must have, besides its sidecar's")
 
     def check(self) -> None:
         if self.sha256 is not None:

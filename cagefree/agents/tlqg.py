@@ -69,21 +69,36 @@ EIGEN_FLOOR = 1e-6  # the authors' floor on the eigenvalues of a covariance that
 
 @dataclass(frozen=True)
 class TLQGSettings(Validated):
-    horizon_steps: int = param(10, ge=1, le=MAX_HORIZON_STEPS)  # N steps of dt (authors: Th/dto = 2 s/0.2 s)
-    kl_threshold: float = param(1e6, gt=0, allow_inf=True)      # dth: replan when the symmetric KL exceeds it
-    initial_guess: str = param("nominal", choices=("nominal", "gradient", "zero"))  # controller rolled out
-    gradient_speed: float = param(1.0, gt=0, le=1e6)             # norm of the gradient controller's u
-    warm_start: bool = False              # start from the previous solution (else the controller roll-out)
-    offline_solves: str = param("none", choices=("none", "first", "all"))  # which solves get the offline limits
-    online_max_iter: int = param(50, ge=0, le=10**6)
-    online_max_cpu_time: float = param(0.2, gt=0, le=1e6)        # s (Ipopt's max_cpu_time)
-    offline_max_iter: int = param(3000, ge=0, le=10**6)
-    offline_max_cpu_time: float = param(250.0, gt=0, le=1e6)     # s
-    scale_process_noise: bool = False     # P⁻ = APAᵀ + Q·dt instead of the authors' + Q
+    horizon_steps: int = param(10, ge=1, le=MAX_HORIZON_STEPS,
+        doc="planned steps of the NLP (N)", unit="env steps", thesis="10 (Th/dto = 2 s / 0.2 s)")
+    kl_threshold: float = param(1e6, gt=0, allow_inf=True,
+        doc="replan when the symmetric KL between the belief and the plan's exceeds it (dth)",
+        unit="nats", thesis="1e6 (tracking), 25 (manipulation)")
+    initial_guess: str = param("nominal", choices=("nominal", "gradient", "zero"),
+        doc="controller rolled out as every solve's start: 'nominal', 'gradient' or 'zero'",
+        thesis="gradient (tracking), nominal (manipulation)")
+    gradient_speed: float = param(1.0, gt=0, le=1e6,
+        doc="norm of the gradient controller's control", unit='action units', thesis='1')
+    warm_start: bool = param(False,
+        doc="start from the previous solution instead of the controller roll-out", thesis="false (the authors' code)")
+    offline_solves: str = param("none", choices=("none", "first", "all"),
+        doc="which solves get the offline Ipopt limits: 'none', 'first' or 'all'",
+        thesis="none (the authors' figure runs)")
+    online_max_iter: int = param(50, ge=0, le=10**6,
+        doc="Ipopt iterations of an online solve", thesis="50")
+    online_max_cpu_time: float = param(0.2, gt=0, le=1e6,
+        doc="Ipopt CPU time of an online solve", unit="s", thesis="0.2")
+    offline_max_iter: int = param(3000, ge=0, le=10**6,
+        doc="Ipopt iterations of an offline solve", thesis="3000")
+    offline_max_cpu_time: float = param(250.0, gt=0, le=1e6,
+        doc="Ipopt CPU time of an offline solve", unit="s", thesis="250")
+    scale_process_noise: bool = param(False,
+        doc="P⁻ = APAᵀ + Q·dt instead of the authors' + Q", thesis="false (the authors' code)")
     # Ipopt's Hessian of the objective: central differences of the exact (autodiff) gradient, 2·N·m gradient
     # calls ("differences"); forward-over-reverse autodiff ("autodiff": exact, but on CPU XLA measured 4-50x
     # slower per call and up to 1.5 min to compile, docs/agents.md#t-lqg); Ipopt's limited-memory BFGS ("lbfgs")
-    hessian: str = param("differences", choices=("differences", "autodiff", "lbfgs"))
+    hessian: str = param("differences", choices=("differences", "autodiff", "lbfgs"),
+        doc="Ipopt's objective Hessian: 'differences' of the exact gradient, 'autodiff' or 'lbfgs'")
 
 
 class Plan(NamedTuple):
