@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__version__ = "0.9.0"
+__version__ = "0.10.0"
 __all__ = ["ENV_IDS", "BELIEF_IDS", "FUNCTIONAL_IDS", "SCENARIO_AGENTS", "__version__"]
 
 # agents that belong to one scenario: name -> (entry point, summary); ``cagefree.agents`` registers them,
