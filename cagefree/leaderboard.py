@@ -98,6 +98,7 @@ class Entry:
     rows: list[dict[str, Any]]
     dt: float
     timesteps: int | None = None  # env steps a baseline trained for (its sidecar's ``timesteps``)
+    seed_returns: tuple[float, ...] = ()  # a baseline's final training evaluation return, one per training seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,10 +240,11 @@ def scenario_names() -> list[str]:
 
 def plan(scenario: str, mode: str, episodes: int | None = None, max_steps: int | None = None,
          allow_external_modules: bool = False) -> tuple[Section, list[benchmark.Run], dict[str, dict[str, Path]],
-                                                        dict[str, int | None], int, int | None]:
+                                                        dict[str, tuple[int | None, tuple[float, ...]]], int,
+                                                        int | None]:
     """Resolve a scenario's runs: (section, runs (planners, then baselines), run key -> model files of the
-    cache key, label -> a baseline's trained env steps, episodes, max_steps). ``episodes`` and ``max_steps``
-    override the mode's."""
+    cache key, label -> a baseline's (trained env steps, final training return of each seed), episodes,
+    max_steps). ``episodes`` and ``max_steps`` override the mode's."""
     cfg = load_yaml(scenario)
     name = Path(scenario).stem
     section = check_section(cfg, name, allow_external_modules)
@@ -263,8 +265,10 @@ def plan(scenario: str, mode: str, episodes: int | None = None, max_steps: int |
         run = next(r for r in runs if r.label == spec["label"])
         sidecar = sidecar_path(path)
         files[run.key] = {"model": path, **({"sidecar": sidecar} if sidecar.exists() else {})}
-        timesteps = read_sidecar(path).get("timesteps")
-        trained[run.label] = timesteps if isinstance(timesteps, int) and not isinstance(timesteps, bool) else None
+        meta = read_sidecar(path)
+        timesteps = meta.get("timesteps")
+        trained[run.label] = (timesteps if isinstance(timesteps, int) and not isinstance(timesteps, bool) else None,
+                              final_seed_returns(meta))
     return section, runs, files, trained, episodes, max_steps
 
 
@@ -300,6 +304,17 @@ def metric_values(entry: Entry, key: str) -> list[float]:
     return [float(r.get(key, math.nan)) for r in entry.rows]
 
 
+def final_seed_returns(meta: Mapping[str, Any]) -> tuple[float, ...]:
+    """The last evaluation return of every training seed in a sidecar's learning curve (``curve.returns``:
+    one list per seed), () where it has none."""
+    curve = meta.get("curve")
+    returns = curve.get("returns") if isinstance(curve, Mapping) else None
+    try:
+        return tuple(float(r[-1]) for r in returns) if returns else ()
+    except (TypeError, ValueError, IndexError):
+        return ()
+
+
 def shown_env(env: Mapping[str, Any]) -> dict[str, Any]:
     """``env`` as the table shows it: an absolute path (a data folder) relative to the working directory, so
     the committed table names no machine's folders."""
@@ -313,9 +328,9 @@ def table(board: Board) -> str:
     lines = [f"## {s.scenario}\n",
              f"`{s.env_id}`, env `{benchmark.canonical_json(shown_env(s.env))}`; {board.episodes} episodes of {steps} per agent, "
              f"seeds from {HELD_OUT_SEED:,}; {metric.better} is better.\n",
-             f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained |"
-             + "".join(f" {m.title} |" for m in s.also),
-             "|---|---|---|---|---|---|" + "---|" * len(s.also)]
+             f"| rank | agent | {metric.title} (mean ± s.e.) | episodes | real-time factor | env steps trained | "
+             f"training seeds' final return (mean ± std) |" + "".join(f" {m.title} |" for m in s.also),
+             "|---|---|---|---|---|---|---|" + "---|" * len(s.also)]
 
     def cell(entry: Entry, m: Metric) -> str:
         mean, se, _ = mean_se(metric_values(entry, m.key))
@@ -325,8 +340,10 @@ def table(board: Board) -> str:
     for rank, entry in enumerate(ranked(board), 1):
         rtf = real_time_factor(entry)
         trained = f"{entry.timesteps:,}" if entry.timesteps is not None else ("?" if entry.baseline else "")
+        seeds = np.asarray(entry.seed_returns, float)
+        over_seeds = f"{seeds.mean():.4g} ± {seeds.std():.2g} ({len(seeds)} seeds)" if len(seeds) else ""
         lines.append(f"| {rank} | {entry.label} | {cell(entry, metric)} | {len(entry.rows)} | "
-                     f"{'n/a' if not math.isfinite(rtf) else f'{rtf:.3g}'} | {trained} |"
+                     f"{'n/a' if not math.isfinite(rtf) else f'{rtf:.3g}'} | {trained} | {over_seeds} |"
                      + "".join(f" {cell(entry, m)} |" for m in s.also))
     return "\n".join(lines) + "\n"
 
@@ -402,7 +419,8 @@ def run(scenarios: Sequence[str], mode: str = "quick", out: str | Path = "docs",
         unique = {r.key: r for r in runs}
         results: dict[str, list[dict[str, Any]]] = {}
         benchmark.compute(unique, results, n, HELD_OUT_SEED, cache_dir, reuse, n_jobs, backend, files)
-        boards.append(Board(section, [Entry(r.label, r.label in trained, results[r.key], r.dt, trained.get(r.label))
+        boards.append(Board(section, [Entry(r.label, r.label in trained, results[r.key], r.dt,
+                                            *trained.get(r.label, (None, ())))
                                       for r in runs], n, steps))
     text = markdown(boards, command, mode)
     (out / "leaderboard.md").write_text(text)

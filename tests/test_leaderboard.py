@@ -228,5 +228,14 @@ def test_also_columns_are_checked_and_shown(tmp_path):
     assert leaderboard.main(["--scenarios", write(tmp_path, cfg), "--out", str(out), "--cache-dir",
                              str(tmp_path / "cache")]) == 0
     text = (out / "leaderboard.md").read_text()
-    assert "| env steps trained | collision rate |" in text
-    assert len(table_rows(text)[0]) == 7 and re.fullmatch(r"[01]\.00", table_rows(text)[0][6])
+    assert "| env steps trained | training seeds' final return (mean ± std) | collision rate |" in text
+    assert len(table_rows(text)[0]) == 8 and re.fullmatch(r"[01]\.00", table_rows(text)[0][7])
+
+
+def test_a_baseline_row_reports_every_training_seed_not_the_best():
+    meta = {"curve": {"seeds": [0, 1, 2], "returns": [[-5.0, -1.0], [-6.0, -2.0], [-7.0, -6.0]]}}
+    assert leaderboard.final_seed_returns(meta) == (-1.0, -2.0, -6.0)
+    assert leaderboard.final_seed_returns({}) == () and leaderboard.final_seed_returns({"curve": {"returns": 3}}) == ()
+    entry = leaderboard.Entry("PPO (RL baseline)", True, [{"metric": 1.0}], 0.1, 100, (-1.0, -2.0, -6.0))
+    board = leaderboard.Board(leaderboard.check_section(tiny_config(), "tiny"), [entry], 1, None)
+    assert "-3 ± 2.2 (3 seeds)" in leaderboard.table(board)
