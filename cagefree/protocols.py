@@ -328,6 +328,31 @@ class BeliefFilter(Protocol):
         """(belief', flat observation, belief-space reward, metrics) after ``action`` and ``observation``."""
 
 
+@runtime_checkable
+class FunctionalTwin(Protocol):
+    """A POMDP env whose step is a functional env's ``apply`` (``cagefree.functional``) under NumPy draws:
+    what lets ``BeliefWrapper`` run the env step, the filter update, the reward and the belief observation as
+    one compiled call. The env keeps its episode (its attributes, its NumPy generators): the wrapper reads
+    the state and the draws from it before the call and hands the new state back after it.
+    """
+
+    def functional_twin(self) -> tuple[Any, Any]:
+        """(functional env, its ``FunctionalParams``) with this env's params (cached: one object per params)."""
+
+    def draw_noise(self) -> Any:
+        """One step's draws in the layout of the twin's ``sample_noise`` (NumPy, float32), taken from this env's
+        generators in the order ``step`` takes them (so the random stream is the class env's); raises
+        ``RuntimeError`` as ``step`` does, before drawing, where the env cannot step (before reset, after the
+        end)."""
+
+    def functional_state(self) -> Any:
+        """The episode's state as the twin's state pytree (NumPy leaves)."""
+
+    def load_functional_state(self, state: Any, action: Any) -> tuple[bool, bool, dict[str, Any]]:
+        """Take the state after ``action`` (NumPy leaves) as this env's; -> (terminated, truncated, info) as
+        ``step`` returns them (the episode ends, ``render_mode="human"`` draws, as in ``step``)."""
+
+
 def protocol_members(protocol: type) -> list[str]:
     """The attribute and method names a protocol requires (its own and its bases')."""
     names: list[str] = []

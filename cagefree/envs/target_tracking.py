@@ -80,14 +80,46 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         v = np.sqrt(r)[:, None] * self._sensor_rng.standard_normal(self._targets.shape)
         self._ranges = tt.measure(self._robot, self._targets, v, np)
         self._step += 1
-        self._path.append(self._robot.copy())
         reward = -float(tt.control_cost(u, p, np)) * p.dt
-        truncated = self._step >= p.max_steps
+        terminated, truncated, info = self._stepped()
+        return self._obs(), reward, terminated, truncated, info
+
+    # -- the fused belief step (cagefree.protocols.FunctionalTwin, BeliefWrapper) -------------------
+    def functional_twin(self):
+        from cagefree.functional._base import functional_twin
+        from cagefree.functional.target_tracking import RangeOnlyTracking
+
+        return functional_twin(RangeOnlyTracking, self.params)
+
+    def draw_noise(self) -> np.ndarray:
+        """(2, K, 2) float32: the motion then the sensor standard normals that ``step`` draws."""
+        self._check_step()
+        shape = self._targets.shape
+        return np.stack([self._motion_rng.standard_normal(shape), self._sensor_rng.standard_normal(shape)]
+                        ).astype(np.float32)
+
+    def functional_state(self):
+        from cagefree.functional.target_tracking import RangeOnlyTrackingState
+
+        f32 = np.float32
+        return RangeOnlyTrackingState(time=np.int32(self._step), robot=self._robot.astype(f32),
+                                      targets=self._targets.astype(f32), ranges=self._ranges.astype(f32))
+
+    def load_functional_state(self, state, action):
+        self._robot, self._targets = np.asarray(state.robot, np.float64), np.asarray(state.targets, np.float64)
+        self._ranges = np.asarray(state.ranges, np.float64)
+        self._step = int(state.time)
+        return self._stepped()
+
+    def _stepped(self):
+        """The end of ``step``: the path, the truncation, the human render; -> (terminated, truncated, info)."""
+        self._path.append(self._robot.copy())
+        truncated = self._step >= self.params.max_steps
         if truncated:
             self._end_episode()
         if self.render_mode == "human":
             self.render()
-        return self._obs(), reward, False, truncated, {"state": self._state(), "cost": 0.0}
+        return False, truncated, {"state": self._state(), "cost": 0.0}
 
     def _state(self) -> np.ndarray:
         return np.concatenate([self._robot, self._targets.ravel()])

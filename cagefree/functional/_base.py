@@ -156,13 +156,10 @@ class BeliefFunctionalEnv(FunctionalEnv):
         return self.pomdp.sample_noise(key, state.pomdp, params)
 
     def apply(self, state: BeliefState, action, noise, params):
-        obs, pomdp_state, _, terminated, info = self.pomdp.apply(state.pomdp, action, noise, params)
-        filt = self.filter(params)
-        belief, flat, reward, metrics = filt.functional_step(state.belief, action, obs)
-        evaluate = getattr(filt, "functional_evaluate", None)
-        errors = evaluate(belief, info) if evaluate is not None else {}
+        pomdp_state, belief, flat, reward, terminated, info, metrics = belief_apply(
+            self.pomdp, self.filter(params), params, state.pomdp, state.belief, action, noise)
         nxt = BeliefState(time=pomdp_state.time, pomdp=pomdp_state, belief=belief)
-        return flat, nxt, jnp.asarray(reward), terminated, {**info, **metrics, **errors}
+        return flat, nxt, reward, terminated, {**info, **metrics}
 
     def action_space(self, params):
         return self.pomdp.action_space(params)
@@ -170,3 +167,29 @@ class BeliefFunctionalEnv(FunctionalEnv):
     def observation_space(self, params):
         f = self.filter(params)
         return box(f.observation_low, f.observation_high)
+
+
+def belief_apply(pomdp: FunctionalEnv, filt: Any, params: FunctionalParams, state: Any, belief: Any, action, noise):
+    """One belief-MDP step (pure JAX): the POMDP's ``apply`` under ``noise``, the filter's ``functional_step``
+    with its observation, and the filter's optional ``functional_evaluate`` against the POMDP's ``info``.
+    ``action`` as the env takes it (clipped again here, as ``apply`` expects). Returns (POMDP state′,
+    belief′, flat observation, reward, terminated, the POMDP's info, the filter's metrics and errors).
+    ``BeliefFunctionalEnv.apply`` and ``BeliefWrapper``'s compiled step are this function."""
+    action = prepare_action(action, pomdp.action_space(params))
+    obs, nxt, _, terminated, info = pomdp.apply(state, action, noise, params)
+    belief, flat, reward, metrics = filt.functional_step(belief, action, obs)
+    evaluate = getattr(filt, "functional_evaluate", None)
+    errors = evaluate(belief, info) if evaluate is not None else {}
+    return nxt, belief, flat, jnp.asarray(reward), terminated, info, {**metrics, **errors}
+
+
+_TWINS: dict[type, FunctionalEnv] = {}
+
+
+def functional_twin(cls: type, scenario: Any) -> tuple[FunctionalEnv, FunctionalParams]:
+    """The functional env of class ``cls`` (one shared instance per class, so that compiled functions that
+    take it as a static argument are shared) and its params for the scenario params ``scenario``."""
+    env = _TWINS.get(cls)
+    if env is None:
+        env = _TWINS[cls] = cls()
+    return env, FunctionalParams(max_steps_in_episode=scenario.max_steps, scenario=scenario)
