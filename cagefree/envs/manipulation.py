@@ -123,6 +123,13 @@ class ObjectManipulationEnv(CagefreeEnv):
             self._state, self._accel = mp.euler_step(self._state, np.asarray(u, np.float64), p, np)
         self._u = u
         self._step += 1
+        terminated, truncated, info = self._stepped()
+        return self._obs(), reward, terminated, truncated, info
+
+    def _stepped(self):
+        """The end of ``step``: the path, the truncation (``is_success``), the human render; -> (terminated,
+        truncated, info)."""
+        p = self.params
         self._path.append(self._state[:3].copy())
         truncated = self._step >= p.max_steps
         info = self._info()
@@ -131,7 +138,37 @@ class ObjectManipulationEnv(CagefreeEnv):
             self._end_episode()
         if self.render_mode == "human":
             self.render()
-        return self._obs(), reward, False, truncated, info
+        return False, truncated, info
+
+    # -- the fused belief step (cagefree.protocols.FunctionalTwin, BeliefWrapper) -------------------
+    def functional_twin(self):
+        """``cagefree.functional.manipulation``: its truth is the explicit Euler that pymunk's equals (see there)."""
+        from cagefree.functional._base import functional_twin
+        from cagefree.functional.manipulation import ObjectManipulation
+
+        return functional_twin(ObjectManipulation, self.params)
+
+    def draw_noise(self) -> np.ndarray:
+        """(9,) float32: the sensor standard normals of the reading ``step`` draws."""
+        self._check_step()
+        return self._sensor_rng.standard_normal(mp.SENSOR_DIM).astype(np.float32)
+
+    def functional_state(self):
+        from cagefree.functional.manipulation import ObjectManipulationState
+
+        return ObjectManipulationState(time=np.int32(self._step), x=self._state.astype(np.float32))
+
+    def load_functional_state(self, state, action):
+        """The state after the step; the pymunk body (``physics="pymunk"``) is moved to it, so that the env's
+        own ``step`` could go on from there. The acceleration estimate stays the reset's: the reading was
+        taken inside the compiled step."""
+        x = np.asarray(state.x, np.float64)
+        self._state, self._u, self._step = x, action, int(state.time)
+        if self.params.physics == "pymunk":
+            body = self._body
+            body.position, body.angle = (float(x[0]), float(x[1])), float(x[2])
+            body.velocity, body.angular_velocity = (float(x[3]), float(x[4])), float(x[5])
+        return self._stepped()
 
     def _simulate(self, fx: float, fy: float, tau: float) -> None:
         """Hold (fx, fy, τ) for one env step of pymunk sub-steps; update the true state and the

@@ -109,13 +109,45 @@ class MotionCommunicationEnv(CagefreeEnv):
         self._k = (self._k + 1) % p.waypoints_per_lap
         self._step += 1
         self._record(out[9:11], out[11] > 0.5)
+        terminated, truncated, info = self._stepped()
+        return self._obs(), 0.0, terminated, truncated, info
+
+    def _stepped(self):
+        """The end of ``step``: the path, the truncation, the human render; -> (terminated, truncated, info)."""
         self._path.append(self._receiver[3:].copy())
-        truncated = self._step >= p.max_steps
+        truncated = self._step >= self.params.max_steps
         if truncated:
             self._end_episode()
         if self.render_mode == "human":
             self.render()
-        return self._obs(), 0.0, False, truncated, self._info()
+        return False, truncated, self._info()
+
+    # -- the fused belief step (cagefree.protocols.FunctionalTwin, BeliefWrapper) -------------------
+    def functional_twin(self):
+        from cagefree.functional._base import functional_twin
+        from cagefree.functional.motion_communication import MotionCommunication
+
+        return functional_twin(MotionCommunication, self.params)
+
+    def draw_noise(self) -> dict[str, np.ndarray]:
+        """The process (9,) and pixel (2,) standard normals ``step`` draws, float32."""
+        self._check_step()
+        return {"process": self._motion_rng.standard_normal(mc.STATE_DIM).astype(np.float32),
+                "pixel": self._sensor_rng.standard_normal(2).astype(np.float32)}
+
+    def functional_state(self):
+        from cagefree.functional.motion_communication import MotionCommunicationState
+
+        return MotionCommunicationState(time=np.int32(self._step), s=self._state().astype(np.float32),
+                                        k=np.int32(self._k), true_class=np.int32(self._class),
+                                        window=self._window.astype(np.float32))
+
+    def load_functional_state(self, state, action):
+        s = np.asarray(state.s, np.float64)
+        self._receiver, self._sender = s[:6], s[6:9]
+        self._k, self._step = int(state.k), int(state.time)
+        self._window = np.asarray(state.window, np.float64)
+        return self._stepped()
 
     def _record(self, noisy_pixel: np.ndarray, visible: bool) -> None:
         """Append a measurement (u, v, visible) to the window of the last n, the pixel clipped to the image."""

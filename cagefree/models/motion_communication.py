@@ -536,6 +536,15 @@ def _filter_initial(model: MotionCommunicationModel, belief):
     return flatten_belief(belief, 0), entropy(belief)
 
 
+def _fit_initial(model: MotionCommunicationModel, pixels, visible):
+    """``MotionCommunicationFilter.initial``'s compiled call (traced with float64 enabled): the float64 fit,
+    then the float32 belief, flat observation and entropy as ``_filter_initial`` makes them."""
+    poses, residuals = fit_class_poses_jax(jnp.asarray(pixels, jnp.float64), visible, model.params)
+    belief = belief_from_fit(poses, residuals, model.params)
+    belief = MultiHypothesisBelief(*(leaf.astype(jnp.float32) for leaf in belief))
+    return (belief, *_filter_initial(model, belief))
+
+
 def split_raw_observation(observation, params: MotionCommunicationParams, xp: Any = np):
     """Raw env observation (3n + 1,) -> (pixels (n, 2), visible (n,) bool, controlled steps taken int)."""
     n = params.waypoints_per_lap
@@ -589,11 +598,11 @@ class MotionCommunicationFilter:
 
     ``functional_initial`` / ``functional_step`` / ``functional_evaluate`` are the pure JAX functions the
     functional belief env composes; ``step`` jits ``functional_step`` and ``evaluate`` runs
-    ``estimation_errors`` in NumPy float64. ``initial`` fits the first lap with SciPy (``fit_class_poses``)
-    where ``functional_initial`` fits it in JAX (``fit_class_poses_jax``); both then build the belief with
-    ``belief_from_fit`` and flatten it with the same jitted function. The two fits agree to the solvers'
-    tolerance except where a wrong class' fit has two local minima (the planar pose ambiguity) and the
-    solvers' paths pick different ones."""
+    ``estimation_errors`` in NumPy float64. ``initial`` fits the first lap with ``fit_class_poses_jax`` in
+    float64, ``functional_initial`` with the same function in the default float (float32); both then build
+    the belief with ``belief_from_fit``. The JAX fit agrees with the SciPy ``fit_class_poses`` (the oracle,
+    kept for tests) to the solvers' tolerance except where a wrong class' fit has two local minima (the planar
+    pose ambiguity) and the solvers' paths pick different ones (the JAX fit then has the lower residual)."""
 
     model: MotionCommunicationModel
     costly_initial: ClassVar[bool] = True  # the first-lap fit: ~10 steps' work (functional.batch)
@@ -630,11 +639,15 @@ class MotionCommunicationFilter:
 
     # -- what BeliefWrapper calls ----------------------------------------------------------------
     def initial(self, observation):
+        """The first-lap fit in JAX float64 (``fit_class_poses_jax``; it reproduces the SciPy
+        ``fit_class_poses`` to 1e-6, tests/test_motion_communication_fit.py), the float32 belief, its flat
+        observation and entropy: one compiled call, ~1 ms (SciPy's fit took 30-60 ms)."""
+        import jax
+
         pixels, visible, _ = split_raw_observation(observation, self.model.params)
-        poses, residuals = fit_class_poses(pixels, visible, self.model.params)
-        belief = belief_from_fit(poses, residuals, self.model.params, np)
-        flat, H = shared_jit(_filter_initial, self.model)(belief)
-        return belief, np.asarray(flat), {"entropy": float(H)}
+        with jax.enable_x64(True):
+            belief, flat, H = jax.device_get(shared_jit(_fit_initial, self.model)(pixels, visible))
+        return belief, flat, {"entropy": float(H)}
 
     def step(self, belief, action, observation):
         split_raw_observation(observation, self.model.params)  # checks the shape
