@@ -86,10 +86,15 @@ class MotionCommunicationEnv(CagefreeEnv):
         self._class = int(m)
         self._receiver = mc.initial_pose(pose_rng, p)
         self._window = np.zeros((p.waypoints_per_lap, 3))
-        for k in range(p.waypoints_per_lap):  # the first lap, receiver stationary
-            self._sender = self._waypoints[self._class, k] + self._process_std[6:] * self._motion_rng.standard_normal(3)
-            pixel, visible = mc.measure(self._state(), p, np)
-            self._record(pixel + self._pixel_std * self._sensor_rng.standard_normal(2), bool(visible))
+        # the first lap, receiver stationary: the n waypoints' draws at once (a generator's draws of (n, 3) are
+        # its n draws of 3 in turn)
+        n = p.waypoints_per_lap
+        senders = self._waypoints[self._class] + self._process_std[6:] * self._motion_rng.standard_normal((n, 3))
+        pixels, visible = mc.project(self._receiver, senders, p, np)
+        pixels = pixels + self._pixel_std * self._sensor_rng.standard_normal((n, 2))
+        for pixel, seen in zip(pixels, visible):
+            self._record(pixel, bool(seen))
+        self._sender = senders[-1]
         self._k, self._step = p.waypoints_per_lap - 1, 0
         self.first_lap = self._window.copy()  # (n, 3) what initialised the belief (for figures)
         self._path = trail(self.render_mode)  # receiver positions, for rendering only

@@ -211,7 +211,8 @@ def action_to_controls(a, params: MotionCommunicationParams, xp: Any = jnp):
 # ----------------------------------------------------------------------------------------------
 
 def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
-    """Pinhole projection of a point p (3,) (trajectory frame, m) seen from the receiver pose r (6,).
+    """Pinhole projection of a point p (3,) (trajectory frame, m), or points (..., 3), seen from the receiver pose
+    r (6,).
 
     ``geometry.pinhole`` with ``R = exp([ω]×)``, ``camera_matrix`` and ``BODY_TO_CAMERA``: body coordinates
     ``p_b = Rᵀ (p − t)``, depth ``d = p_b[0]`` (forward); pixel ``u = cx − fx p_b[1] / d`` (body y is left,
@@ -224,7 +225,7 @@ def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
     r = xp.asarray(r)
     pixel, d = pinhole(xp.asarray(p, dtype=r.dtype), so3_exp(r[:3], xp), r[3:], camera_matrix(params).tolist(),
                        BODY_TO_CAMERA, xp)
-    u, v = pixel[0], pixel[1]
+    u, v = pixel[..., 0], pixel[..., 1]
     visible = (d > 0) & (u >= 0) & (u <= params.image_width) & (v >= 0) & (v <= params.image_height)
     return pixel, visible
 
