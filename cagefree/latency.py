@@ -8,7 +8,9 @@
 four; the last times the pedestrian predictors' ``sample`` alone),
 ``communication`` (motion communication: planners, the first-lap initialisation, envs), ``highway`` (the
 highway-env adapter: iLQG, RAT iLQR, PETS, envs), ``throughput`` (the functional envs against the class envs:
-``cagefree.functional``, the Gymnasium vector adapters, raw ``jit(scan(vmap(step)))``). The crowd
+``cagefree.functional``, the Gymnasium vector adapters, raw ``jit(scan(vmap(step)))``), ``belief-envs`` (each
+belief id stepped one env at a time, the fused step against ``BeliefWrapper(fused=False)``, wall and CPU
+time per step, see ``belief_env_rows``). The crowd
 ETH/HOTEL/UNIV rows replay the ETH/UCY files under ``--data-dir`` (relative paths from the repo root) and are
 skipped with a note where those files are missing.
 
@@ -81,7 +83,8 @@ PLAIN_SCAN_LIMIT = {"cagefree/MotionCommunicationBelief-v0": 256}
 (a first-lap fit per env per step) stopped making progress at N = 1,024 on this machine (XLA CPU, jax 0.10.2:
 every thread waiting, reproduced 3 times; N = 256 runs), so its larger N run sparse resets only."""
 SECTIONS = ("planners", "sacbp", "envs", "crowd-planners", "crowd-scaling", "crowd-envs", "crowd-predictors",
-            "communication", "highway", "throughput")
+            "communication", "highway", "throughput", "belief-envs")
+BELIEF_ENV_TARGET = 5_000  # steps/s of each belief id stepped one env at a time (issue 22), on the CPU time
 CROWD_SECTIONS = ("crowd-planners", "crowd-scaling", "crowd-envs", "crowd-predictors")
 # (predictor name, make() arguments, pedestrians, samples, target s per call or None): RSSAC's draw per replan
 PREDICTOR_TARGETS = [("constant_velocity", {}, 64, 30, None), ("learned", {"held_out": "univ"}, 64, 30, 0.010),
@@ -136,6 +139,56 @@ def env_throughput(env_id: str, steps: int = 20_000, config: dict | None = None,
         if term or trunc:
             env.reset()
     return steps / (time.perf_counter() - start)
+
+
+def belief_env_timing(env_id: str, steps: int, fused: bool = True, seed: int = 0) -> dict:
+    """One belief env stepped ``steps`` times with random actions after a compiling step and reset, resets
+    included in the step that ends an episode: per-step wall and CPU (``time.process_time``) times ->
+    steps/s of the median step and of the mean (resets included), wall and CPU."""
+    from cagefree.wrappers.belief import BeliefWrapper
+
+    env = gym.make(env_id, disable_env_checker=True)
+    wrapper = env
+    while not isinstance(wrapper, BeliefWrapper):
+        wrapper = wrapper.env
+    wrapper.fused = wrapper.fused and fused
+    env.action_space.seed(seed)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    env.reset(seed=seed)
+    env.step(actions[0])  # compile outside the timing (the fused step, the filter, the first-lap fit)
+    env.reset(seed=seed)
+    wall, cpu, resets = np.empty(steps), np.empty(steps), 0
+    for i, action in enumerate(actions):
+        start, cpu_start = time.perf_counter(), time.process_time()
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+            resets += 1
+        wall[i], cpu[i] = time.perf_counter() - start, time.process_time() - cpu_start
+    return {"median": 1 / np.median(wall), "mean": steps / wall.sum(), "cpu_median": 1 / np.median(cpu),
+            "cpu_mean": steps / cpu.sum(), "resets": resets}
+
+
+def belief_env_rows(steps: int, repeats: int = 3) -> list[str]:
+    """Each belief id one env at a time, the fused step (one compiled call per step) and the two-call path
+    (``fused=False``); best of ``repeats`` runs of ``steps`` steps each (on a loaded machine the best run is
+    the one least disturbed). The target applies to the fused step's CPU steps/s, resets included."""
+    lines = ["", f"Belief envs, one env at a time (steps/s; {steps} steps with random actions after one compiling "
+             f"step, resets included in the step that ends an episode, best of {repeats} runs; CPU = "
+             "`time.process_time`):", "",
+             "| env | step | median wall | median CPU | mean wall (resets incl.) | mean CPU (resets incl.) | "
+             "resets | target |", "|---|---|---|---|---|---|---|---|"]
+    for env_id in cagefree.BELIEF_IDS:
+        for fused in (True, False):
+            runs = [belief_env_timing(env_id, steps, fused) for _ in range(repeats)]
+            r = {key: max(run[key] for run in runs) for key in runs[0]}
+            target = f"≥ {BELIEF_ENV_TARGET:,} ({'met' if r['cpu_mean'] >= BELIEF_ENV_TARGET else 'missed'})" \
+                if fused else "—"
+            lines.append(f"| {env_id} | {'fused' if fused else 'two calls'} | {r['median']:,.0f} | "
+                         f"{r['cpu_median']:,.0f} | {r['mean']:,.0f} | {r['cpu_mean']:,.0f} | {r['resets']} | "
+                         f"{target} |")
+            print(lines[-1], flush=True)
+    return lines
 
 
 def timed_rate(run, steps_per_call: int, min_seconds: float = 1.0, max_calls: int = 1000) -> float:
@@ -461,6 +514,7 @@ def main(argv: list[str] | None = None) -> int:
                         metavar="SECTION", help="tables to run: all (default), crowd (the three crowd-* ones) or "
                         f"any of {', '.join(SECTIONS)}")
     parser.add_argument("--env-steps", type=int, default=20_000, help="env steps per throughput row")
+    parser.add_argument("--belief-steps", type=int, default=500, help="timed steps per belief-env row and run")
     parser.add_argument("--data-dir", default=DEFAULT_DATA_DIR,
                         help="ETH/UCY folder (Trajectron++ raw/ layout) for the crowd ETH/HOTEL/UNIV rows; a "
                         "relative path is taken from the repo root")
@@ -508,7 +562,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {k} | {r['median']:.4f} | {r['p95']:.4f} | {r['compile']:.2f} |")
         print(lines[-1], flush=True)
     if args.compile_only:
-        sections -= {"envs", "crowd-envs", "throughput"}
+        sections -= {"envs", "crowd-envs", "throughput", "belief-envs"}
     if "envs" in sections:
         lines += ["", "| env | steps/s | target |", "|---|---|---|"]
     for env_id, target in (ENV_TARGETS.items() if "envs" in sections else ()):
@@ -528,6 +582,8 @@ def main(argv: list[str] | None = None) -> int:
         lines += highway_rows(args.highway_steps, args.highway_env_steps)
     if "throughput" in sections:
         lines += throughput_rows(data_dir, args.env_steps)
+    if "belief-envs" in sections:
+        lines += belief_env_rows(args.belief_steps)
     lines.append(f"\nLoad average {os.getloadavg()[0]:.2f} at the end.")
     text = "\n".join(lines)
     print(text)

@@ -13,6 +13,14 @@ from cagefree.config import merge_config
 from cagefree.seeding import check_seed
 
 
+def functional_float() -> type:
+    """The float dtype of a functional twin's state and draws (``cagefree.protocols.FunctionalTwin``): JAX's
+    default float, float64 where JAX runs with x64 enabled, else float32."""
+    import jax
+
+    return np.float64 if jax.config.jax_enable_x64 else np.float32
+
+
 class CagefreeEnv(gym.Env):
     """Base of the scenario envs.
 

@@ -45,7 +45,7 @@ import pymunk
 from gymnasium import spaces
 
 from cagefree.actions import check_action
-from cagefree.envs._base import CagefreeEnv
+from cagefree.envs._base import CagefreeEnv, functional_float
 from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
 from cagefree.models import manipulation as mp
 
@@ -149,14 +149,14 @@ class ObjectManipulationEnv(CagefreeEnv):
         return functional_twin(ObjectManipulation, self.params)
 
     def draw_noise(self) -> np.ndarray:
-        """(9,) float32: the sensor standard normals of the reading ``step`` draws."""
+        """(9,) ``functional_float``: the sensor standard normals of the reading ``step`` draws."""
         self._check_step()
-        return self._sensor_rng.standard_normal(mp.SENSOR_DIM).astype(np.float32)
+        return self._sensor_rng.standard_normal(mp.SENSOR_DIM).astype(functional_float())
 
     def functional_state(self):
         from cagefree.functional.manipulation import ObjectManipulationState
 
-        return ObjectManipulationState(time=np.int32(self._step), x=self._state.astype(np.float32))
+        return ObjectManipulationState(time=np.int32(self._step), x=self._state.astype(functional_float()))
 
     def load_functional_state(self, state, action):
         """The state after the step; the pymunk body (``physics="pymunk"``) is moved to it, so that the env's

@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cagefree.actions import check_action
-from cagefree.envs._base import CagefreeEnv
+from cagefree.envs._base import CagefreeEnv, functional_float
 from cagefree.envs.rendering import OTHER_COLOUR, ROBOT_COLOUR, trail
 from cagefree.geometry import CHI2_2DOF_99
 from cagefree.models import target_tracking as tt
@@ -92,18 +92,18 @@ class RangeOnlyTrackingEnv(CagefreeEnv):
         return functional_twin(RangeOnlyTracking, self.params)
 
     def draw_noise(self) -> np.ndarray:
-        """(2, K, 2) float32: the motion then the sensor standard normals that ``step`` draws."""
+        """(2, K, 2) ``functional_float``: the motion then the sensor standard normals that ``step`` draws."""
         self._check_step()
         shape = self._targets.shape
         return np.stack([self._motion_rng.standard_normal(shape), self._sensor_rng.standard_normal(shape)]
-                        ).astype(np.float32)
+                        ).astype(functional_float())
 
     def functional_state(self):
         from cagefree.functional.target_tracking import RangeOnlyTrackingState
 
-        f32 = np.float32
-        return RangeOnlyTrackingState(time=np.int32(self._step), robot=self._robot.astype(f32),
-                                      targets=self._targets.astype(f32), ranges=self._ranges.astype(f32))
+        f = functional_float()
+        return RangeOnlyTrackingState(time=np.int32(self._step), robot=self._robot.astype(f),
+                                      targets=self._targets.astype(f), ranges=self._ranges.astype(f))
 
     def load_functional_state(self, state, action):
         self._robot, self._targets = np.asarray(state.robot, np.float64), np.asarray(state.targets, np.float64)

@@ -63,7 +63,7 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.belief = None
         self.fused = bool(fused) and isinstance(env.unwrapped, FunctionalTwin) and all(
             hasattr(self.filter, name) for name in ("functional_initial", "functional_step"))
-        self._fused_step = None  # compiled on the first step
+        self._fused_steps: dict[bool, FusedStep] = {}  # per jax_enable_x64, made on the first step
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         ensure_jax_usable("BeliefWrapper")  # raise here, not in __init__: vector envs report errors in reset
@@ -86,14 +86,16 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _step_fused(self, u):
         """The fused step (module docstring): one compiled call on one packed vector, one transfer back."""
-        env = self.env.unwrapped
-        action = np.asarray(u, np.int32 if isinstance(self.action_space, spaces.Discrete) else np.float32)
+        env, x64 = self.env.unwrapped, jax.config.jax_enable_x64
+        discrete = isinstance(self.action_space, spaces.Discrete)
+        action = np.asarray(u, np.int32 if discrete else np.float64 if x64 else np.float32)  # JAX's default float
         noise = env.draw_noise()  # raises before anything changes (step before reset, after the end)
         belief, self.belief = self.belief, None  # a step that raises leaves the wrapper needing a reset
         inputs = (env.functional_state(), belief, action, noise)
-        if self._fused_step is None:
-            self._fused_step = FusedStep(env, self.filter, inputs)
-        state, belief, flat, reward, metrics = self._fused_step(inputs)
+        fused = self._fused_steps.get(x64)
+        if fused is None:
+            fused = self._fused_steps[x64] = FusedStep(env, self.filter, inputs)
+        state, belief, flat, reward, metrics = fused(inputs)
         terminated, truncated, info = env.load_functional_state(state, u)
         self.belief = belief
         return flat, float(reward), terminated, truncated, {**info, **{k: v.item() for k, v in metrics.items()},
