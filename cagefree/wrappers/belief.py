@@ -108,6 +108,9 @@ class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         errors = evaluate(self.belief, info) if evaluate is not None else {}
         return {**info, **metrics, **errors, "belief": _numpy(self.belief)}
 
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_fused_steps": {}}  # compiled: made again on the next step
+
     def render(self):
         """The env's frame with the current belief drawn over it (``env.unwrapped.render_belief``)."""
         draw = getattr(self.env.unwrapped, "render_belief", None)
