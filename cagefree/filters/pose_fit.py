@@ -15,13 +15,14 @@ import numpy as np
 from jax.scipy.spatial.transform import Rotation
 
 from cagefree.geometry import PLANAR_TOL, is_planar, pinhole
+from cagefree.linalg import cho_factor, cho_solve
 
 __all__ = ["project", "planar_pose", "refine_pose"]
 
 LAM0 = 1e-3
 LM_ITERATIONS = 30
-"""Levenberg–Marquardt iterations of ``refine_pose``: from a DLT start the fit converges in 3–6 (quadratic
-convergence near the optimum); the rest cover the nominal starts."""
+"""Levenberg–Marquardt iterations of ``refine_pose`` (at most, with a ``step_tol``): from a DLT start the fit
+converges in 3–6 (quadratic convergence near the optimum); the rest cover the nominal starts."""
 
 
 def project(points, pose, K, C) -> tuple[jax.Array, jax.Array]:
@@ -102,11 +103,13 @@ def planar_pose(points: np.ndarray, pixels, mask, K, C) -> tuple[jax.Array, jax.
 
 
 def refine_pose(points: np.ndarray, pixels, mask, pose0, K, C, sigma: float = 1.0,
-                iterations: int = LM_ITERATIONS) -> tuple[jax.Array, jax.Array]:
+                iterations: int = LM_ITERATIONS, step_tol: float = 0.0) -> tuple[jax.Array, jax.Array]:
     """``geometry.refine_pose`` on the masked points: Levenberg–Marquardt (Marquardt's diagonal scaling,
     damping ×10 on a rejected step and ÷10 on an accepted one) on ``sum ||project(p_i) - u_i||² / sigma²``
-    for a fixed number of ``iterations`` from pose0 (6,). Returns (pose (6,), the sum of squared pixel
-    residuals (px²) of the masked points); the angle-axis part wrapped to norm <= pi."""
+    for ``iterations`` from pose0 (6,), or fewer: it stops once a step is at most ``step_tol`` (1 + max|pose|)
+    in every entry (0: never; a step that small is rounding, near the optimum the steps shrink quadratically).
+    Returns (pose (6,), the sum of squared pixel residuals (px²) of the masked points); the angle-axis part
+    wrapped to norm <= pi."""
     w = mask.astype(pixels.dtype)
 
     def residuals(pose):
@@ -116,22 +119,26 @@ def refine_pose(points: np.ndarray, pixels, mask, pose0, K, C, sigma: float = 1.
         r = residuals(pose)
         return r @ r
 
-    def body(_, carry):
-        pose, f, lam, nu = carry
+    def body(carry):
+        i, _, pose, f, lam, nu = carry
         r, J = residuals(pose), jax.jacfwd(residuals)(pose)
         A, g = J.T @ J, J.T @ r
         D = jnp.maximum(jnp.diagonal(A), 1e-12 * jnp.max(jnp.diagonal(A)))
-        step = jnp.linalg.solve(A + lam * jnp.diag(D), -g)
+        L, ok = cho_factor(A + lam * jnp.diag(D))  # SPD (ok False only for non-finite J): unrolled, no LAPACK
+        step = jnp.where(ok, cho_solve(L, -g), 0.0)   # call (the M class fits run batched)
         trial = pose + step
         f_trial = cost(trial)
         predicted = step @ (lam * D * step - g)       # the model's decrease of r·r, > 0
         rho = (f - f_trial) / jnp.maximum(predicted, 1e-30)
         better = jnp.isfinite(f_trial) & (f_trial < f)
         lam = jnp.where(better, lam * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3), lam * nu)   # Nielsen (1999)
-        return (jnp.where(better, trial, pose), jnp.where(better, f_trial, f), lam, jnp.where(better, 2.0, 2 * nu))
+        small = jnp.max(jnp.abs(step)) <= step_tol * (1 + jnp.max(jnp.abs(pose)))
+        return (i + 1, small, jnp.where(better, trial, pose), jnp.where(better, f_trial, f), lam,
+                jnp.where(better, 2.0, 2 * nu))
 
     one = jnp.ones((), pose0.dtype)
-    pose, _, _, _ = jax.lax.fori_loop(0, iterations, body, (pose0, cost(pose0), LAM0 * one, 2 * one))
+    _, _, pose, _, _, _ = jax.lax.while_loop(lambda c: (c[0] < iterations) & ~c[1], body,
+                                             (0, False, pose0, cost(pose0), LAM0 * one, 2 * one))
     pose = jnp.concatenate([Rotation.from_rotvec(pose[:3]).as_rotvec(), pose[3:]])
     error = project(points, pose, K, C)[0] - pixels
     return pose, jnp.sum(w[:, None] * error ** 2)

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.stats import norm
@@ -381,29 +382,42 @@ camera's DLT start can sit on the saddle between the two tilted (planar-ambiguit
 stay there; SciPy's forward differences push it off, and so does this."""
 
 
+FIT_STEP_TOL = 1e-10
+"""``fit_class_poses_jax`` in float64 stops once every class' LM step is below this (relative, see
+``pose_fit.refine_pose``): converged to rounding, typically after 5–8 of the ``LM_ITERATIONS``."""
+
+
 def fit_class_poses_jax(pixels, visible, params: MotionCommunicationParams,
                         iterations: int = pose_fit.LM_ITERATIONS) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``fit_class_poses`` in JAX (jit- and vmap-able, the dtype of ``pixels``), with the same rules: per
     class the planar DLT (``pose_fit.planar_pose``) starts a Levenberg–Marquardt fit of ``iterations``
     steps (``pose_fit.refine_pose``); the nominal start below 4 visible points or for a degenerate view; no
     fit (the nominal pose, residual 0) below 3. pixels (n, 2), visible (n,) bool -> poses (M, 6), residuals
-    (M,) (px²)."""
+    (M,) (px²). In float64 the fits stop at convergence (``FIT_STEP_TOL``), in float32 they take all
+    ``iterations``."""
     pixels = jnp.asarray(pixels)
     seen = jnp.asarray(visible, bool)
     count = jnp.sum(seen)
     K, sigma = camera_matrix(params), math.sqrt(float(np.mean(params.measurement_noise_var)))
     nominal = jnp.asarray(nominal_pose(params), pixels.dtype)
-    poses, residuals = [], []
-    for points in codebook_waypoints(params):
+    waypoints = codebook_waypoints(params)
+    starts = []
+    for points in waypoints:  # the DLT needs each class' points at trace time (its plane)
         start, ok = pose_fit.planar_pose(points, pixels, seen, K, BODY_TO_CAMERA)
-        start = jnp.where(ok, start, nominal)
-        fitted, residual = pose_fit.refine_pose(points, pixels, seen, start + _NUDGE.astype(start.dtype), K,
-                                                BODY_TO_CAMERA, sigma, iterations)
-        good = jnp.all(jnp.isfinite(fitted)) & jnp.isfinite(residual)
-        fit = count >= 3
-        poses.append(jnp.where(fit & good, fitted, start))
-        residuals.append(jnp.where(fit & jnp.isfinite(residual), residual, 0.0))
-    return jnp.stack(poses), jnp.stack(residuals)
+        starts.append(jnp.where(ok, start, nominal))
+    starts = jnp.stack(starts)
+
+    step_tol = FIT_STEP_TOL if pixels.dtype == jnp.float64 else 0.0  # float32: all ``iterations``
+
+    def refine(points, start):  # the M fits in one loop of batched iterations
+        return pose_fit.refine_pose(points, pixels, seen, start + _NUDGE.astype(start.dtype), K, BODY_TO_CAMERA,
+                                    sigma, iterations, step_tol)
+
+    fitted, residuals = jax.vmap(refine)(jnp.asarray(waypoints, pixels.dtype), starts)
+    good = jnp.all(jnp.isfinite(fitted), axis=1) & jnp.isfinite(residuals)
+    fit = count >= 3
+    return (jnp.where((fit & good)[:, None], fitted, starts),
+            jnp.where(fit & jnp.isfinite(residuals), residuals, 0.0))
 
 
 def belief_from_fit(poses, residuals, params: MotionCommunicationParams, xp: Any = jnp) -> MultiHypothesisBelief:
@@ -643,8 +657,6 @@ class MotionCommunicationFilter:
         """The first-lap fit in JAX float64 (``fit_class_poses_jax``; it reproduces the SciPy
         ``fit_class_poses`` to 1e-6, tests/test_motion_communication_fit.py), the float32 belief, its flat
         observation and entropy: one compiled call, ~1 ms (SciPy's fit took 30-60 ms)."""
-        import jax
-
         pixels, visible, _ = split_raw_observation(observation, self.model.params)
         with jax.enable_x64(True):
             belief, flat, H = jax.device_get(shared_jit(_fit_initial, self.model)(pixels, visible))
