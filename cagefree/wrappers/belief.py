@@ -12,10 +12,10 @@ from its own NumPy generators, the observation, the filter update, the reward, t
 estimation errors) and one ``jax.device_get`` of its outputs; the env's state is read before and handed back
 after (``functional_state`` / ``load_functional_state``), so the env's episode, rendering and info stay
 the env's. The random stream is the env's (the same draws in the same order as its own ``step``); the truth
-is stepped in float32 by the functional env (the class env steps it in float64 NumPy, or pymunk for
-manipulation, which the functional env's explicit Euler equals to 1e-9), so episodes agree with the class
-env's ``step`` to float32 rounding, not bit for bit. ``fused=False`` (or an env or filter without these
-members) steps the env and then the filter, as two calls.
+is stepped by the functional env in JAX's default float (float32; the class envs step theirs in float64 NumPy
+or a physics engine that the functional env equals, see each scenario's functional module), so episodes
+agree with the class env's ``step`` to float32 rounding, not bit for bit. ``fused=False`` (or an env or filter
+without these members) steps the env and then the filter, as two calls.
 """
 from __future__ import annotations
 
