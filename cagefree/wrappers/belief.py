@@ -48,7 +48,9 @@ def load_filter(spec: Any, env: gym.Env) -> BeliefFilter:
 
 class BeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``filter``: a ``BeliefFilter``, a factory ``factory(model) -> BeliefFilter`` or its entry point string;
-    None takes the env's ``filter_factory`` (what its ``…Belief-v0`` registration names too)."""
+    None takes the env's ``filter_factory`` (what its ``…Belief-v0`` registration names too). ``fused``: step
+    as one compiled call where the env is a ``FunctionalTwin`` and the filter has ``functional_initial`` /
+    ``functional_step`` (the module docstring; ``self.fused`` tells whether it does), else as two calls."""
 
     def __init__(self, env: gym.Env, filter: Any = None, fused: bool = True):
         gym.utils.RecordConstructorArgs.__init__(self, filter=filter, fused=fused)
