@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.stats import norm
@@ -211,7 +212,8 @@ def action_to_controls(a, params: MotionCommunicationParams, xp: Any = jnp):
 # ----------------------------------------------------------------------------------------------
 
 def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
-    """Pinhole projection of a point p (3,) (trajectory frame, m) seen from the receiver pose r (6,).
+    """Pinhole projection of a point p (3,) (trajectory frame, m), or points (..., 3), seen from the receiver pose
+    r (6,).
 
     ``geometry.pinhole`` with ``R = exp([ω]×)``, ``camera_matrix`` and ``BODY_TO_CAMERA``: body coordinates
     ``p_b = Rᵀ (p − t)``, depth ``d = p_b[0]`` (forward); pixel ``u = cx − fx p_b[1] / d`` (body y is left,
@@ -224,7 +226,7 @@ def project(r, p, params: MotionCommunicationParams, xp: Any = jnp):
     r = xp.asarray(r)
     pixel, d = pinhole(xp.asarray(p, dtype=r.dtype), so3_exp(r[:3], xp), r[3:], camera_matrix(params).tolist(),
                        BODY_TO_CAMERA, xp)
-    u, v = pixel[0], pixel[1]
+    u, v = pixel[..., 0], pixel[..., 1]
     visible = (d > 0) & (u >= 0) & (u <= params.image_width) & (v >= 0) & (v <= params.image_height)
     return pixel, visible
 
@@ -380,29 +382,42 @@ camera's DLT start can sit on the saddle between the two tilted (planar-ambiguit
 stay there; SciPy's forward differences push it off, and so does this."""
 
 
+FIT_STEP_TOL = 1e-10
+"""``fit_class_poses_jax`` in float64 stops once every class' LM step is below this (relative, see
+``pose_fit.refine_pose``): converged to rounding, typically after 5–8 of the ``LM_ITERATIONS``."""
+
+
 def fit_class_poses_jax(pixels, visible, params: MotionCommunicationParams,
                         iterations: int = pose_fit.LM_ITERATIONS) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``fit_class_poses`` in JAX (jit- and vmap-able, the dtype of ``pixels``), with the same rules: per
     class the planar DLT (``pose_fit.planar_pose``) starts a Levenberg–Marquardt fit of ``iterations``
     steps (``pose_fit.refine_pose``); the nominal start below 4 visible points or for a degenerate view; no
     fit (the nominal pose, residual 0) below 3. pixels (n, 2), visible (n,) bool -> poses (M, 6), residuals
-    (M,) (px²)."""
+    (M,) (px²). In float64 the fits stop at convergence (``FIT_STEP_TOL``), in float32 they take all
+    ``iterations``."""
     pixels = jnp.asarray(pixels)
     seen = jnp.asarray(visible, bool)
     count = jnp.sum(seen)
     K, sigma = camera_matrix(params), math.sqrt(float(np.mean(params.measurement_noise_var)))
     nominal = jnp.asarray(nominal_pose(params), pixels.dtype)
-    poses, residuals = [], []
-    for points in codebook_waypoints(params):
+    waypoints = codebook_waypoints(params)
+    starts = []
+    for points in waypoints:  # the DLT needs each class' points at trace time (its plane)
         start, ok = pose_fit.planar_pose(points, pixels, seen, K, BODY_TO_CAMERA)
-        start = jnp.where(ok, start, nominal)
-        fitted, residual = pose_fit.refine_pose(points, pixels, seen, start + _NUDGE.astype(start.dtype), K,
-                                                BODY_TO_CAMERA, sigma, iterations)
-        good = jnp.all(jnp.isfinite(fitted)) & jnp.isfinite(residual)
-        fit = count >= 3
-        poses.append(jnp.where(fit & good, fitted, start))
-        residuals.append(jnp.where(fit & jnp.isfinite(residual), residual, 0.0))
-    return jnp.stack(poses), jnp.stack(residuals)
+        starts.append(jnp.where(ok, start, nominal))
+    starts = jnp.stack(starts)
+
+    step_tol = FIT_STEP_TOL if pixels.dtype == jnp.float64 else 0.0  # float32: all ``iterations``
+
+    def refine(points, start):  # the M fits in one loop of batched iterations
+        return pose_fit.refine_pose(points, pixels, seen, start + _NUDGE.astype(start.dtype), K, BODY_TO_CAMERA,
+                                    sigma, iterations, step_tol)
+
+    fitted, residuals = jax.vmap(refine)(jnp.asarray(waypoints, pixels.dtype), starts)
+    good = jnp.all(jnp.isfinite(fitted), axis=1) & jnp.isfinite(residuals)
+    fit = count >= 3
+    return (jnp.where((fit & good)[:, None], fitted, starts),
+            jnp.where(fit & jnp.isfinite(residuals), residuals, 0.0))
 
 
 def belief_from_fit(poses, residuals, params: MotionCommunicationParams, xp: Any = jnp) -> MultiHypothesisBelief:
@@ -536,6 +551,15 @@ def _filter_initial(model: MotionCommunicationModel, belief):
     return flatten_belief(belief, 0), entropy(belief)
 
 
+def _fit_initial(model: MotionCommunicationModel, pixels, visible):
+    """``MotionCommunicationFilter.initial``'s compiled call (traced with float64 enabled): the float64 fit,
+    then the float32 belief, flat observation and entropy as ``_filter_initial`` makes them."""
+    poses, residuals = fit_class_poses_jax(jnp.asarray(pixels, jnp.float64), visible, model.params)
+    belief = belief_from_fit(poses, residuals, model.params)
+    belief = MultiHypothesisBelief(*(leaf.astype(jnp.float32) for leaf in belief))
+    return (belief, *_filter_initial(model, belief))
+
+
 def split_raw_observation(observation, params: MotionCommunicationParams, xp: Any = np):
     """Raw env observation (3n + 1,) -> (pixels (n, 2), visible (n,) bool, controlled steps taken int)."""
     n = params.waypoints_per_lap
@@ -589,11 +613,11 @@ class MotionCommunicationFilter:
 
     ``functional_initial`` / ``functional_step`` / ``functional_evaluate`` are the pure JAX functions the
     functional belief env composes; ``step`` jits ``functional_step`` and ``evaluate`` runs
-    ``estimation_errors`` in NumPy float64. ``initial`` fits the first lap with SciPy (``fit_class_poses``)
-    where ``functional_initial`` fits it in JAX (``fit_class_poses_jax``); both then build the belief with
-    ``belief_from_fit`` and flatten it with the same jitted function. The two fits agree to the solvers'
-    tolerance except where a wrong class' fit has two local minima (the planar pose ambiguity) and the
-    solvers' paths pick different ones."""
+    ``estimation_errors`` in NumPy float64. ``initial`` fits the first lap with ``fit_class_poses_jax`` in
+    float64, ``functional_initial`` with the same function in the default float (float32); both then build
+    the belief with ``belief_from_fit``. The JAX fit agrees with the SciPy ``fit_class_poses`` (the oracle,
+    kept for tests) to the solvers' tolerance except where a wrong class' fit has two local minima (the planar
+    pose ambiguity) and the solvers' paths pick different ones (the JAX fit then has the lower residual)."""
 
     model: MotionCommunicationModel
     costly_initial: ClassVar[bool] = True  # the first-lap fit: ~10 steps' work (functional.batch)
@@ -630,11 +654,13 @@ class MotionCommunicationFilter:
 
     # -- what BeliefWrapper calls ----------------------------------------------------------------
     def initial(self, observation):
+        """The first-lap fit in JAX float64 (``fit_class_poses_jax``; it reproduces the SciPy
+        ``fit_class_poses`` to 1e-6, tests/test_motion_communication_fit.py), the float32 belief, its flat
+        observation and entropy: one compiled call, ~1 ms (SciPy's fit took 30-60 ms)."""
         pixels, visible, _ = split_raw_observation(observation, self.model.params)
-        poses, residuals = fit_class_poses(pixels, visible, self.model.params)
-        belief = belief_from_fit(poses, residuals, self.model.params, np)
-        flat, H = shared_jit(_filter_initial, self.model)(belief)
-        return belief, np.asarray(flat), {"entropy": float(H)}
+        with jax.enable_x64(True):
+            belief, flat, H = jax.device_get(shared_jit(_fit_initial, self.model)(pixels, visible))
+        return belief, flat, {"entropy": float(H)}
 
     def step(self, belief, action, observation):
         split_raw_observation(observation, self.model.params)  # checks the shape
