@@ -74,7 +74,7 @@ def test_breakdown_past_critical_theta(solve):
     assert float(above.value) == np.inf and bool(above.breakdown)
 
 
-@pytest.mark.parametrize("n", [5, 20])  # unrolled (n <= UNROLL_MAX_DIM) and LAPACK
+@pytest.mark.parametrize("n", [5, 20, 40])  # unrolled (n <= UNROLL_MAX_DIM) and the column loop
 def test_cholesky(n):
     rng = np.random.default_rng(0)
     G = rng.standard_normal((n, n))
@@ -85,6 +85,16 @@ def test_cholesky(n):
     b = rng.standard_normal((n, 2))
     np.testing.assert_allclose(np.asarray(cho_solve(L, jnp.asarray(b))), np.linalg.solve(A, b), rtol=1e-3, atol=1e-4)
     assert not bool(cho_factor(jnp.asarray(-A))[1])
+    np.testing.assert_allclose(np.asarray(cho_solve(L, jnp.asarray(b[:, 0]))), np.linalg.solve(A, b[:, 0]),
+                               rtol=1e-3, atol=1e-4)  # a vector right-hand side
+    batch = jnp.stack([jnp.asarray(A), jnp.asarray(A + np.eye(n))])
+    Ls, oks = jax.vmap(cho_factor)(batch)  # under vmap (no LAPACK batch split over threads)
+    assert bool(jnp.all(oks))
+    np.testing.assert_allclose(np.asarray(Ls[1]), np.linalg.cholesky(A + np.eye(n)), rtol=1e-4, atol=1e-5)
+    singular = A.copy()
+    singular[-1, -1] = -1.0  # the last pivot is not positive
+    L_bad, ok_bad = cho_factor(jnp.asarray(singular))
+    assert not bool(ok_bad) and np.all(np.isfinite(np.asarray(L_bad)))
 
 
 def test_vmap_over_theta_matches_single_solves(pc_env):
