@@ -33,7 +33,7 @@ def test_generated_agent_docs_match_the_code(where, make):
 def test_the_reference_names_unit_and_thesis_value():
     text = reference.settings_reference()
     assert "| `horizon_steps` | 20 | env steps |" in text and "| `horizon_s` | 4.8 | s |" in text
-    assert "32.02 (pedestrian crossing)" in text
+    assert "pedestrian_crossing: 32.02" in text  # the scenario configs' thesis values
 
 
 @pytest.mark.parametrize("settings, old, new", [(PETSSettings, "iterations", "cem_iterations"),

@@ -144,7 +144,7 @@ for _name, _factory, _summary in (
     ("nominal_policy", "cagefree.agents.nominal:NominalPolicyAgent",
      "belief envs whose model has a nominal_policy: that policy alone"),
     ("position_controller", "cagefree.agents.nominal:NominalPolicyAgent",
-     "alias of nominal_policy (the manipulation name)"),
+     "nominal_policy under its older name"),
     ("bic", "cagefree.agents.bic:BIC",
      "BufferedCellModel envs: buffered input cell (LQ reference follower projected onto the buffered Voronoi cell)"),
     ("rssac", "cagefree.agents.rssac:RSSAC",

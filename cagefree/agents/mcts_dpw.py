@@ -88,29 +88,26 @@ class DPWSettings(Validated):
 
     depth: int = param(10, ge=1, le=100,
         doc="search-tree depth; new nodes are valued by a rollout over the levels left",
-        unit="levels", thesis="3 (motion comm.), 10")
+        unit="levels")
     n_iterations: int = param(25, ge=1, le=100_000,
-        doc="simulations per decision (each adds at most one state node)",
-        thesis="400, 25 (tracking), 240 (manipulation)")
+        doc="simulations per decision (each adds at most one state node)")
     exploration_constant: float = param(10.0, ge=0, le=1e6,
-        doc="c of UCB1: Q + c·sqrt(log n(s) / n(s, a))", unit="reward units", thesis="10, 100 (manipulation)")
+        doc="c of UCB1: Q + c·sqrt(log n(s) / n(s, a))", unit="reward units")
     k_action: float = param(10.0, gt=0, le=1e4,
-        doc="action widening: a node visited n times has at most k·n^α actions", thesis="10, 8 (manipulation)")
+        doc="action widening: a node visited n times has at most k·n^α actions")
     alpha_action: float = param(0.3, ge=0, le=1,
-        doc="α of action widening", thesis="0.3, 0.2 (manipulation)")
+        doc="α of action widening")
     k_state: float = param(3.0, gt=0, le=1e4,
-        doc="state widening: an action node visited n times has at most k·n^α next states",
-        thesis="3, 8 (manipulation)")
+        doc="state widening: an action node visited n times has at most k·n^α next states")
     alpha_state: float = param(0.1, ge=0, le=1,
-        doc="α of state widening", thesis="0.1, 0.2 (manipulation)")
+        doc="α of state widening")
     discount: float = param(1.0, gt=0, le=1,
         doc="γ per step", thesis="1")
     grid_points: int = param(5, ge=2, le=1000,
         doc="a bounded Box action space becomes this grid per axis",
-        unit="per axis", thesis="5 (tracking), 7 (manipulation)")
+        unit="per axis")
     rollout: str = param("random", choices=("random", "model"),
-        doc="value of a new node: 'random' actions or the model's nominal_policy ('model')",
-        thesis="random; model (manipulation)")
+        doc="value of a new node: 'random' actions or the model's nominal_policy ('model')")
     batch_size: int = param(1, ge=1, le=10_000,
         doc="simulations per compiled pass (B, virtual visits between them); 1 is the sequential search")
     virtual_loss: float = param(0.0, ge=0, le=1e6,

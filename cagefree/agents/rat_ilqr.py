@@ -65,7 +65,7 @@ class RATiLQRSettings(ILEQGSettings):
     kl_bound: float | None = param(None, ge=0, le=1e4,
         doc=("d, the KL divergence from the model's Gaussian noise the plan is robust to; required "
              "(configs/<scenario>.yaml)"),
-        unit="nats", thesis="32.02 (pedestrian crossing)")
+        unit="nats")
     num_samples: int = param(10, ge=1, le=1000,
         doc="θ samples per cross-entropy batch (ms)", thesis="10")
     num_elite: int = param(3, ge=1,

@@ -12,7 +12,7 @@ import inspect
 import re
 from pathlib import Path
 
-from cagefree.config import Bounds, FieldDoc, field_docs
+from cagefree.config import CONFIG_DIR, Bounds, FieldDoc, field_docs, load_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 TABLE = ("README.md", "agent-table")                   # (file under the repository root, marker name)
@@ -67,21 +67,35 @@ def readme_table() -> str:
     return "\n".join(rows)
 
 
+def scenario_settings() -> dict[str, dict[str, dict]]:
+    """Agent name -> scenario config name -> the settings its ``agents:`` section gives (the thesis' settings,
+    ``configs/<scenario>.yaml``)."""
+    found: dict[str, dict[str, dict]] = {}
+    for path in sorted(CONFIG_DIR.glob("*.yaml")):
+        for name, settings in ((load_yaml(path.stem).get("agents") or {}).items()):
+            found.setdefault(name, {})[path.stem] = settings or {}
+    return found
+
+
 def settings_reference() -> str:
-    """One table per settings dataclass: field, default, unit, allowed values, the thesis' value, meaning."""
+    """One table per settings dataclass: field, default, unit, allowed values, the thesis' value (the field's
+    own note and every scenario config's value), meaning."""
     by_class: dict[type, list[str]] = {}
     for name, factory in _factories().items():
         settings = _settings_class(factory)
         if settings is not None:
             by_class.setdefault(settings, []).append(name)
+    configs = scenario_settings()
     parts = []
     for settings, names in by_class.items():
         parts.append(f"### {', '.join(f'`{n}`' for n in names)}: `{settings.__module__}.{settings.__name__}`\n")
-        parts.append("| field | default | unit | allowed | thesis / authors | meaning |")
+        parts.append("| field | default | unit | allowed | thesis / authors (`configs/<scenario>.yaml`) | meaning |")
         parts.append("|---|---|---|---|---|---|")
         for field, (default, bounds, doc) in field_docs(settings).items():
-            parts.append(f"| `{field}` | {_value(default)} | {doc.unit} | {_allowed(bounds)} | {doc.thesis} | "
-                         f"{doc.doc} |")
+            used = [f"{scenario}{'' if len(names) == 1 else f' `{name}`'}: {_value(given[field])}"
+                    for name in names for scenario, given in configs.get(name, {}).items() if field in given]
+            thesis = "; ".join(([doc.thesis] if doc.thesis else []) + used)
+            parts.append(f"| `{field}` | {_value(default)} | {doc.unit} | {_allowed(bounds)} | {thesis} | {doc.doc} |")
         parts.append("")
     return "\n".join(parts).rstrip() + "\n"
 

@@ -42,7 +42,7 @@ class SACBPSettings(Validated):
     num_samples: int = param(10, ge=1, le=10_000,
         doc="Monte Carlo observation sequences per replan (N)", thesis="10")
     epsilon: float = param(0.16, gt=0,
-        doc="duration of the inserted perturbation", unit="s", thesis="0.16 (tracking), 0.04 (manipulation)")
+        doc="duration of the inserted perturbation", unit="s")
     tcalc: float = param(0.15, ge=0,
         doc="computation time the perturbation window skips", unit="s", thesis="0.15")
 

@@ -73,10 +73,9 @@ class TLQGSettings(Validated):
         doc="planned steps of the NLP (N)", unit="env steps", thesis="10 (Th/dto = 2 s / 0.2 s)")
     kl_threshold: float = param(1e6, gt=0, allow_inf=True,
         doc="replan when the symmetric KL between the belief and the plan's exceeds it (dth)",
-        unit="nats", thesis="1e6 (tracking), 25 (manipulation)")
+        unit="nats")
     initial_guess: str = param("nominal", choices=("nominal", "gradient", "zero"),
-        doc="controller rolled out as every solve's start: 'nominal', 'gradient' or 'zero'",
-        thesis="gradient (tracking), nominal (manipulation)")
+        doc="controller rolled out as every solve's start: 'nominal', 'gradient' or 'zero'")
     gradient_speed: float = param(1.0, gt=0, le=1e6,
         doc="norm of the gradient controller's control", unit='action units', thesis='1')
     warm_start: bool = param(False,
