@@ -104,3 +104,16 @@ def test_planners_refuse_the_options(config):
         make("ilqg", env)
     env.close()
     make("ilqg", gym.make(FAST, config={"vehicles": 2, "reference_points": 3}), horizon_steps=3)  # the defaults build
+
+
+@pytest.mark.parametrize("config", MODES[1:], ids=str)
+def test_model_free_agents_run_on_the_options(config):
+    """Random (and any model-free agent) never reads the planners' model, which these configs lack."""
+    from cagefree.evaluation import run_episode
+
+    env = gym.make(FAST, config={**config, "vehicles": 2})
+    agent = make("random", env)
+    agent.check_compatible(env)
+    row = run_episode(agent, env, seed=0, max_steps=2)
+    assert row["length"] == 2 and row["failed_mean"] == 0.0
+    env.close()

@@ -87,7 +87,7 @@ class BaseAgent:
     def from_env(cls, env: gym.Env, **overrides: Any):
         """Build from ``env.unwrapped.model`` and the env's spaces; ``overrides`` replace ``Settings`` fields
         (unknown keys or bad values raise ValueError, and so does a model that lacks what ``Model`` needs)."""
-        model = getattr(env.unwrapped, "model", None)
+        model = None if cls.Model is None else getattr(env.unwrapped, "model", None)  # model-free: never read
         if cls.Model is not None:
             check_model(model, cls.Model, cls.__name__)
         args = (model, env.action_space, env.observation_space)
@@ -125,8 +125,10 @@ class BaseAgent:
             raise ValueError(f"{type(self).__name__} was built for action space {self.action_space} and "
                              f"observation space {self.observation_space}; this env has {env.action_space} "
                              f"and {env.observation_space}")
+        if self.model is None:  # a model-free agent: nothing else to compare (and no model to build)
+            return
         model = getattr(env.unwrapped, "model", None)
-        if self.model is not None and model != self.model:
+        if model != self.model:
             raise ValueError(f"{type(self).__name__} was built on another env config: its model is "
                              f"{self.model!r}, the env's is {model!r}; build the agent from this env")
 
