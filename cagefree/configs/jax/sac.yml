@@ -5,11 +5,11 @@
 # entropy), with 16 envs stepped per update and 2 gradient steps per update (a replay ratio of 1/8) and
 # 128x128 networks, which keeps the budget affordable on 2 CPU cores (about 3 ms per gradient step and seed).
 cagefree/PedestrianCrossing-v0:
-  total_timesteps: 100000
-  eval_freq: 10000
+  total_timesteps: 1000000
+  eval_freq: 50000
   num_envs: 16
   num_epochs: 2
-  buffer_size: 100000
+  buffer_size: 300000
   fill_buffer: 5000
   batch_size: 256
   learning_rate: 0.0003
@@ -47,11 +47,11 @@ cagefree/ObjectManipulationBelief-v0:
   normalize_rewards: true
   agent_kwargs: {hidden_layer_sizes: [128, 128], activation: relu}
 cagefree/CrowdNavigation-v0:
-  total_timesteps: 100000
-  eval_freq: 10000
+  total_timesteps: 300000
+  eval_freq: 15000
   num_envs: 16
   num_epochs: 2
-  buffer_size: 100000
+  buffer_size: 300000
   fill_buffer: 5000
   batch_size: 256
   learning_rate: 0.0003
