@@ -133,7 +133,8 @@ def test_benchmark_tracking_config(tmp_path):
 def test_benchmark_manipulation_config(tmp_path):
     assert main(["--config", "manipulation", "--episodes", "1", "--max-steps", "3", "--out", str(tmp_path),
                  "--set", "mcts_dpw.n_iterations=4", "--set", "mcts_dpw.depth=2", "--set", "sacbp.num_samples=2",
-                 "--set", "sacbp.horizon_s=0.4"]) == 0
+                 "--set", "sacbp.horizon_s=0.4", "--set", "belief_ilqg.horizon_steps=3",
+                 "--set", "belief_ilqg.max_evaluations=2", "--set", "belief_ilqg.cache='off'"]) == 0
     for name in ("episodes.csv", "summary.md", "fig3_3.png", "single_runs.png"):
         assert (tmp_path / name).exists(), name
     summary = (tmp_path / "summary.md").read_text()
