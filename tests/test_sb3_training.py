@@ -168,3 +168,31 @@ def test_every_baseline_id_has_recipes():
             hyperparameters(env_id, algo)
             if env_id in functional.ids():
                 assert env_id in jax_recipes[algo], (env_id, algo)
+
+
+def test_an_sb3_sac_actor_exports_to_a_policy_file_that_acts_the_same(tmp_path):
+    """What ``cagefree train --ship`` ships for an SB3 SAC model: the actor alone (no torch needed), whose
+    tanh-squashed mean is SB3's deterministic action."""
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    import numpy as np
+
+    from cagefree.agents.mlp_policy import MLPPolicy
+    from cagefree.agents.sb3 import SB3Agent
+    from cagefree.training import train
+    from cagefree.training.sb3 import policy_arrays
+
+    env_id = "cagefree/PedestrianCrossing-v0"
+    hp = tmp_path / "sac.yml"
+    hp.write_text(yaml.safe_dump({env_id: {"n_timesteps": 32, "policy": "MlpPolicy", "n_envs": 1,
+                                           "learning_starts": 8, "batch_size": 8,
+                                           "policy_kwargs": "dict(net_arch=[16, 16])"}}))
+    _, path = train(env_id, "sac", seed=0, out=tmp_path, hyperparams_path=hp, progress=False)
+    layout, arrays = policy_arrays(path)
+    assert layout["kind"] == "squashed_gaussian" and layout["hidden_layers"] == 2
+    sb3 = SB3Agent.load(path)
+    exported = MLPPolicy(layout, arrays, sb3.observation_space, sb3.action_space)
+    env = gym.make(env_id)
+    observations = [env.reset(seed=1)[0]] + [env.step(env.action_space.sample())[0] for _ in range(5)]
+    for obs in observations:
+        np.testing.assert_allclose(exported.act(obs), sb3.act(obs), atol=1e-5)

@@ -78,7 +78,7 @@ def ship(path: Path, baseline_dir: Path, figure_dir: Path) -> Path:
 
     meta = json.loads(sidecar_path(path).read_text())
     name = f"{meta['env_id'].split('/')[-1]}_{meta['algo']}{variant_name(meta.get('env_config') or {})}"
-    if meta.get("trainer") == "sb3" and meta["algo"] == "ppo":  # ship the actor only: no torch needed to act
+    if meta.get("trainer") == "sb3":  # ship the actor only: no torch needed to act
         from cagefree.training.functional import save_policy
         from cagefree.training.sb3 import policy_arrays
 

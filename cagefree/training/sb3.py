@@ -245,11 +245,12 @@ def train_seeds(env_id: str, algo: str, seeds: list[int], timesteps: int | None,
 
 
 def policy_arrays(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A trained SB3 PPO ``MlpPolicy`` (tanh or ReLU, Box or Discrete actions) as the framework-free policy file
-    of ``cagefree.agents.MLPPolicy`` (layout, arrays): the actor's Linear layers, the action head (the
-    Gaussian mean or the logits). The value network and the optimizer state are left out: the file only acts.
-    ValueError for any other model, and for one trained with VecNormalize observations (SB3 clips those,
-    MLPPolicy does not)."""
+    """A trained SB3 PPO or SAC ``MlpPolicy`` (tanh or ReLU; PPO: Box or Discrete actions, SAC: Box) as the
+    framework-free policy file of ``cagefree.agents.MLPPolicy`` (layout, arrays): the actor's Linear layers and
+    its action head (PPO: the Gaussian mean or the logits; SAC: the mean before the tanh squashing into the
+    box, as SB3's deterministic action). Value networks, critics and optimizer states are left out: the file
+    only acts. ValueError for any other model, and for one trained with VecNormalize observations (SB3 clips
+    those, MLPPolicy does not)."""
     import gymnasium as gym
     import numpy as np
 
@@ -259,22 +260,29 @@ def policy_arrays(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     meta = read_sidecar(path)
     agent = SB3Agent.load(path)
     policy = agent.policy.policy
-    if meta.get("algo") != "ppo" or meta.get("observation_normalization"):
-        raise ValueError(f"{path}: only SB3 PPO models without observation normalisation export to a policy file")
-    activation = {"Tanh": "tanh", "ReLU": "relu"}.get(policy.activation_fn.__name__)
-    layers = [m for m in policy.mlp_extractor.policy_net if hasattr(m, "weight")]
+    algo = meta.get("algo")
+    if algo not in ("ppo", "sac") or meta.get("observation_normalization"):
+        raise ValueError(f"{path}: only SB3 PPO and SAC models without observation normalisation export to a "
+                         f"policy file")
+    if algo == "sac":  # the actor: latent_pi (Linear + activation)..., mu; its deterministic action is tanh(mu)
+        activation_fn, hidden, head = policy.actor.activation_fn, policy.actor.latent_pi, policy.actor.mu
+    else:
+        activation_fn, hidden, head = policy.activation_fn, policy.mlp_extractor.policy_net, policy.action_net
+    activation = {"Tanh": "tanh", "ReLU": "relu"}.get(activation_fn.__name__)
+    layers = [m for m in hidden if hasattr(m, "weight")]
     if activation is None or not layers:
-        raise ValueError(f"{path}: activation {policy.activation_fn.__name__} or an empty actor is not exportable")
+        raise ValueError(f"{path}: activation {activation_fn.__name__} or an empty actor is not exportable")
     arrays = {}
     for i, layer in enumerate(layers):
         arrays[f"hidden_{i}_kernel"] = layer.weight.detach().numpy().T
         arrays[f"hidden_{i}_bias"] = layer.bias.detach().numpy()
-    arrays["head_kernel"] = policy.action_net.weight.detach().numpy().T
-    arrays["head_bias"] = policy.action_net.bias.detach().numpy()
+    arrays["head_kernel"] = head.weight.detach().numpy().T
+    arrays["head_bias"] = head.bias.detach().numpy()
     shape = agent.observation_space.shape
     arrays["obs_mean"], arrays["obs_var"] = np.zeros(shape, np.float32), np.full(shape, 1.0 - 1e-8, np.float32)
     discrete = isinstance(agent.action_space, gym.spaces.Discrete)
-    layout = {"format": "cagefree-mlp-policy/1", "kind": "categorical" if discrete else "gaussian",
+    kind = "categorical" if discrete else "squashed_gaussian" if algo == "sac" else "gaussian"
+    layout = {"format": "cagefree-mlp-policy/1", "kind": kind,
               "activation": activation, "hidden_layers": len(layers), "obs_epsilon": 1e-8}
     if not discrete:
         layout["action_low"] = agent.action_space.low.tolist()
