@@ -222,7 +222,7 @@ def test_a_failed_solve_is_reported_and_the_nominal_acts(model, what):
     assert agent.last_info["failed"] and "nominal controller" in agent.last_info["failure"]
 
 
-@pytest.mark.parametrize("settings", [{"horizon": 0}, {"horizon": 1001}, {"max_iterations": 0},
+@pytest.mark.parametrize("settings", [{"horizon_steps": 0}, {"horizon_steps": 1001}, {"max_iterations": 0},
                                       {"tolerance": -1.0}, {"linearize_batch": 0}, {"float64": 1},
                                       {"no_such_key": 1}, {"max_evaluations": 0},
                                       {"line_search_value": "cost"}, {"cache": 3}])

@@ -259,15 +259,15 @@ def test_warmup_builds_each_run_and_acts_once(tmp_path, calls, monkeypatch, caps
     from cagefree import agents
 
     acts = []
-    make = agents.make
+    build = agents.build
 
-    def counting(name, env, **settings):
-        agent = make(name, env, **settings)
+    def counting(name, env, settings):
+        agent = build(name, env, settings)
         act = agent.act
         agent.act = lambda obs, info=None: acts.append(name) or act(obs, info)
         return agent
 
-    monkeypatch.setattr(agents, "make", counting)
+    monkeypatch.setattr(agents, "build", counting)
     cfg = config()
     cfg["experiments"]["a"]["runs"] += [{"label": "Random 2", "agent": "random", "env": {"num_targets": 2}},
                                         {"label": "Random again", "agent": "random"}]  # shares the first run

@@ -256,13 +256,13 @@ def test_agent_acts_in_bounds_replans_on_schedule_and_pickles():
 def test_scenario_defaults_come_from_the_config():
     settings = agents.resolve_settings("ergodic", gym.make(BELIEF))
     assert settings == {**ErgodicSettings().__dict__}
-    assert settings["horizon"] == 20.0 and settings["basis_size"] == 10
+    assert settings["horizon_s"] == 20.0 and settings["basis_size"] == 10
 
 
 @pytest.mark.parametrize("overrides, match", [
     ({"grid_cells": 4, "basis_size": 6}, "grid_cells >= basis_size"),
-    ({"horizon": 0.3}, "whole number of env steps"),
-    ({"horizon": 1.0, "replan_every": 6}, "replan_every"),
+    ({"horizon_s": 0.3}, "whole number of env steps"),
+    ({"horizon_s": 1.0, "replan_every": 6}, "replan_every"),
     ({"basis_size": 0}, "basis_size"),
     ({"ergodic_weight": -1.0}, "ergodic_weight"),
     ({"iterations": 0}, "iterations"),
