@@ -396,7 +396,7 @@ def figure(boards: Sequence[Board], path: Path) -> None:
                plt.Line2D([], [], color="tab:red", marker="s", linestyle="none", label="RL baseline")]
     fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # long agent labels widen the panels
     plt.close(fig)
 
 
