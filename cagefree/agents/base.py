@@ -308,9 +308,9 @@ class SampledCostAgent(BaseAgent):
         self.schedule_cells, self.replan_cells = int(schedule_cells), int(replan_cells)
         if self._per_step < 1 or self.replan_cells < self._per_step or self.replan_cells % self._per_step \
                 or self.replan_cells > self.schedule_cells:
-            raise ValueError(f"{type(self).__name__} needs the control grid dtc ({model.dtc} s) <= the env step "
-                             f"({model.dt} s), replanning every whole number of env steps ({self.replan_cells} "
-                             f"cells of dtc) within the schedule's {self.schedule_cells} cells")
+            raise ValueError(f"{type(self).__name__} needs dtc ({model.dtc} s) <= the env step ({model.dt} s) and "
+                             f"replan_interval a positive multiple of the env step and at most the schedule's "
+                             f"{self.schedule_cells * model.dtc:g} s, got {self.replan_cells * model.dtc:g} s")
         self._build()
         self.reset()
 

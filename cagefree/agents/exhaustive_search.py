@@ -81,13 +81,10 @@ class ExhaustiveSearch(SampledCostAgent):
 
     def __init__(self, model, action_space, observation_space, settings: ExhaustiveSearchSettings | None = None):
         s = settings or ExhaustiveSearchSettings()
-        per_step, interval = steps(model.dt, model.dtc), steps(s.replan_interval or model.dto, model.dtc)
-        if per_step < 1 or interval < per_step or interval % per_step or interval > s.depth * steps(model.dto, model.dtc):
-            raise ValueError(f"ExhaustiveSearch needs replan_interval a positive multiple of the env step ({model.dt} s) "
-                             f"and at most depth · dto ({s.depth * model.dto} s), got {s.replan_interval} s")
         self._sequences = jnp.asarray(primitive_sequences(s))
-        super().__init__(model, action_space, observation_space, s,
-                         schedule_cells=s.depth * steps(model.dto, model.dtc), replan_cells=interval)
+        super().__init__(model, action_space, observation_space, s,  # checks replan_interval against the schedule
+                         schedule_cells=s.depth * steps(model.dto, model.dtc),
+                         replan_cells=steps(s.replan_interval or model.dto, model.dtc))
 
     def _build(self) -> None:
         self._search = shared_jit(search_step, self.model, self.settings)

@@ -20,7 +20,9 @@ REFERENCE = ("docs/agents.md", "settings-reference")
 
 
 def _settings_class(factory) -> type | None:
-    return getattr(factory, "Settings", None)
+    from cagefree.agents import _settings_class
+
+    return _settings_class(factory)
 
 
 def _factories() -> dict[str, object]:
