@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cagefree.training.curves import Curve
+
 HELD_OUT_SEED = 1_000_000
 
 
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                                        "metrics": mine, "random": rand, "margin_se": float(margin),
                                        "timesteps": meta["timesteps"], "seeds": meta.get("seeds"),
                                        "train_seconds": meta.get("train_seconds"), "trainer": meta.get("trainer"),
-                                       "plateau": meta.get("plateau")}
+                                       "plateau": Curve(**meta["curve"]).plateau()}
         print(f"{env_id} {algo}: return {mine['return'][0]:.2f} ± {mine['return'][1]:.2f} vs random "
               f"{rand['return'][0]:.2f} ± {rand['return'][1]:.2f} ({margin:+.1f} s.e.)", flush=True)
     print(f"\n{args.episodes} held-out episodes each (seeds {HELD_OUT_SEED}+)\n")

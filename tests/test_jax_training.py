@@ -75,7 +75,7 @@ def test_training_records_a_curve_per_seed_and_a_plateau_verdict(trained):
     assert np.asarray(curve.returns).shape == (2, 3) and np.all(np.isfinite(curve.returns))
     assert curve.wall_seconds[0] == 0.0 and np.all(np.diff(curve.wall_seconds) > 0)
     verdict = curve.plateau()
-    assert set(verdict) == {"moved", "spread", "reached"} and verdict["reached"] == (verdict["moved"] < verdict["spread"])
+    assert set(verdict) == {"moved", "endpoint_moved", "spread", "reached"} and verdict["reached"] == (verdict["moved"] < verdict["spread"])
     seed0 = jax.tree.map(lambda x: np.asarray(x[0]), states.actor_ts.params)
     seed1 = jax.tree.map(lambda x: np.asarray(x[1]), states.actor_ts.params)
     assert not np.allclose(seed0["params"]["features"]["Dense_0"]["kernel"], seed1["params"]["features"]["Dense_0"]["kernel"])
@@ -86,6 +86,22 @@ def test_plateau_compares_the_last_fifth_with_the_seed_spread():
     assert flat.plateau()["reached"] and flat.plateau()["moved"] == pytest.approx(0.1)
     rising = Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -5, -4.0, -1.0], [-9, -5, -4.0, -1.2]])
     assert not rising.plateau()["reached"]
+
+
+def test_plateau_fits_a_line_so_one_noisy_evaluation_does_not_decide():
+    """Last fifth = steps 80..100 (6 evaluations). A flat but noisy curve whose last evaluation happens to sit 1.0
+    below the first (spread 0.5) has an end-point difference of 1.0 but a trend of 0.43; a steady rise of 2 fails."""
+    steps = [0, 40, 80, 84, 88, 92, 96, 100]
+    noisy = np.array([-20, -5, -1.0, -1.5, -0.5, -1.5, -0.5, -2.0])
+    flat = Curve([0, 1], steps, list(range(8)), [list(noisy + 0.5), list(noisy - 0.5)])
+    verdict = flat.plateau()
+    slope = np.polyfit(np.array(steps[2:], float), noisy[2:], 1)[0]
+    assert verdict["endpoint_moved"] == pytest.approx(1.0) and verdict["spread"] == pytest.approx(0.5)
+    assert verdict["moved"] == pytest.approx(abs(slope) * 20) == pytest.approx(3 / 7)
+    assert verdict["reached"]
+    ramp = np.array([-20, -5, -3.0, -2.6, -2.2, -1.8, -1.4, -1.0])
+    rising = Curve([0, 1], steps, list(range(8)), [list(ramp + 0.5), list(ramp - 0.5)])
+    assert rising.plateau()["moved"] == pytest.approx(2.0) and not rising.plateau()["reached"]
 
 
 def test_seeds_trained_apart_share_one_curve_in_every_sidecar(tmp_path):

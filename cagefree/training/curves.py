@@ -26,15 +26,23 @@ class Curve:
 
     def plateau(self) -> dict[str, float | bool]:
         """Whether the seed-mean evaluation return moved by less than the seed-to-seed spread (std of the
-        final returns) over the last 20% of training: from the last evaluation at or before 80% of the steps
-        to the final one."""
+        final returns) over the last 20% of training (from the last evaluation at or before 80% of the steps to
+        the final one). ``moved`` is what the least-squares line through the seed-mean returns of that window
+        rises or falls across it, so one noisy evaluation at either end does not decide the verdict;
+        ``endpoint_moved`` is the plain difference of the window's first and last seed-mean returns."""
         returns = np.asarray(self.returns, np.float64)
-        steps = np.asarray(self.steps)
+        steps = np.asarray(self.steps, np.float64)
         start = max(int(np.searchsorted(steps, 0.8 * steps[-1], side="right")) - 1, 0)  # last one at <= 80%
         mean = returns.mean(0)
-        moved = float(abs(mean[-1] - mean[start]))
+        window, values = steps[start:], mean[start:]
+        if len(window) >= 2 and window[-1] > window[0]:
+            slope = float(np.polyfit(window, values, 1)[0])
+            moved = float(abs(slope * (window[-1] - window[0])))
+        else:
+            moved = float(abs(mean[-1] - mean[start]))
         spread = float(returns[:, -1].std()) if len(returns) > 1 else float("nan")
-        return {"moved": moved, "spread": spread, "reached": bool(moved < spread)}
+        return {"moved": moved, "endpoint_moved": float(abs(mean[-1] - mean[start])), "spread": spread,
+                "reached": bool(moved < spread)}
 
 
 def merge_seed_sidecars(paths: Sequence[str | Path], seeds: Sequence[int]) -> None:
