@@ -123,6 +123,31 @@ def test_vmap_over_theta_matches_single_solves(pc_env):
     assert not np.any(np.asarray(capped.converged) & (np.asarray(batch.evaluations) > 3))
 
 
+def test_a_given_initial_linearization_is_the_same_solve(pc_env):
+    """``initial_linearization`` (RAT iLQR's θ samples share it): the same solve as linearising U0's rollout in
+    the loop, in every lane of a vmap over θ, capped or not; the controls are clipped into the box first."""
+    from cagefree.agents.ileqg import nominal_linearization
+
+    model = pc_env.unwrapped.model
+    x, t = model.split_observation(pc_env.reset(seed=1)[0])
+    U0 = 3.0 * jnp.ones((12, 2))  # partly outside the box
+    lin0 = nominal_linearization(model.dynamics, model.cost, model.terminal_cost, jnp.asarray(x), U0, t,
+                                 float(model.dt), ILEQGOptions(), model.action_low, model.action_high)
+
+    def run(theta, cap, lin):
+        return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, jnp.asarray(x), U0,
+                           theta, t, float(model.dt), ILEQGOptions(max_evaluations=cap), model.action_low,
+                           model.action_high, initial_linearization=lin)
+
+    thetas = jnp.array([0.0, 0.5, 4.0], jnp.float32)
+    for cap in (1, 2, None):
+        plain = jax.jit(jax.vmap(lambda th: run(th, cap, None)))(thetas)
+        given = jax.jit(jax.vmap(lambda th: run(th, cap, lin0)))(thetas)
+        np.testing.assert_array_equal(np.asarray(given.evaluations), np.asarray(plain.evaluations))
+        np.testing.assert_allclose(np.asarray(given.U), np.asarray(plain.U), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(given.value), np.asarray(plain.value), rtol=1e-5)
+
+
 def test_model_hessians_replace_the_projection():
     """With psd, cost_hessian/terminal_cost_hessian are what linearize uses (exact Hessians without psd); on
     the LQR problem its own (PSD) Hessians give the LQR solution again."""

@@ -228,15 +228,22 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
         if C is None:
             DS, Ds, ok_M_k, risk = S, s, jnp.array(True), jnp.zeros((), S.dtype)
         else:
-            # Cᵀ M C = I − θ CᵀSC must be PD (M = W⁻¹ − θS); then D = (I − θSW)⁻¹ = I + θ S C (CᵀMC)⁻¹ Cᵀ
-            CSC = _sym(C.T @ S @ C)
-            chol_M, ok_M_k = cho_factor(I_n - theta * CSC)
-            SC = S @ C
-            DS = _sym(S + theta * SC @ cho_solve(chol_M, SC.T))
-            Ds = s + theta * SC @ cho_solve(chol_M, C.T @ s)
-            logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
-            risk = jnp.where(theta > 0, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M,
-                             0.5 * jnp.trace(W @ S))
+            def risk_sensitive(S, s):
+                # Cᵀ M C = I − θ CᵀSC must be PD (M = W⁻¹ − θS); then D = (I − θSW)⁻¹ = I + θ S C (CᵀMC)⁻¹ Cᵀ
+                CSC = _sym(C.T @ S @ C)
+                chol_M, ok = cho_factor(I_n - theta * CSC)
+                SC = S @ C
+                Y = cho_solve(chol_M, jnp.concatenate([SC.T, (C.T @ s)[:, None]], axis=1))  # one solve for both
+                DS = _sym(S + theta * SC @ Y[:, :n])
+                Ds = s + theta * SC @ Y[:, n]
+                logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
+                return DS, Ds, ok, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M
+
+            def risk_neutral(S, s):  # θ = 0: D = I, and the noise adds ½ tr(WS)
+                return S, s, jnp.array(True), 0.5 * jnp.trace(W @ S)
+
+            # a branch at run time (iLQG skips the factorisation); under vmap over θ both run, as before
+            DS, Ds, ok_M_k, risk = jax.lax.cond(theta > 0, risk_sensitive, risk_neutral, S, s)
         Qx = lin.cx[k] + A.T @ Ds
         Qu = lin.cu[k] + B.T @ Ds
         Qxx = lin.cxx[k] + A.T @ DS @ A
@@ -300,11 +307,26 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
     return bp, mu, delta
 
 
+def nominal_linearization(dynamics: Callable, cost: Callable, terminal_cost: Callable, x0, U0, t0, dt,
+                          options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None,
+                          cost_hessian: Callable | None = None,
+                          terminal_cost_hessian: Callable | None = None) -> Linearization:
+    """``linearize`` along the rollout of U0 clipped into [u_low, u_high]: what ``ileqg_solve`` evaluates first
+    (its ``initial_linearization``), for constant noise (no ``noise_factor``)."""
+    lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
+    hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
+    U0 = jnp.clip(U0, lo, hi)
+    X0 = rollout(dynamics, x0, U0, t0, dt)
+    return linearize(dynamics, cost, terminal_cost, X0, U0, t0, dt, options.psd_cost_hessian, cost_hessian,
+                     terminal_cost_hessian, batch=options.linearize_batch)
+
+
 def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, x0, U0, theta, t0, dt,
                 options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None,
                 cost_hessian: Callable | None = None, terminal_cost_hessian: Callable | None = None,
                 noise_factor: Callable | None = None, noise_rows: tuple[int, ...] | None = None,
-                state_difference: Callable | None = None) -> ILEQGSolution:
+                state_difference: Callable | None = None,
+                initial_linearization: Linearization | None = None) -> ILEQGSolution:
     """Solve the iLEQG problem from the initial guess U0 (T, m); jit- and vmap-able (e.g. over θ).
 
     ``u_low``/``u_high`` (m,) bound the controls (clipped in every rollout); None means unbounded.
@@ -312,7 +334,9 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     ``noise_factor(x, u, t) -> (n, p)`` with ``noise_rows``: state- and control-dependent noise (see the module
     docstring; risk neutral: θ must be 0, a ValueError where θ is a concrete non-zero number). ``W`` None: no
     constant noise (θ must be 0 too). ``state_difference(x, x_ref) -> (n,)``: the deviation the feedback acts on
-    (default ``x − x_ref``; e.g. wrapping an angle).
+    (default ``x − x_ref``; e.g. wrapping an angle). ``initial_linearization``: ``linearize``'s expansion along
+    U0's rollout, where the caller has it already (RAT iLQR's θ samples all start from the same nominal: under a
+    vmap over θ it is then computed once, not once per sample); the first evaluation is its backward pass.
 
     Line search (reference code): candidates ``u = U + εdl + L(x − X)`` rolled out noiselessly are accepted
     when their re-evaluated cost-to-go is not larger; ε halves on rejection and on a failed backward pass.
@@ -371,16 +395,19 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     def cond(c):
         return c.first | (~c.done & (c.evals < max_evaluations))
 
+    def initial_state(X, U, bp, mu, delta) -> _SolveState:
+        """The loop state after evaluating the initial nominal (one evaluation)."""
+        converged = bp.ok_M & (dl_norm(bp) < opt.tolerance)
+        return _SolveState(X, U, bp, mu, delta, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
+                           jnp.asarray(1, jnp.int32), ~bp.ok_M | converged, converged, jnp.zeros((), bool), ~bp.ok_M)
+
     def body(c: _SolveState) -> _SolveState:
         # the first pass evaluates the initial nominal (X0, U0), later ones a line-search candidate: one
         # evaluation in the compiled program instead of two
         Xn, Un = jax.tree_util.tree_map(lambda p, q: jnp.where(c.first, p, q), (c.X, c.U),
                                         forward(c.X, c.U, c.bp, c.eps))
         bpn, mun, deltan = evaluate(Xn, Un, c.mu, c.delta, ~c.done, W, theta, t0)
-        first_converged = bpn.ok_M & (dl_norm(bpn) < opt.tolerance)
-        initial = _SolveState(Xn, Un, bpn, mun, deltan, jnp.ones_like(c.eps), jnp.zeros_like(c.it),
-                              jnp.ones_like(c.evals), ~bpn.ok_M | first_converged, first_converged,
-                              jnp.zeros((), bool), ~bpn.ok_M)
+        initial = initial_state(Xn, Un, bpn, mun, deltan)
         new, old = (bpn.value, c.bp.value) if by_cost_to_go else (bpn.expected, c.bp.expected)
         good = bpn.ok_H & bpn.ok_M & jnp.isfinite(bpn.value) & jnp.isfinite(new) & (new <= old + 1e-6 * jnp.abs(old))
         # accepted: converged when the update moved no control by the tolerance, or when the next line
@@ -400,9 +427,12 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
                            jnp.where(good, conv_accept, tiny), jnp.zeros((), bool), c.breakdown)
         return jax.tree_util.tree_map(lambda p, q: jnp.where(c.first, p, q), initial, step)
 
-    bp0, _, _ = zeros_like_result(evaluate, X0, U0, mu0, delta0, yes, W, theta, t0)
-    init = _SolveState(X0, U0, bp0, mu0, delta0, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
-                       jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
+    if initial_linearization is None:  # the loop's first pass evaluates (X0, U0)
+        bp0, _, _ = zeros_like_result(evaluate, X0, U0, mu0, delta0, yes, W, theta, t0)
+        init = _SolveState(X0, U0, bp0, mu0, delta0, jnp.asarray(1.0, U0.dtype), jnp.asarray(0, jnp.int32),
+                           jnp.asarray(0, jnp.int32), ~yes, ~yes, yes, ~yes)
+    else:
+        init = initial_state(X0, U0, *_regularized_backward_pass(initial_linearization, W, theta, mu0, delta0, opt))
     c = jax.lax.while_loop(cond, body, init)
     value = jnp.where(c.breakdown, jnp.inf, c.bp.value)
     return ILEQGSolution(c.X, c.U, c.bp.L, value, c.it, c.breakdown, c.converged, c.evals, c.bp.dl,

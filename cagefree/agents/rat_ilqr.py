@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import (ILEQGOptions, ILEQGSolution, ileqg_solve, option_param, options_of,
-                                   zeros_like_result)
+from cagefree.agents.ileqg import (ILEQGOptions, ILEQGSolution, Linearization, ileqg_solve, nominal_linearization,
+                                   option_param, options_of, zeros_like_result)
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import CurvatureModel
@@ -127,13 +127,27 @@ class RATPlan(NamedTuple):
     cem_init: jax.Array      # (2,) (μ, σ) to start the next step's search from
 
 
-def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0):
-    """iLEQG on a planner model (noise W = ``model.noise_cov``; controls clipped to its box if asked; the
-    model's own PSD cost Hessians where it is a ``CurvatureModel``)."""
+def _model_functions(model, clip_controls: bool):
+    """(dynamics, cost, terminal cost, u_low, u_high, cost Hessian, terminal cost Hessian) of a planner model:
+    controls clipped to its box if asked; its own PSD cost Hessians where it is a ``CurvatureModel``."""
     low, high = (model.action_low, model.action_high) if clip_controls else (None, None)
     hessians = (model.cost_hessian, model.terminal_cost_hessian) if isinstance(model, CurvatureModel) else (None, None)
-    return ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, x0, U0, theta, t0,
-                       float(model.dt), options, low, high, *hessians)
+    return model.dynamics, model.cost, model.terminal_cost, low, high, *hessians
+
+
+def ileqg_model_solve(model, options: ILEQGOptions, clip_controls: bool, x0, U0, theta, t0,
+                      initial_linearization: Linearization | None = None):
+    """iLEQG on a planner model (noise W = ``model.noise_cov``; see ``_model_functions``)."""
+    dynamics, cost, terminal_cost, low, high, hessian, terminal_hessian = _model_functions(model, clip_controls)
+    return ileqg_solve(dynamics, cost, terminal_cost, model.noise_cov, x0, U0, theta, t0, float(model.dt), options,
+                       low, high, hessian, terminal_hessian, initial_linearization=initial_linearization)
+
+
+def model_linearization(model, options: ILEQGOptions, clip_controls: bool, x0, U0, t0) -> Linearization:
+    """The expansion every iLEQG solve from U0 on this model evaluates first (``nominal_linearization``)."""
+    dynamics, cost, terminal_cost, low, high, hessian, terminal_hessian = _model_functions(model, clip_controls)
+    return nominal_linearization(dynamics, cost, terminal_cost, x0, U0, t0, float(model.dt), options, low, high,
+                                 hessian, terminal_hessian)
 
 
 def _draw(key, mu, sigma, n: int):
@@ -184,9 +198,10 @@ def rat_ilqr_plan(model, options: ILEQGOptions, clip_controls: bool, cem: CEMOpt
     dtype = U0.dtype
     n, d = cem.num_samples, jnp.asarray(kl_bound, dtype)
     key = jax.random.key(seed)
-    solve = lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0)
+    lin0 = model_linearization(model, options, clip_controls, x0, U0, t0)  # every solve's first evaluation
+    solve = lambda theta: ileqg_model_solve(model, options, clip_controls, x0, U0, theta, t0, lin0)
     sample_options = options._replace(max_evaluations=cem.max_evaluations)
-    sample_solve = lambda theta: ileqg_model_solve(model, sample_options, clip_controls, x0, U0, theta, t0)
+    sample_solve = lambda theta: ileqg_model_solve(model, sample_options, clip_controls, x0, U0, theta, t0, lin0)
     zero, izero = jnp.zeros((), dtype), jnp.zeros((), jnp.int32)
 
     def cond(c):

@@ -115,6 +115,7 @@ ADAPTER_SET_KEYS = frozenset({"action", "observation"})  # highway-env config ke
 OBSERVATIONS = ("absolute", "relative")   # HighwayParams.observation; the planners read "absolute"
 ACTIONS = ("continuous", "discrete_meta")  # HighwayParams.action; the planners drive "continuous"
 PREDICTIONS = ("idm", "constant_velocity")  # HighwayParams.prediction: how the model moves the other vehicles
+UNROLL = True  # sub-step loops unrolled: XLA fuses a 5-15 sub-step scan's small ops instead of looping over them
 FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term vanishes
 SPEED_EPS = 0.1  # m/s: a vehicle's direction is v / sqrt(|v|² + eps²) (0 for a standing or absent one)
 
@@ -261,7 +262,7 @@ def substeps(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
             nxt = tuple(a.astype(dtype) for a in step(c))
             return nxt, nxt
 
-        _, (mes, os) = jax.lax.scan(body, carry, None, length=ego.substeps)
+        _, (mes, os) = jax.lax.scan(body, carry, None, length=ego.substeps, unroll=UNROLL)
         return jnp.concatenate([carry[0][None], mes]), jnp.concatenate([carry[1][None], os])
     mes, os = [me], [others]
     for _ in range(ego.substeps):
