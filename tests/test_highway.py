@@ -204,10 +204,12 @@ def test_swept_collision_distance_is_the_minimum_along_the_ego_substeps(frequenc
 
 def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms():
     """cost_hessian = exact Hessian − [the soft minimum's mixing −(w/2τ)Cov_π(∇d²), the route offsets' curvature
-    w Σπ_i Σ_c r_ic ∇²r_ic, the collision's φ'(q)∇²q], each computed here from its own definition; PSD."""
+    w Σπ_i Σ_c r_ic ∇²r_ic, the lateral velocity's w r∇²r, the collision's φ'(q)∇²q], each computed here from its
+    own definition; PSD."""
     ego = hw.EgoParams(simulation_frequency=5)
-    model = hw.HighwayModel(ego, SCENE)
-    p, n = SCENE, SCENE.state_dim
+    p = dataclasses.replace(SCENE, road_heading=0.05, lateral_weight=2.0)
+    model = hw.HighwayModel(ego, p)
+    n = p.state_dim
     rng = np.random.default_rng(4)
     for ego_y in (0.5, -1.6, 9.3):  # on the road, past the edges' margins
         x = jnp.asarray(scene(rng, ego_y), jnp.float32)
@@ -227,9 +229,11 @@ def test_gauss_newton_hessians_are_psd_and_the_exact_ones_less_the_dropped_terms
         q, Hq = np.asarray(qf(z), np.float64), np.asarray(jax.jit(jax.hessian(qf))(z), np.float64)
         dphi = -0.5 * p.collision_weight * np.where(q < hw.Q_CUTOFF, np.exp(-0.5 * q), 0.0) / q.shape[0]
         collision = np.einsum("sp,spij->ij", dphi, Hq)
+        lat = lambda z: z[3] * jnp.sin(z[2] - p.road_heading)  # noqa: E731
+        lateral = p.lateral_weight * float(lat(z)) * np.asarray(jax.hessian(lat)(z), np.float64)
         gn = np.asarray(jax.jit(model.cost_hessian)(x, u, 0.0), np.float64)
         scale = np.abs(exact).max()
-        np.testing.assert_allclose(gn, exact - mixing - offsets - collision, rtol=0, atol=2e-4 * scale)
+        np.testing.assert_allclose(gn, exact - mixing - offsets - lateral - collision, rtol=0, atol=2e-4 * scale)
         assert np.linalg.eigvalsh(gn).min() > -1e-5 * np.abs(gn).max()
         if ego_y != 0.5:
             assert gn[1, 1] > 2 * p.edge_weight - 1e-3  # the edge term is in, exactly

@@ -154,7 +154,8 @@ EXTREMES = [
                                          "process_noise_position": [1e4] * 3}),
     ("cagefree/HighwayFast-v0", {"collision_weight": 1e6, "collision_length": 0.01, "collision_width": 0.01, "softmin_temperature": 1e-3,
                                  "tracking_weight": 1e6, "speed_weight": 1e6, "target_speed": 1e3,
-                                 "control_weights": [1e6, 1e6], "reference_spacing": 1e3, "reference_points": 100}),
+                                 "control_weights": [1e6, 1e6], "reference_spacing": 1e3, "reference_points": 100,
+                                 "lateral_weight": 1e6}),
 ]
 
 

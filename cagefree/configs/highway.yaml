@@ -9,8 +9,10 @@ reports: cagefree.reports.highway
 env: {}
 agents:
   ilqg: {theta: 0.0, horizon_steps: 8, max_iterations: 50}
-  rat_ilqr: {kl_bound: 1.0, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
-             mu_init: 0.05, sigma_init: 0.1}   # the θ scale of this cost: θ ≈ 1 breaks down (W⁻¹ − θS not PD)
+  rat_ilqr: {kl_bound: 0.01, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
+             mu_init: 0.05, sigma_init: 0.1,   # the θ scale of this cost: θ ≈ 1 breaks down (W⁻¹ − θS not PD)
+             sample_max_evaluations: 1}   # each θ sample scored by the backward pass at the warm start (all share
+             # its one linearisation); the final solve at θ* runs to convergence. 8: ~1.5 s per step
   pets: {horizon_steps: 8, cem_iterations: 5, num_samples: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
 summary_columns:
   - {key: crashed, title: "crashes", format: count}
@@ -27,7 +29,7 @@ experiments:
     trajectory_seed: 0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 10}   # ~1-2 s per step on a loaded 2-core machine
+      - {label: "RAT iLQR", agent: rat_ilqr}
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
       - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 15}}
@@ -35,7 +37,7 @@ experiments:
     env_id: cagefree/HighwayFast-v0
     runs:
       - {label: "iLQG", agent: ilqg}
-      - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 10}   # ~1-2 s per step on a loaded 2-core machine
+      - {label: "RAT iLQR", agent: rat_ilqr}
       - {label: "PETS", agent: pets}
       - {label: "Random", agent: random}
       - {label: "highway-env IDM (reads the simulator)", agent: highway_idm, env: {policy_frequency: 5}}
@@ -48,7 +50,7 @@ leaderboard:
     - {key: mean_speed, title: "mean speed (m/s)", digits: 1}
   runs:
     - {label: "iLQG", agent: ilqg}
-    - {label: "RAT iLQR", agent: rat_ilqr, max_episodes: 20}
+    - {label: "RAT iLQR", agent: rat_ilqr}
     - {label: "PETS", agent: pets}
     - {label: "Random", agent: random}
   quick: {episodes: 2, max_steps: 10}

@@ -384,7 +384,11 @@ class HighwayFastEnv(HighwayAdapterEnv):
     """``highway-fast-v0``: a 4-lane motorway, 30 s at 1 Hz; the route is the ego's lane."""
 
     highway_id = "highway-fast-v0"
-    defaults = {"target_speed": 25.0, "reference_spacing": 10.0, "others_target_speed": 21.0}
+    # target speed above the others' 21-24 m/s and a collision weight that makes squeezing past a slower car
+    # dearer than following it (100: the planners accepted a clipped overtake, 9/50 crashes), the ego's velocity
+    # across the road priced (a knot reached at a steep heading swerved across lanes between knots)
+    defaults = {"target_speed": 28.0, "speed_weight": 2.0, "collision_weight": 2000.0, "lateral_weight": 1.0,
+                "reference_spacing": 10.0, "others_target_speed": 21.0}
     normalized_range = (("collision_reward",), ("high_speed_reward", "right_lane_reward"))
 
     def _road_edges(self, config: dict[str, Any]) -> tuple[float, float]:

@@ -115,7 +115,6 @@ ADAPTER_SET_KEYS = frozenset({"action", "observation"})  # highway-env config ke
 OBSERVATIONS = ("absolute", "relative")   # HighwayParams.observation; the planners read "absolute"
 ACTIONS = ("continuous", "discrete_meta")  # HighwayParams.action; the planners drive "continuous"
 PREDICTIONS = ("idm", "constant_velocity")  # HighwayParams.prediction: how the model moves the other vehicles
-UNROLL = True  # sub-step loops unrolled: XLA fuses a 5-15 sub-step scan's small ops instead of looping over them
 FAR = 1.0e3  # m: where absent vehicles are put, so that their collision term vanishes
 SPEED_EPS = 0.1  # m/s: a vehicle's direction is v / sqrt(|v|² + eps²) (0 for a standing or absent one)
 
@@ -146,6 +145,8 @@ class HighwayParams(Validated):
     # Where known, the others' velocity across it decays with lane_change_time: a car changing lanes settles in
     # the next lane instead of going on diagonally
     lane_change_time: float = param(1.0, gt=0, le=100)   # s
+    lateral_weight: float = param(0.0, ge=0, le=1e6)     # s²/m²: ½ w (v sin(ψ − road_heading))², the ego's
+    # velocity across a known road_heading (a knot reached at a steep heading swerves across lanes before the next)
     edge_weight: float = param(100.0, ge=0, le=1e6)      # 1/m²
     edge_margin: float = param(1.0, ge=0, le=100)        # m
     softmin_temperature: float = param(0.25, ge=1e-3, le=1e6)  # m², of the squared distances to the route's segments
@@ -262,7 +263,7 @@ def substeps(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
             nxt = tuple(a.astype(dtype) for a in step(c))
             return nxt, nxt
 
-        _, (mes, os) = jax.lax.scan(body, carry, None, length=ego.substeps, unroll=UNROLL)
+        _, (mes, os) = jax.lax.scan(body, carry, None, length=ego.substeps)
         return jnp.concatenate([carry[0][None], mes]), jnp.concatenate([carry[1][None], os])
     mes, os = [me], [others]
     for _ in range(ego.substeps):
@@ -365,10 +366,23 @@ def _edge_excess(x, params: HighwayParams, xp):
     return xp.stack([xp.maximum(lo + params.edge_margin - y, 0.0), xp.maximum(y - hi + params.edge_margin, 0.0)])
 
 
-def _smooth_state_cost(x, params: HighwayParams, xp):
-    """Route tracking, speed tracking and the road edges, -> ()."""
-    return (_track(x, params, xp) + 0.5 * params.speed_weight * (x[3] - params.target_speed) ** 2
+def _lateral_velocity(x, params: HighwayParams, xp):
+    """The ego's velocity across a known ``road_heading`` (m/s; 0 where it is None), -> ()."""
+    if params.road_heading is None:
+        return xp.zeros(())
+    return x[3] * xp.sin(x[2] - params.road_heading)
+
+
+def _exact_quadratic_terms(x, params: HighwayParams, xp):
+    """Speed tracking and the road edges (piecewise quadratic in x), -> ()."""
+    return (0.5 * params.speed_weight * (x[3] - params.target_speed) ** 2
             + params.edge_weight * xp.sum(_edge_excess(x, params, xp) ** 2))
+
+
+def _smooth_state_cost(x, params: HighwayParams, xp):
+    """Route tracking, speed tracking, the road edges and the lateral velocity, -> ()."""
+    return (_track(x, params, xp) + _exact_quadratic_terms(x, params, xp)
+            + 0.5 * params.lateral_weight * _lateral_velocity(x, params, xp) ** 2)
 
 
 def state_cost(x, params: HighwayParams, xp: Any = jnp):
@@ -387,10 +401,10 @@ def stage_cost(x, u, ego: EgoParams, params: HighwayParams, xp: Any = jnp):
 def _gauss_newton(x, u, ego: EgoParams, params: HighwayParams):
     """Gauss-Newton Hessian of ``stage_cost`` (u given) or ``state_cost`` (u None) in (x[, u]). Kept: the
     speed, edge and control terms exactly (piecewise quadratic); route tracking as w Σ_i π_i J_iᵀJ_i (π the
-    soft minimum's weights, J_i the Jacobian of the offset from segment i); the collision term as
-    Σ φ''(q) ∇q∇qᵀ, φ(q) = w exp(−q/2) / S. Dropped: the soft minimum's mixing −(w/2τ) Cov_π(∇d²_i) (NSD), the
-    offsets' own curvature w Σ_i π_i Σ_c r_ic ∇²r_ic, and φ'(q) ∇²q (NSD: φ' < 0, q convex in the relative
-    position). JAX only."""
+    soft minimum's weights, J_i the Jacobian of the offset from segment i); the lateral velocity r as
+    w ∇r∇rᵀ; the collision term as Σ φ''(q) ∇q∇qᵀ, φ(q) = w exp(−q/2) / S. Dropped: the soft minimum's mixing
+    −(w/2τ) Cov_π(∇d²_i) (NSD), the offsets' own curvature w Σ_i π_i Σ_c r_ic ∇²r_ic, the lateral velocity's
+    w r ∇²r, and φ'(q) ∇²q (NSD: φ' < 0, q convex in the relative position). JAX only."""
     n = x.shape[0]
     z = x if u is None else jnp.concatenate([x, u])
 
@@ -400,17 +414,15 @@ def _gauss_newton(x, u, ego: EgoParams, params: HighwayParams):
         r = route_residuals(me[:2], route, jnp)
         q = (point_q(xs[:2], others, params, jnp)[None] if u is None
              else collision_q(xs, z[n:], ego, params, jnp))
-        return r, q
+        return r, q, _lateral_velocity(xs, params, jnp)
 
-    (r, q), (Jr, Jq) = features(z), jax.jacfwd(features)(z)
+    (r, q, _), (Jr, Jq, Jl) = features(z), jax.jacfwd(features)(z)
     d2 = jnp.sum(r ** 2, axis=1)
     pi = jax.nn.softmax(-d2 / params.softmin_temperature)
     H = params.tracking_weight * jnp.einsum("k,kci,kcj->ij", pi, Jr, Jr)
     phi2 = params.collision_weight * 0.25 * _bump(q, jnp) / q.shape[0]
-    H = H + jnp.einsum("sp,spi,spj->ij", phi2, Jq, Jq)
-    exact = lambda y: (0.5 * params.speed_weight * (y[3] - params.target_speed) ** 2   # noqa: E731
-                       + params.edge_weight * jnp.sum(_edge_excess(y, params, jnp) ** 2))
-    H = H.at[:4, :4].add(jax.hessian(exact)(x[:4]))
+    H = H + jnp.einsum("sp,spi,spj->ij", phi2, Jq, Jq) + params.lateral_weight * jnp.outer(Jl, Jl)
+    H = H.at[:4, :4].add(jax.hessian(lambda y: _exact_quadratic_terms(y, params, jnp))(x[:4]))
     if u is not None:
         H = H.at[n:, n:].add(jnp.diag(jnp.asarray(params.control_weights, H.dtype)))
     return H
