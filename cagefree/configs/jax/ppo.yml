@@ -39,8 +39,8 @@ cagefree/RangeOnlyTrackingBelief-v0:   # RL Zoo ppo LunarLanderContinuous-v3 (lo
   normalize_rewards: true
   agent_kwargs: {hidden_layer_sizes: [128, 128], activation: tanh}
 cagefree/ObjectManipulationBelief-v0:   # RL Zoo ppo Pendulum-v1 (short episodes, continuous, quadratic cost)
-  total_timesteps: 3000000
-  eval_freq: 150000
+  total_timesteps: 6000000
+  eval_freq: 300000
   num_envs: 64
   num_steps: 40
   num_epochs: 4
@@ -56,8 +56,8 @@ cagefree/ObjectManipulationBelief-v0:   # RL Zoo ppo Pendulum-v1 (short episodes
   normalize_rewards: true
   agent_kwargs: {hidden_layer_sizes: [128, 128], activation: tanh}
 cagefree/CrowdNavigation-v0:   # RL Zoo ppo BipedalWalker-v3 (continuous, obstacles to avoid): the synthetic crowd
-  total_timesteps: 3000000
-  eval_freq: 150000
+  total_timesteps: 6000000
+  eval_freq: 300000
   num_envs: 64
   num_steps: 64
   num_epochs: 4

@@ -61,8 +61,8 @@ cagefree/CrowdNavigation-v0:
   normalize_rewards: true
   agent_kwargs: {hidden_layer_sizes: [128, 128], activation: relu}
 cagefree/CrowdIntersection-v0:
-  total_timesteps: 300000
-  eval_freq: 10000
+  total_timesteps: 600000
+  eval_freq: 20000
   num_envs: 16
   num_epochs: 2
   buffer_size: 100000
