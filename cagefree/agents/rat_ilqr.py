@@ -4,7 +4,8 @@ RAT iLQR plans against the worst noise distribution within KL ``kl_bound`` (d) o
 which by thesis Theorem 5.1 means choosing θ to minimise ``s_0(θ) + d/θ`` where ``s_0(θ)`` is iLEQG's
 cost-to-go. The outer search over θ is the cross-entropy method of RATiLQR.jl
 (``src/cross_entropy_bilevel_optimization.jl``). A whole planner step (every CEM batch, its redraws, the
-final solve at θ* and its breakdown retries) is one jit-compiled call, ``rat_ilqr_plan``: the θ samples of a
+final solve at θ* and its breakdown retries) is one jit-compiled call, ``rat_ilqr_plan``: every solve starts
+from one linearisation of the warm start, computed once; the θ samples of a
 batch are solved under ``vmap`` (iLEQG's flat evaluation loop makes a batch cost its slowest lane; a sample
 solve stops after ``sample_max_evaluations`` evaluations, the final solve runs to convergence), and θ is drawn
 with a JAX key taken from the agent's seeded generator, so the same seed gives the same episode.
