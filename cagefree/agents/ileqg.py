@@ -307,16 +307,21 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
     return bp, mu, delta
 
 
+def _initial_nominal(dynamics: Callable, x0, U0, t0, dt, u_low, u_high):
+    """(lo, hi, X0, U0): the control bounds (±inf where None) and the rollout of U0 clipped into them."""
+    lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
+    hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
+    U0 = jnp.clip(U0, lo, hi)
+    return lo, hi, rollout(dynamics, x0, U0, t0, dt), U0
+
+
 def nominal_linearization(dynamics: Callable, cost: Callable, terminal_cost: Callable, x0, U0, t0, dt,
                           options: ILEQGOptions = ILEQGOptions(), u_low=None, u_high=None,
                           cost_hessian: Callable | None = None,
                           terminal_cost_hessian: Callable | None = None) -> Linearization:
     """``linearize`` along the rollout of U0 clipped into [u_low, u_high]: what ``ileqg_solve`` evaluates first
     (its ``initial_linearization``), for constant noise (no ``noise_factor``)."""
-    lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
-    hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
-    U0 = jnp.clip(U0, lo, hi)
-    X0 = rollout(dynamics, x0, U0, t0, dt)
+    _, _, X0, U0 = _initial_nominal(dynamics, x0, U0, t0, dt, u_low, u_high)
     return linearize(dynamics, cost, terminal_cost, X0, U0, t0, dt, options.psd_cost_hessian, cost_hessian,
                      terminal_cost_hessian, batch=options.linearize_batch)
 
@@ -362,8 +367,7 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
         raise ValueError(f"ILEQGOptions.line_search_value must be 'cost_to_go' or 'expected_cost', got "
                          f"{opt.line_search_value!r}")
     by_cost_to_go = opt.line_search_value == "cost_to_go"
-    lo = -jnp.inf if u_low is None else jnp.asarray(u_low, U0.dtype)
-    hi = jnp.inf if u_high is None else jnp.asarray(u_high, U0.dtype)
+    lo, hi, X0, U0 = _initial_nominal(dynamics, x0, U0, t0, dt, u_low, u_high)
     ts = t0 + dt * jnp.arange(U0.shape[0])
 
     @jax.jit  # traced once for the placeholder below and the loop body
@@ -385,8 +389,6 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     def dl_norm(bp):
         return jnp.max(jnp.linalg.norm(bp.dl, axis=1))
 
-    U0 = jnp.clip(U0, lo, hi)
-    X0 = rollout(dynamics, x0, U0, t0, dt)
     max_evaluations = 1 + opt.max_iterations * _max_trials(opt)
     if opt.max_evaluations is not None:
         max_evaluations = min(max_evaluations, opt.max_evaluations)

@@ -34,15 +34,13 @@ class Curve:
         steps = np.asarray(self.steps, np.float64)
         start = max(int(np.searchsorted(steps, 0.8 * steps[-1], side="right")) - 1, 0)  # last one at <= 80%
         mean = returns.mean(0)
-        window, values = steps[start:], mean[start:]
+        window = steps[start:]
+        endpoint = float(abs(mean[-1] - mean[start]))
+        moved = endpoint  # a window of one evaluation: nothing to fit
         if len(window) >= 2 and window[-1] > window[0]:
-            slope = float(np.polyfit(window, values, 1)[0])
-            moved = float(abs(slope * (window[-1] - window[0])))
-        else:
-            moved = float(abs(mean[-1] - mean[start]))
+            moved = float(abs(np.polyfit(window, mean[start:], 1)[0] * (window[-1] - window[0])))
         spread = float(returns[:, -1].std()) if len(returns) > 1 else float("nan")
-        return {"moved": moved, "endpoint_moved": float(abs(mean[-1] - mean[start])), "spread": spread,
-                "reached": bool(moved < spread)}
+        return {"moved": moved, "endpoint_moved": endpoint, "spread": spread, "reached": bool(moved < spread)}
 
 
 def merge_seed_sidecars(paths: Sequence[str | Path], seeds: Sequence[int]) -> None:
