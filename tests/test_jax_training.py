@@ -81,6 +81,28 @@ def test_training_records_a_curve_per_seed_and_a_plateau_verdict(trained):
     assert not np.allclose(seed0["params"]["features"]["Dense_0"]["kernel"], seed1["params"]["features"]["Dense_0"]["kernel"])
 
 
+def test_anneal_lr_falls_to_zero_over_the_whole_run_across_chunks(tmp_path):
+    """anneal_lr: Adam's step count after the run equals ppo_updates (every chunk counted), where the linear
+    schedule reaches 0; without it rejax's constant rate is kept. A non-boolean value is refused."""
+    import optax
+
+    recipe = tiny_recipe(tmp_path, "ppo", anneal_lr=True)
+    made, states, curve, info = fn.train_functional(ENV_ID, "ppo", seeds=(0,), timesteps=96, recipe_path=recipe,
+                                                    eval_episodes=1, progress=False)
+    updates = fn.ppo_updates(fn.recipe(ENV_ID, "ppo", recipe), 96)
+    assert updates == 3 * 1 * 1 * 2 and len(curve.steps) == 4  # 3 chunks of ceil(32 / 32) iterations
+    counts = [int(np.asarray(x).ravel()[0]) for x in jax.tree.leaves(states.actor_ts.opt_state)
+              if np.asarray(x).dtype == np.int32]
+    assert counts and set(counts) == {updates}
+    schedule = optax.linear_schedule(made.learning_rate, 0.0, made.lr_decay_updates)
+    assert float(schedule(updates)) == 0.0 and float(schedule(updates // 2)) > 0.0
+    assert not hasattr(fn.build(ENV_ID, "ppo", TINY["ppo"])[0], "lr_decay_updates")
+    with pytest.raises(ValueError, match="anneal_lr must be true or false, got 'yes'"):
+        fn.recipe(ENV_ID, "ppo", tiny_recipe(tmp_path, "ppo", anneal_lr="yes"))
+    with pytest.raises(ValueError, match="unknown sac recipe key"):
+        fn.recipe(ENV_ID, "sac", tiny_recipe(tmp_path, "sac", anneal_lr=True))
+
+
 def test_plateau_compares_the_last_fifth_with_the_seed_spread():
     flat = Curve([0, 1], [0, 50, 80, 100], [0, 1, 2, 3], [[-9, -1, -1.0, -1.1], [-9, -2, -2.0, -2.1]])
     assert flat.plateau()["reached"] and flat.plateau()["moved"] == pytest.approx(0.1)

@@ -2,7 +2,9 @@
 and evaluation in one ``jit``), with every training seed in one ``vmap``-ped run.
 
 Recipes are ``configs/jax/<algo>.yml``: env id -> rejax keyword arguments plus ``total_timesteps`` (per seed),
-``eval_freq`` (env steps per seed between evaluations) and an optional ``env_config``. Training runs in
+``eval_freq`` (env steps per seed between evaluations), an optional ``env_config`` and, for PPO, an optional
+``anneal_lr: true`` (the learning rate falls linearly to 0 over the whole run, as PureJaxRL's and RL Zoo's
+``lin_`` schedules do; rejax itself keeps it constant). Training runs in
 chunks of ``eval_freq`` steps so the learning curve has real wall-clock times and a progress bar; each
 evaluation is ``eval_episodes`` deterministic episodes per seed (the policy's mean / most likely action, as
 the shipped agent acts).
@@ -13,6 +15,7 @@ a zip with ``policy.json`` (layout) and ``policy.npz`` (weights, observation sta
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import io
@@ -113,10 +116,12 @@ def recipe(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, 
     if algo not in ALGORITHMS:
         raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     entry = recipe_entry(env_id, algo, CONFIG_DIR / "jax", path)
-    allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"}
+    allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"} | ({"anneal_lr"} if algo == "ppo" else set())
     unknown = sorted(set(entry) - allowed)
     if unknown:
         raise ValueError(f"{path}: unknown {algo} recipe key(s) {unknown} for {env_id!r}; allowed: {sorted(allowed)}")
+    if not isinstance(entry.get("anneal_lr", False), bool):
+        raise ValueError(f"{path}: {env_id} anneal_lr must be true or false, got {entry['anneal_lr']!r}")
     for key in ("total_timesteps", "eval_freq"):
         if not (isinstance(entry.get(key), int) and entry[key] >= 1):
             raise ValueError(f"{path}: {env_id} {key} must be an integer >= 1, got {entry.get(key)!r}")
@@ -152,12 +157,46 @@ def _evaluator(episodes: int):
     return callback
 
 
+class AnnealedLearningRate:
+    """rejax PPO mixin: Adam's learning rate falls linearly from ``learning_rate`` to 0 over
+    ``lr_decay_updates`` optimiser updates (a class attribute: ``build`` makes one subclass per run, since
+    training runs in chunks of ``eval_freq`` steps and rejax's ``total_timesteps`` is one chunk)."""
+
+    lr_decay_updates: int = 1
+
+    def initialize_network_params(self, rng):
+        import optax
+
+        states = super().initialize_network_params(rng)
+        schedule = optax.linear_schedule(self.learning_rate, 0.0, self.lr_decay_updates)
+        tx = optax.chain(optax.clip(self.max_grad_norm), optax.adam(learning_rate=schedule))
+        return {name: type(ts).create(apply_fn=(), params=ts.params, tx=tx) for name, ts in states.items()}
+
+    initialize_network_params._rejax_registered_init = True  # rejax's register_init marker
+
+
+def ppo_updates(entry: Mapping[str, Any], total_timesteps: int) -> int:
+    """Adam updates of a rejax PPO run of ``total_timesteps`` per seed, trained in ``eval_freq`` chunks
+    (each ``ceil(eval_freq / (num_envs * num_steps))`` iterations of ``num_epochs * num_minibatches``)."""
+    from rejax import PPO
+
+    defaults = {f.name: f.default for f in dataclasses.fields(PPO)}
+    get = lambda key: entry.get(key, defaults[key])  # noqa: E731
+    chunks = -(-total_timesteps // entry["eval_freq"])
+    iterations = -(-entry["eval_freq"] // (get("num_envs") * get("num_steps")))
+    return chunks * iterations * get("num_epochs") * get("num_minibatches")
+
+
 def build(env_id: str, algo: str, entry: Mapping[str, Any], env_config: Mapping[str, Any] | None = None,
-          eval_episodes: int = 32):
-    """The rejax algorithm object of a recipe entry on the functional env of ``env_id``."""
+          eval_episodes: int = 32, total_timesteps: int | None = None):
+    """The rejax algorithm object of a recipe entry on the functional env of ``env_id``; ``total_timesteps``
+    (per seed, default the recipe's) sets the length of an ``anneal_lr`` schedule."""
     from cagefree import functional
 
     ppo, sac = _algorithms()
+    if algo == "ppo" and entry.get("anneal_lr", False):
+        updates = ppo_updates(entry, int(total_timesteps or entry["total_timesteps"]))
+        ppo = type("PPO", (AnnealedLearningRate, ppo), {"lr_decay_updates": updates})
     config = {**(entry.get("env_config") or {}), **(env_config or {})}
     env, params = functional.make(env_id, config)
     kwargs = {k: v for k, v in entry.items() if k in RECIPE_KEYS[algo]}
@@ -199,7 +238,7 @@ def train_functional(env_id: str, algo: str, seeds: Sequence[int] = (0, 1, 2), t
         raise ValueError(f"timesteps must be >= 1, got {timesteps!r}")
     if not (isinstance(eval_episodes, int) and 1 <= eval_episodes <= 10_000):
         raise ValueError(f"eval_episodes must be an integer in [1, 10000], got {eval_episodes!r}")
-    made, config = build(env_id, algo, entry, env_config, eval_episodes)
+    made, config = build(env_id, algo, entry, env_config, eval_episodes, total)
     chunk = entry["eval_freq"]
     chunks = -(-total // chunk)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])

@@ -41,6 +41,7 @@ cagefree/RangeOnlyTrackingBelief-v0:   # RL Zoo ppo LunarLanderContinuous-v3 (lo
 cagefree/ObjectManipulationBelief-v0:   # RL Zoo ppo Pendulum-v1 (short episodes, continuous, quadratic cost)
   total_timesteps: 6000000
   eval_freq: 300000
+  anneal_lr: true   # constant 3e-4 left the seeds' returns jittering by 5-14 around a flat mean after 3M
   num_envs: 64
   num_steps: 40
   num_epochs: 4
