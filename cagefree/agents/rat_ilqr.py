@@ -49,6 +49,9 @@ class ILEQGSettings(Validated):
         doc="smallest line-search step before a solve gives up", thesis="1e-6 (RATiLQR.jl)")
     psd_cost_hessian: bool = option_param("psd_cost_hessian",
         doc="project cost Hessians onto the PSD cone (skipped for a CurvatureModel's Gauss–Newton ones)")
+    line_search_value: str = option_param("line_search_value", choices=("cost_to_go", "expected_cost"),
+        doc=("what the line search compares: the candidate's backward-pass 'cost_to_go' (reference code) or its "
+             "'expected_cost' (standard iLQG)"))
     clip_controls: bool = param(True,
         doc="plan inside the env's action box")
 

@@ -8,9 +8,15 @@ env_id: cagefree/HighwayIntersection-v0
 reports: cagefree.reports.highway
 env: {}
 agents:
-  ilqg: {theta: 0.0, horizon_steps: 8, max_iterations: 50}
-  rat_ilqr: {kl_bound: 0.01, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
-             mu_init: 0.05, sigma_init: 0.1,   # the θ scale of this cost: θ ≈ 1 breaks down (W⁻¹ − θS not PD)
+  # line search on the candidate's expected cost: the reference code's cost-to-go test (its cost plus the next
+  # step's predicted improvement) rejected every step once the plan had left the road, and iLQG kept a plan
+  # driving off it (2.9e6 cost where braking from the same state cost 4.6e5)
+  ilqg: {theta: 0.0, horizon_steps: 8, max_iterations: 50, line_search_value: expected_cost}
+  # RAT iLQR: θ_max ≈ 0.01 here (W⁻¹ − θS stops being PD), and risk sensitivity costs crashes on these seeds: a fixed
+  # θ = 0.002 crashed in 5/30 screening episodes where θ = 0 and θ = 1e-5 crashed in none; d = 0.01 gave θ* ≈ 0.002
+  # (7/60). The first θ distribution sits below θ_max (0.05 ± 0.1 broke down in ~5 samples per step)
+  rat_ilqr: {kl_bound: 0.0001, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
+             mu_init: 0.002, sigma_init: 0.004, line_search_value: expected_cost,
              sample_max_evaluations: 1}   # each θ sample scored by the backward pass at the warm start (all share
              # its one linearisation); the final solve at θ* runs to convergence. 8: ~1.5 s per step
   pets: {horizon_steps: 8, cem_iterations: 5, num_samples: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}

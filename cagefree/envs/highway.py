@@ -387,7 +387,7 @@ class HighwayFastEnv(HighwayAdapterEnv):
     # target speed above the others' 21-24 m/s and a collision weight that makes squeezing past a slower car
     # dearer than following it (100: the planners accepted a clipped overtake, 9/50 crashes), the ego's velocity
     # across the road priced (a knot reached at a steep heading swerved across lanes between knots)
-    defaults = {"target_speed": 28.0, "speed_weight": 2.0, "collision_weight": 2000.0, "lateral_weight": 1.0,
+    defaults = {"target_speed": 30.0, "speed_weight": 2.0, "collision_weight": 2000.0, "lateral_weight": 1.0,
                 "reference_spacing": 10.0, "others_target_speed": 21.0}
     normalized_range = (("collision_reward",), ("high_speed_reward", "right_lane_reward"))
 
