@@ -121,6 +121,35 @@ def test_ilqg_drives_the_adapter():
     assert np.isfinite(agent.last_info["cost_to_go"])
 
 
+def test_expected_cost_line_search_brings_an_off_road_plan_back():
+    """From an ego 6 m past the road's edge heading away at 28 m/s (a zero warm start drives on off the road),
+    iLQG with the expected-cost line search (configs/highway.yaml) returns the plan onto the road at < 1% of the
+    warm start's cost; the reference code's cost-to-go test kept the warm start here (1.87e6), the reason the
+    highway config does not use it."""
+    from cagefree.agents.ileqg import ILEQGOptions, ileqg_solve
+    from cagefree.agents.trajectory import rollout, trajectory_cost
+
+    ego = hw.EgoParams(simulation_frequency=5)
+    p = dataclasses.replace(SCENE, vehicles=2, target_speed=30.0, speed_weight=2.0, collision_weight=2000.0,
+                            lateral_weight=1.0, road_heading=0.0)
+    model = hw.HighwayModel(ego, p)
+    x = jnp.asarray([0.0, -8.0, -0.3, 28.0, hw.FAR, hw.FAR, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0, 10.0, 0.0], jnp.float32)
+    U0 = jnp.zeros((8, 2), jnp.float32)
+    costs = {}
+    for value in ("cost_to_go", "expected_cost"):
+        options = ILEQGOptions(max_iterations=50, psd_cost_hessian=False, line_search_value=value)
+        sol = ileqg_solve(model.dynamics, model.cost, model.terminal_cost, model.noise_cov, x, U0, 0.0, 0.0, 1.0,
+                          options, model.action_low, model.action_high, model.cost_hessian,
+                          model.terminal_cost_hessian)
+        costs[value] = float(trajectory_cost(model.cost, model.terminal_cost, sol.X, sol.U, 0.0, 1.0))
+        if value == "expected_cost":
+            y = np.asarray(sol.X[2:, 1])
+            assert np.all((y > p.road_edges[0] - 1.0) & (y < p.road_edges[1])), y
+    start = float(trajectory_cost(model.cost, model.terminal_cost, rollout(model.dynamics, x, U0, 0.0, 1.0), U0,
+                                  0.0, 1.0))
+    assert costs["expected_cost"] < 0.01 * start and costs["expected_cost"] < 0.1 * costs["cost_to_go"], costs
+
+
 def test_route_distance_is_the_distance_to_the_polyline_with_rays_at_both_ends():
     route = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
     d2 = lambda p: hw.route_distance2(np.asarray(p, float), route, np)  # noqa: E731
