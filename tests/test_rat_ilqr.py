@@ -92,3 +92,15 @@ def test_compiled_search_is_seeded_and_capped():
     assert a["theta_star"] != c["theta_star"]
     assert a["cem_batch_evaluations"] <= 8 * a["batch_solves"]
     assert run(0, cap=1)["cem_evaluations"] == 10 * run(0, cap=1)["batch_solves"]
+
+
+def test_line_search_value_reaches_the_solver_and_is_validated():
+    """The settings' line_search_value is the one ileqg_solve gets (configs/highway.yaml sets expected_cost);
+    the default stays the reference code's cost_to_go, and an unknown value names the allowed ones."""
+    from cagefree.agents.rat_ilqr import ILEQGSettings
+
+    assert ILEQGSettings().options().line_search_value == "cost_to_go"
+    assert RATiLQRSettings(kl_bound=0.1, line_search_value="expected_cost").options().line_search_value == \
+        "expected_cost"
+    with pytest.raises(ValueError, match="line_search_value.*'expected_cost'"):
+        ILEQGSettings(line_search_value="cost")
