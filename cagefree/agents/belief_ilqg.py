@@ -43,7 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import BeliefAgent
-from cagefree.agents.ileqg import ILEQGOptions, ILEQGSolution, ileqg_solve, option_param, options_of
+from cagefree.agents.ileqg import (LINE_SEARCH_VALUES, ILEQGOptions, ILEQGSolution, ileqg_solve, option_param,
+                                   options_of)
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import FlatBeliefModel
@@ -78,7 +79,7 @@ class BeliefILQGSettings(Validated):
     # The line search accepts a candidate whose expected cost (Σ c + the mean-spread terms) is not larger
     # ("expected_cost", standard iLQG), or, as iLQG/iLEQG here, whose backward-pass cost-to-go is not larger
     # ("cost_to_go": from the nominal controller it accepted no step in the test case of docs/agents.md)
-    line_search_value: str = param("expected_cost", choices=("expected_cost", "cost_to_go"),
+    line_search_value: str = param("expected_cost", choices=LINE_SEARCH_VALUES,
         doc="what the line search compares: 'expected_cost' or the backward pass's 'cost_to_go'")
     linearize_batch: int | None = param(5, ge=1, le=1000,
         doc="knots per batch of Jacobians (None: one vmap over all)", unit="knots")

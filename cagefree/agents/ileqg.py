@@ -71,6 +71,9 @@ class ILEQGOptions(NamedTuple):
     #                                     belief's Jacobians ran > 10 min where batches of 5 take 1.3 s)
 
 
+LINE_SEARCH_VALUES = ("cost_to_go", "expected_cost")  # ILEQGOptions.line_search_value's choices
+
+
 def option_param(name: str, **bounds: Any) -> Any:
     """A settings-dataclass field whose default is ``ILEQGOptions``' (the one place iLEQG's defaults live)."""
     return param(ILEQGOptions._field_defaults[name], **bounds)
@@ -363,7 +366,7 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     theta = jnp.asarray(theta, dtype=U0.dtype)
     opt = options
     difference = (lambda x, x_ref: x - x_ref) if state_difference is None else state_difference
-    if opt.line_search_value not in ("cost_to_go", "expected_cost"):
+    if opt.line_search_value not in LINE_SEARCH_VALUES:
         raise ValueError(f"ILEQGOptions.line_search_value must be 'cost_to_go' or 'expected_cost', got "
                          f"{opt.line_search_value!r}")
     by_cost_to_go = opt.line_search_value == "cost_to_go"

@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import (ILEQGOptions, ILEQGSolution, Linearization, ileqg_solve, nominal_linearization,
-                                   option_param, options_of, zeros_like_result)
+from cagefree.agents.ileqg import (LINE_SEARCH_VALUES, ILEQGOptions, ILEQGSolution, Linearization, ileqg_solve,
+                                   nominal_linearization, option_param, options_of, zeros_like_result)
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import CurvatureModel
@@ -49,7 +49,7 @@ class ILEQGSettings(Validated):
         doc="smallest line-search step before a solve gives up", thesis="1e-6 (RATiLQR.jl)")
     psd_cost_hessian: bool = option_param("psd_cost_hessian",
         doc="project cost Hessians onto the PSD cone (skipped for a CurvatureModel's Gauss–Newton ones)")
-    line_search_value: str = option_param("line_search_value", choices=("cost_to_go", "expected_cost"),
+    line_search_value: str = option_param("line_search_value", choices=LINE_SEARCH_VALUES,
         doc=("what the line search compares: the candidate's backward-pass 'cost_to_go' (reference code) or its "
              "'expected_cost' (standard iLQG)"))
     clip_controls: bool = param(True,

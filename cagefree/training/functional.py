@@ -46,6 +46,8 @@ RECIPE_KEYS = {
             "reward_normalization_discount", "target_entropy_ratio", "agent_kwargs"},
 }
 
+RUN_KEYS = {"ppo": {"anneal_lr"}}  # recipe keys cagefree reads itself (not rejax arguments), per algorithm
+
 
 class DoneEnv(environment.Environment):
     """A gymnax 1.x env (``step`` returns terminated and truncated) as rejax reads one: ``done`` =
@@ -116,7 +118,7 @@ def recipe(env_id: str, algo: str, path: str | Path | None = None) -> dict[str, 
     if algo not in ALGORITHMS:
         raise ValueError(f"algo must be one of {ALGORITHMS}, got {algo!r}")
     entry = recipe_entry(env_id, algo, CONFIG_DIR / "jax", path)
-    allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"} | ({"anneal_lr"} if algo == "ppo" else set())
+    allowed = RECIPE_KEYS[algo] | {"total_timesteps", "eval_freq", "env_config"} | RUN_KEYS.get(algo, set())
     unknown = sorted(set(entry) - allowed)
     if unknown:
         raise ValueError(f"{path}: unknown {algo} recipe key(s) {unknown} for {env_id!r}; allowed: {sorted(allowed)}")
