@@ -242,3 +242,38 @@ def test_line_search_on_the_expected_cost():
     assert bool(sol.converged) and float(sol.expected_cost) == pytest.approx(float(sol.value), rel=1e-5)
     with pytest.raises(ValueError, match="line_search_value"):
         ileqg_solve(*args, ILEQGOptions(line_search_value="cost"))
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_entropic_noise_term_is_accurate_from_theta_zero_to_breakdown(scale):
+    """−(1/2θ) log det(I − θA) in float32 against float64 eigenvalues, for θ from 1e-8/‖A‖ to 0.95 θ_crit: the
+    series branch must hold where (1/θ)·log det of the Cholesky diagonal loses n·eps/θ (34 states as on
+    highway-env), and both branches must agree where they meet."""
+    from cagefree.agents.ileqg import _entropic_noise_term
+    radius = ILEQGOptions().logdet_series_radius
+    rng = np.random.default_rng(3)
+    G = rng.normal(size=(34, 34))
+    A = scale * (G @ G.T / 34 + np.diag(rng.uniform(0, 1, 34))) - 0.3 * scale * np.eye(34)  # indefinite, symmetric
+    lam = np.linalg.eigvalsh(A)
+    theta_crit = 1.0 / lam.max()
+    term = jax.jit(lambda th: _entropic_noise_term(jnp.asarray(A, jnp.float32), cho_factor(
+        jnp.eye(34) - th * jnp.asarray(A, jnp.float32))[0], th, th, radius))
+    for theta in np.concatenate([np.geomspace(1e-8, 0.95, 25) * theta_crit, [x * radius / np.linalg.norm(A) for x in (0.999, 1.001)]]):
+        exact = -0.5 / theta * np.sum(np.log1p(-theta * lam))
+        got = float(term(jnp.float32(theta)))
+        assert got == pytest.approx(exact, rel=2e-5, abs=2e-5 * np.abs(lam).sum()), theta
+    # the Cholesky diagonal alone is off by more than that tolerance at small θ (what the series is for)
+    chol = -np.sum(np.log(np.diagonal(np.asarray(cho_factor(jnp.eye(34) - 1e-7 * theta_crit
+                                                              * jnp.asarray(A, jnp.float32))[0])))) / (1e-7 * theta_crit)
+    assert abs(chol - 0.5 * np.trace(A)) > 2e-5 * np.abs(lam).sum()
+
+
+def test_logdet_series_radius_is_validated_and_zero_is_the_cholesky_form():
+    m = MODEL
+    run = lambda radius, theta: ileqg_solve(m.dynamics, m.cost, m.terminal_cost, m.noise_cov, jnp.asarray(X0, jnp.float32),
+                                            jnp.zeros((T, m.action_dim)), theta, 0.0, m.dt,
+                                            ILEQGOptions(logdet_series_radius=radius))
+    with pytest.raises(ValueError, match="logdet_series_radius must be in"):
+        run(0.6, 0.1)
+    # at a moderate θ both forms give the LEQG value to float32 accuracy
+    assert float(run(0.0, 0.05).value) == pytest.approx(float(run(0.5, 0.05).value), rel=1e-5)

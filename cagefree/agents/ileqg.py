@@ -66,12 +66,16 @@ class ILEQGOptions(NamedTuple):
     # cost Σ(c + ½tr(W S)) + h (standard iLQG; belief iLQG's choice: from the nominal controller of the agents.md case
     # the s_0 test rejected every step, 14 evaluations, while the cost of the ε = 1 step was 23% lower)
     line_search_value: str = "cost_to_go"
+    # θ‖CᵀSC‖_F below which the noise term −(1/2θ) log det(I − θCᵀSC) is a series (``_entropic_noise_term``);
+    # 0: always from the Cholesky diagonal, as the reference code (its rounding error grows as n·eps/θ)
+    logdet_series_radius: float = 0.25
     linearize_batch: int | None = None  # None: vmap the Jacobians over every knot; k: k knots at a time (lax.map),
     #                                     much faster on CPU for a large state (a vmap over 100 knots of a 132-D
     #                                     belief's Jacobians ran > 10 min where batches of 5 take 1.3 s)
 
 
 LINE_SEARCH_VALUES = ("cost_to_go", "expected_cost")  # ILEQGOptions.line_search_value's choices
+MAX_LOGDET_SERIES_RADIUS = 0.5  # ILEQGOptions.logdet_series_radius's bound (the 8-term series' error ≤ 1e-3 there)
 
 
 def option_param(name: str, **bounds: Any) -> Any:
@@ -216,7 +220,26 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
                          h, hx, hxx, *noise)
 
 
-def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
+def _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius: float):
+    """−(1/2θ) log det(I − θA), A = CᵀSC (n, n) symmetric, chol_M its factor's Cholesky: the noise's share of
+    the risk-sensitive cost-to-go. From the factor's diagonal, (1/θ)·log det loses n·eps/θ to rounding (about
+    0.2 in float32 at θ = 1e-5 on highway-env's 34 states, more than d/θ moves), so where θ‖A‖_F ≤
+    ``series_radius`` (``ILEQGOptions.logdet_series_radius``) it is ½ Σ_{k≤8} θ^{k−1} tr(A^k)/k instead (truncation ≤ 2.3e-6 relative; it
+    is ½ tr(WS) at θ = 0)."""
+    A2 = CSC @ CSC
+    A3 = A2 @ CSC
+    A4 = A2 @ A2
+    traces = [jnp.trace(CSC), jnp.sum(CSC * CSC), jnp.sum(A2 * CSC), jnp.sum(A2 * A2), jnp.sum(A2 * A3),
+              jnp.sum(A3 * A3), jnp.sum(A3 * A4), jnp.sum(A4 * A4)]  # tr(A^k), k = 1..8 (A symmetric)
+    series = jnp.zeros((), CSC.dtype)
+    for k in range(len(traces), 0, -1):  # Horner in θ
+        series = traces[k - 1] / k + theta * series
+    small = theta * jnp.sqrt(traces[1]) <= series_radius
+    logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
+    return jnp.where(small, 0.5 * series, -0.5 / theta_safe * logdet_M)
+
+
+def backward_pass(lin: Linearization, W, theta, mu, series_radius: float = 0.25) -> BackwardPass:
     """One risk-sensitive Riccati sweep (thesis eqs. 5.24-5.32) with H regularised by μI. ``W`` None: no
     constant noise (then θ must be 0); the state-dependent noise of ``lin.N`` (if any) is risk neutral."""
     n = lin.A.shape[1]
@@ -239,8 +262,8 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
                 Y = cho_solve(chol_M, jnp.concatenate([SC.T, (C.T @ s)[:, None]], axis=1))  # one solve for both
                 DS = _sym(S + theta * SC @ Y[:, :n])
                 Ds = s + theta * SC @ Y[:, n]
-                logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
-                return DS, Ds, ok, 0.5 * theta * s @ (W @ Ds) - 0.5 / theta_safe * logdet_M
+                noise = _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius)
+                return DS, Ds, ok, 0.5 * theta * s @ (W @ Ds) + noise
 
             def risk_neutral(S, s):  # θ = 0: D = I, and the noise adds ½ tr(WS)
                 return S, s, jnp.array(True), 0.5 * jnp.trace(W @ S)
@@ -281,7 +304,8 @@ def backward_pass(lin: Linearization, W, theta, mu) -> BackwardPass:
                         jnp.where(ok & jnp.isfinite(e0), e0, jnp.inf))
 
 
-_backward_pass_jit = jax.jit(backward_pass)  # one trace per argument shapes, shared by every solve
+# one trace per argument shapes, shared by every solve
+_backward_pass_jit = jax.jit(backward_pass, static_argnames="series_radius")
 
 
 def zeros_like_result(f: Callable, *args):
@@ -303,9 +327,9 @@ def _regularized_backward_pass(lin, W, theta, mu, delta, opt: ILEQGOptions, acti
         raised_delta = jnp.maximum(opt.delta0, delta * opt.delta0)
         mu = jnp.where(first, mu, jnp.maximum(opt.mu_min, mu * raised_delta))
         delta = jnp.where(first, delta, raised_delta)
-        return _backward_pass_jit(lin, W, theta, mu), mu, delta, jnp.zeros((), bool)
+        return _backward_pass_jit(lin, W, theta, mu, opt.logdet_series_radius), mu, delta, jnp.zeros((), bool)
 
-    bp0 = zeros_like_result(_backward_pass_jit, lin, W, theta, mu)
+    bp0 = zeros_like_result(lambda *a: _backward_pass_jit(*a, opt.logdet_series_radius), lin, W, theta, mu)
     bp, mu, delta, _ = jax.lax.while_loop(cond, body, (bp0, mu, delta, jnp.ones((), bool)))
     return bp, mu, delta
 
@@ -369,6 +393,9 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     if opt.line_search_value not in LINE_SEARCH_VALUES:
         raise ValueError(f"ILEQGOptions.line_search_value must be 'cost_to_go' or 'expected_cost', got "
                          f"{opt.line_search_value!r}")
+    if not 0.0 <= opt.logdet_series_radius <= MAX_LOGDET_SERIES_RADIUS:
+        raise ValueError(f"ILEQGOptions.logdet_series_radius must be in [0, {MAX_LOGDET_SERIES_RADIUS}], got "
+                         f"{opt.logdet_series_radius!r}")
     by_cost_to_go = opt.line_search_value == "cost_to_go"
     lo, hi, X0, U0 = _initial_nominal(dynamics, x0, U0, t0, dt, u_low, u_high)
     ts = t0 + dt * jnp.arange(U0.shape[0])

@@ -20,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from cagefree.agents.base import MPCAgent
-from cagefree.agents.ileqg import (LINE_SEARCH_VALUES, ILEQGOptions, ILEQGSolution, Linearization, ileqg_solve,
-                                   nominal_linearization, option_param, options_of, zeros_like_result)
+from cagefree.agents.ileqg import (LINE_SEARCH_VALUES, MAX_LOGDET_SERIES_RADIUS, ILEQGOptions, ILEQGSolution,
+                                   Linearization, ileqg_solve, nominal_linearization, option_param, options_of,
+                                   zeros_like_result)
 from cagefree.config import Validated, param
 from cagefree.jax_setup import shared_jit
 from cagefree.protocols import CurvatureModel
@@ -52,6 +53,9 @@ class ILEQGSettings(Validated):
     line_search_value: str = option_param("line_search_value", choices=LINE_SEARCH_VALUES,
         doc=("what the line search compares: the candidate's backward-pass 'cost_to_go' (reference code) or its "
              "'expected_cost' (standard iLQG)"))
+    logdet_series_radius: float = option_param("logdet_series_radius", ge=0, le=MAX_LOGDET_SERIES_RADIUS,
+        doc=("θ‖CᵀSC‖_F below which the noise term −(1/2θ) log det(I − θCᵀSC) is an 8-term series (float32 "
+             "rounding of the Cholesky form grows as n·eps/θ); 0: Cholesky always (reference code)"))
     clip_controls: bool = param(True,
         doc="plan inside the env's action box")
 
