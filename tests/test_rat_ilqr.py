@@ -104,3 +104,26 @@ def test_line_search_value_reaches_the_solver_and_is_validated():
         "expected_cost"
     with pytest.raises(ValueError, match="line_search_value.*'expected_cost'"):
         ILEQGSettings(line_search_value="cost")
+
+
+@pytest.mark.parametrize("adapt", [True, False])
+def test_adapt_cem_init_carries_or_resets_the_first_theta_distribution(adapt):
+    """RATiLQR.jl doubles the next step's first θ distribution after a fully valid first batch; with
+    adapt_cem_init False each step starts from (mu_init, sigma_init) and still finds the minimiser."""
+    d = 1.0
+    grid = np.linspace(0.01, 3.0, 3000)
+    best = grid[np.argmin([objective(th, d) for th in grid])]
+    settings = RATiLQRSettings(kl_bound=d, horizon_steps=T, cem_iterations=8, adapt_cem_init=adapt)
+    agent = RATiLQR(SCALAR, ACT, OBS, settings)
+    agent.reset(seed=0)
+    for _ in range(3):
+        agent.act(np.array([1.0, 0.0], np.float32))
+        if not adapt:
+            assert abs(agent.last_info["theta_star"] - best) < 0.15 * best
+    start = (settings.mu_init, settings.sigma_init)
+    if adapt:  # halved or doubled by the first batches' breakdowns, in proportion
+        assert agent._cem_init != start and agent._cem_init[1] == pytest.approx(2 * agent._cem_init[0])
+    else:
+        assert agent._cem_init == start
+    agent.reset(seed=0)
+    assert agent._cem_init == start

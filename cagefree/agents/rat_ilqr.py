@@ -87,6 +87,11 @@ class RATiLQRSettings(ILEQGSettings):
     valid_fraction: float = param(0.5, gt=0, le=1,
         doc="λ: a batch needs max(me, λ·ms) samples without breakdown, else it is redrawn",
         thesis="0.5 (RATiLQR.jl)")
+    adapt_cem_init: bool = param(True,
+        doc=("carry the first θ distribution across steps, doubled after a fully valid first batch and halved "
+             "after a short one (RATiLQR.jl); False: every step starts from (mu_init, sigma_init) (halved within "
+             "the step on breakdowns). The doubling can lift the start far above θ*, where 5 iterations of the "
+             "cross-entropy search collapse before they reach it"), thesis="True (RATiLQR.jl)")
     use_theta_max: bool = param(False,
         doc="plan at the largest θ without breakdown: the 'iLEQG with θ_max' baseline")
     max_redraws: int = param(20, ge=1, le=100,
@@ -307,7 +312,8 @@ class RATiLQR(ILEQGAgent):
         seed = self.next_seed()
         r = jax.device_get(self._plan_cem(x, warm_start, np.float32(t), seed, np.asarray(self._cem_init, np.float32),
                                           np.float32(d), self.settings.use_theta_max))
-        self._cem_init = (float(r.cem_init[0]), float(r.cem_init[1]))
+        if self.settings.adapt_cem_init:
+            self._cem_init = (float(r.cem_init[0]), float(r.cem_init[1]))
         theta, theta_max, value = float(r.theta), float(r.theta_max), float(r.solution.value)
         info = {"theta_star": theta, "theta_max": theta_max, "theta_ratio": theta / theta_max if theta_max > 0 else 0.0,
                 "breakdowns": int(r.breakdowns + r.failures), "batch_solves": int(r.batches), "cem_mu": float(r.mu),
