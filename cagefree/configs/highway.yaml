@@ -14,9 +14,11 @@ agents:
   ilqg: {theta: 0.0, horizon_steps: 8, max_iterations: 50, line_search_value: expected_cost}
   # RAT iLQR: θ_max ≈ 0.01 here (W⁻¹ − θS stops being PD), and risk sensitivity costs crashes on these seeds: a fixed
   # θ = 0.002 crashed in 5/30 screening episodes where θ = 0 and θ = 1e-5 crashed in none; d = 0.01 gave θ* ≈ 0.002
-  # (7/60). The first θ distribution sits below θ_max (0.05 ± 0.1 broke down in ~5 samples per step)
+  # (7/60). s0(θ) + d/θ is least near θ = 2e-4 on the traced states; RATiLQR.jl's doubling of the first θ
+  # distribution (adapt_cem_init) lifted the search's start to ~0.016 ± 0.032, where it collapsed at θ ≈ 0.0015:
+  # 11/120 screening crashes with it, 5/120 restarting every step from 0.0005 ± 0.001
   rat_ilqr: {kl_bound: 0.0001, horizon_steps: 8, max_iterations: 50, num_samples: 10, num_elite: 3, cem_iterations: 5,
-             mu_init: 0.002, sigma_init: 0.004, line_search_value: expected_cost,
+             mu_init: 0.0005, sigma_init: 0.001, adapt_cem_init: false, line_search_value: expected_cost,
              sample_max_evaluations: 1}   # each θ sample scored by the backward pass at the warm start (all share
              # its one linearisation); the final solve at θ* runs to convergence. 8: ~1.5 s per step
   pets: {horizon_steps: 8, cem_iterations: 5, num_samples: 25, num_particles: 20, num_elite: 5, smoothing: 0.1}
