@@ -71,7 +71,7 @@ cagefree/CrowdIntersection-v0:   # RL Zoo sac defaults for continuous control (L
   gradient_steps: 1
   policy_kwargs: "dict(net_arch=[256, 256])"
 cagefree/HighwayFast-v0:   # RL Zoo sac defaults on highway-env's own (relative, normalised) observation, continuous actions
-  n_timesteps: !!float 2e4
+  n_timesteps: !!float 5e4   # the last fifth moved 0.16 against a 0.41 seed spread (20k: 4.5 against 1.6, still rising)
   policy: MlpPolicy
   env_kwargs: "dict(config={'observation': 'relative'})"
   n_envs: 1
