@@ -223,7 +223,7 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
 def _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius: float):
     """−(1/2θ) log det(I − θA), A = CᵀSC (n, n) symmetric, chol_M its factor's Cholesky: the noise's share of
     the risk-sensitive cost-to-go. From the factor's diagonal, (1/θ)·log det loses n·eps/θ to rounding (about
-    0.2 in float32 at θ = 1e-5 on highway-env's 34 states, more than d/θ moves), so where θ‖A‖_F ≤
+    0.2 in float32 at θ = 1e-5 with 34 states, more than d/θ moves), so where θ‖A‖_F ≤
     ``series_radius`` (``ILEQGOptions.logdet_series_radius``) it is ½ Σ_{k≤8} θ^{k−1} tr(A^k)/k instead (truncation ≤ 2.3e-6 relative; it
     is ½ tr(WS) at θ = 0)."""
     A2 = CSC @ CSC
