@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,8 @@ def plot(env_id: str, sidecars: Sequence[Mapping[str, Any]], path: str | Path) -
         axes[1].sharey(axes[0])
         if abs(np.min(mean - std)) > 10 * max(abs(mean[-1]), 1e-9):  # early returns orders of magnitude worse
             axes[0].set_yscale("symlog", linthresh=max(abs(mean[-1]), 1e-3))
-        axes[0].set(xlabel="env steps per seed", ylabel="evaluation return", title=f"{env_id}: {label}")
+        axes[0].set(xlabel="env steps per seed", ylabel="evaluation return")
+        axes[0].set_title("\n".join(textwrap.wrap(f"{env_id}: {label}", 60)), fontsize=10)  # inside its axes
         axes[1].set(xlabel="training wall time (s, all seeds)", title="against wall time")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
