@@ -257,8 +257,9 @@ def test_entropic_noise_term_is_accurate_from_theta_zero_to_breakdown(scale):
     lam = np.linalg.eigvalsh(A)
     theta_crit = 1.0 / lam.max()
     term = jax.jit(lambda th: _entropic_noise_term(jnp.asarray(A, jnp.float32), cho_factor(
-        jnp.eye(34) - th * jnp.asarray(A, jnp.float32))[0], th, th, radius))
-    for theta in np.concatenate([np.geomspace(1e-8, 0.95, 25) * theta_crit, [x * radius / np.linalg.norm(A) for x in (0.999, 1.001)]]):
+        jnp.eye(34) - th * jnp.asarray(A, jnp.float32))[0], th, radius))
+    at_switch = [x * radius / np.linalg.norm(A) for x in (0.999, 1.001)]
+    for theta in np.concatenate([np.geomspace(1e-8, 0.95, 25) * theta_crit, at_switch]):
         exact = -0.5 / theta * np.sum(np.log1p(-theta * lam))
         got = float(term(jnp.float32(theta)))
         assert got == pytest.approx(exact, rel=2e-5, abs=2e-5 * np.abs(lam).sum()), theta

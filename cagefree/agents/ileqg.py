@@ -220,12 +220,12 @@ def linearize(dynamics: Callable, cost: Callable, terminal_cost: Callable, X, U,
                          h, hx, hxx, *noise)
 
 
-def _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius: float):
-    """−(1/2θ) log det(I − θA), A = CᵀSC (n, n) symmetric, chol_M its factor's Cholesky: the noise's share of
-    the risk-sensitive cost-to-go. From the factor's diagonal, (1/θ)·log det loses n·eps/θ to rounding (about
-    0.2 in float32 at θ = 1e-5 with 34 states, more than d/θ moves), so where θ‖A‖_F ≤
-    ``series_radius`` (``ILEQGOptions.logdet_series_radius``) it is ½ Σ_{k≤8} θ^{k−1} tr(A^k)/k instead (truncation ≤ 2.3e-6 relative; it
-    is ½ tr(WS) at θ = 0)."""
+def _entropic_noise_term(CSC, chol_M, theta, series_radius: float):
+    """−(1/2θ) log det(I − θA), A = CᵀSC (n, n) symmetric, chol_M the Cholesky factor of I − θA (θ > 0): the
+    noise's share of the risk-sensitive cost-to-go. From the factor's diagonal, (1/θ)·log det loses n·eps/θ to
+    rounding (about 0.2 in float32 at θ = 1e-5 with 34 states, more than d/θ moves), so where θ‖A‖_F ≤
+    ``series_radius`` (``ILEQGOptions.logdet_series_radius``) it is ½ Σ_{k≤8} θ^{k−1} tr(A^k)/k instead
+    (truncation ≤ 2.3e-6 relative; ½ tr(WS) at θ = 0)."""
     A2 = CSC @ CSC
     A3 = A2 @ CSC
     A4 = A2 @ A2
@@ -236,17 +236,17 @@ def _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius: float):
         series = traces[k - 1] / k + theta * series
     small = theta * jnp.sqrt(traces[1]) <= series_radius
     logdet_M = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol_M)))  # log det(W M)
-    return jnp.where(small, 0.5 * series, -0.5 / theta_safe * logdet_M)
+    return jnp.where(small, 0.5 * series, -0.5 / jnp.where(theta > 0, theta, 1.0) * logdet_M)
 
 
-def backward_pass(lin: Linearization, W, theta, mu, series_radius: float = 0.25) -> BackwardPass:
+def backward_pass(lin: Linearization, W, theta, mu,
+                  series_radius: float = ILEQGOptions._field_defaults["logdet_series_radius"]) -> BackwardPass:
     """One risk-sensitive Riccati sweep (thesis eqs. 5.24-5.32) with H regularised by μI. ``W`` None: no
     constant noise (then θ must be 0); the state-dependent noise of ``lin.N`` (if any) is risk neutral."""
     n = lin.A.shape[1]
     m = lin.B.shape[2]
     I_n, I_m = jnp.eye(n), jnp.eye(m)
     C = None if W is None else jnp.linalg.cholesky(W)   # W = C Cᵀ
-    theta_safe = jnp.where(theta > 0, theta, 1.0)
 
     def step(carry, k):
         S, s, s0, e0, ok_H, ok_M = carry
@@ -262,7 +262,7 @@ def backward_pass(lin: Linearization, W, theta, mu, series_radius: float = 0.25)
                 Y = cho_solve(chol_M, jnp.concatenate([SC.T, (C.T @ s)[:, None]], axis=1))  # one solve for both
                 DS = _sym(S + theta * SC @ Y[:, :n])
                 Ds = s + theta * SC @ Y[:, n]
-                noise = _entropic_noise_term(CSC, chol_M, theta, theta_safe, series_radius)
+                noise = _entropic_noise_term(CSC, chol_M, theta, series_radius)
                 return DS, Ds, ok, 0.5 * theta * s @ (W @ Ds) + noise
 
             def risk_neutral(S, s):  # θ = 0: D = I, and the noise adds ½ tr(WS)
@@ -391,7 +391,7 @@ def ileqg_solve(dynamics: Callable, cost: Callable, terminal_cost: Callable, W, 
     opt = options
     difference = (lambda x, x_ref: x - x_ref) if state_difference is None else state_difference
     if opt.line_search_value not in LINE_SEARCH_VALUES:
-        raise ValueError(f"ILEQGOptions.line_search_value must be 'cost_to_go' or 'expected_cost', got "
+        raise ValueError(f"ILEQGOptions.line_search_value must be one of {LINE_SEARCH_VALUES}, got "
                          f"{opt.line_search_value!r}")
     if not 0.0 <= opt.logdet_series_radius <= MAX_LOGDET_SERIES_RADIUS:
         raise ValueError(f"ILEQGOptions.logdet_series_radius must be in [0, {MAX_LOGDET_SERIES_RADIUS}], got "
